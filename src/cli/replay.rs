@@ -1,0 +1,9 @@
+use std::process::ExitCode;
+
+/// (being built)
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("`replay` is not built yet")
+}

@@ -1,0 +1,1 @@
+//! The daemon: `run(config, shutdown)` around the core pipeline.

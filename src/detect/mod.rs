@@ -1,0 +1,83 @@
+//! Drift detectors: each takes one value at a time and says whether the stream has drifted.
+//!
+//! All four follow river's semantics, parameter names and defaults, so results can be checked
+//! against river (`tests/conformance.rs`): a detector that reports drift resets itself at the
+//! next update. [`DetectorSpec`] is the serialisable description (CLI `--param NAME=VALUE`, the
+//! daemon's TOML); [`DetectorSpec::build`] makes the running detector.
+
+mod spec;
+
+pub use spec::{
+    AdwinParams, Alternative, DetectorSpec, KswinParams, PageHinkleyMode, PageHinkleyParams,
+    ProbCusumParams,
+};
+
+use std::sync::Arc;
+
+/// A streaming drift detector.
+pub trait Detector: Send + Sync + std::fmt::Debug {
+    /// Feeds one value. `Ok(true)` means drift was detected at this value; the detector then
+    /// resets itself at the next update, as river's do. A non-finite value is an error and
+    /// leaves the detector's state untouched.
+    fn update(&mut self, x: f64) -> Result<bool, DetectorError>;
+    /// Forgets everything seen, as if just built (a seeded detector re-seeds).
+    fn reset(&mut self);
+    /// The CLI name: `page-hinkley`, `adwin`, `kswin`, `prob-cusum`.
+    fn name(&self) -> &'static str;
+    /// The parameters in force, by river's names, for display and the model of record.
+    fn params(&self) -> Vec<(&'static str, String)>;
+}
+
+/// Which way a monitor's score moves when the environment drifts. Prediction errors grow
+/// (`Up`); average rewards fall (`Down`). Detectors whose direction is not set explicitly
+/// (Page-Hinkley's `mode`, Prob CUSUM's `alternative`) follow it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DriftDirection {
+    Up,
+    Down,
+}
+
+/// What a detector may need beyond its parameters.
+#[derive(Debug, Clone, Default)]
+pub struct DetectorContext {
+    /// The monitor's drift direction; `None` means river's own default (two-sided).
+    pub direction: Option<DriftDirection>,
+    /// Reference values on the detector's scale (normalised reference scores), used to seed
+    /// Prob CUSUM. Shared, so a thousand agents hold one copy.
+    pub reference: Option<Arc<[f64]>>,
+    /// Seed for randomised detectors when their own `seed` parameter is not given.
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DetectorError {
+    #[error("{detector}: input value {value} is not finite")]
+    NonFinite { detector: &'static str, value: f64 },
+    #[error("unknown detector `{0}` (expected page-hinkley, adwin, kswin or prob-cusum)")]
+    UnknownDetector(String),
+    #[error("{detector}: unknown parameter `{name}` (known: {known})")]
+    UnknownParam {
+        detector: &'static str,
+        name: String,
+        known: String,
+    },
+    #[error("{detector}: parameter `{name}`: cannot parse `{value}`: {reason}")]
+    BadValue {
+        detector: &'static str,
+        name: String,
+        value: String,
+        reason: String,
+    },
+    #[error("{detector}: parameter `{name}`: {reason}")]
+    Invalid {
+        detector: &'static str,
+        name: &'static str,
+        reason: String,
+    },
+    #[error("{detector}: {reason}")]
+    MissingReference {
+        detector: &'static str,
+        reason: String,
+    },
+}

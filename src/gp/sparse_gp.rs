@@ -1,0 +1,351 @@
+use faer::Mat;
+use faer::linalg::solvers::Solve;
+use serde::{Deserialize, Serialize};
+
+use super::kernel::positive;
+use super::{GpError, SeArd, cholesky_jittered};
+
+/// One output dimension's sparse variational GP: kernel, constant mean, Gaussian noise,
+/// inducing inputs `Z` (`m x d`, row-major, in standardised input space), `q(u) = N(m, S)`, and
+/// the prediction cache derived from them.
+///
+/// Build with [`SparseGp::new`], which computes the cache; a deserialised one must pass
+/// [`SparseGp::validate`] before use (the model loader does this).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SparseGp {
+    pub kernel: SeArd,
+    /// Constant prior mean `c`.
+    pub mean: f64,
+    /// Gaussian likelihood noise variance (used for predictive densities, not for the mean).
+    pub noise: f64,
+    /// Absolute jitter added to the diagonal of `k(Z, Z)`.
+    pub jitter: f64,
+    pub inducing: Vec<f64>,
+    pub q_mean: Vec<f64>,
+    /// `S`, `m x m`, row-major.
+    pub q_cov: Vec<f64>,
+    cache: Cache,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Cache {
+    /// `Z / l`, row-major, so a step scales `x` once per dimension, not once per point.
+    z_scaled: Vec<f64>,
+    /// `1 / l` per input dimension.
+    inv_lengthscales: Vec<f64>,
+    /// `outputscale * K^{-1} m`.
+    alpha: Vec<f64>,
+    /// `K^{-1} - K^{-1} S K^{-1}`, row-major.
+    var_b: Vec<f64>,
+}
+
+impl SparseGp {
+    /// Checks every part and computes the prediction cache (one Cholesky of `k(Z, Z)`).
+    /// `jitter` is the absolute diagonal jitter the fit used; pass `None` to choose one.
+    pub fn new(
+        kernel: SeArd,
+        mean: f64,
+        noise: f64,
+        jitter: Option<f64>,
+        inducing: Vec<f64>,
+        q_mean: Vec<f64>,
+        q_cov: Vec<f64>,
+    ) -> Result<Self, GpError> {
+        kernel.validate()?;
+        let d = kernel.dim();
+        let m = q_mean.len();
+        check_parts(d, m, mean, noise, &inducing, &q_mean, &q_cov)?;
+        let mut kzz = kernel.cross(&inducing, &inducing);
+        let (llt, jitter) = match jitter {
+            Some(j) => {
+                if !(j.is_finite() && j >= 0.0) {
+                    return Err(GpError::NotPositive {
+                        what: "jitter",
+                        value: j,
+                    });
+                }
+                for i in 0..m {
+                    kzz[(i, i)] += j;
+                }
+                let llt = kzz
+                    .llt(faer::Side::Lower)
+                    .map_err(|_| GpError::NotPositiveDefinite { jitter: j })?;
+                (llt, j)
+            }
+            None => cholesky_jittered(&kzz)?,
+        };
+        let mut alpha = Mat::from_fn(m, 1, |i, _| q_mean[i]);
+        llt.solve_in_place(&mut alpha);
+        // K^{-1} S K^{-1} = (K^{-1} (K^{-1} S)^T)^T; S symmetric.
+        let s = Mat::from_fn(m, m, |i, j| q_cov[i * m + j]);
+        let mut kinv_s = s;
+        llt.solve_in_place(&mut kinv_s);
+        let mut kinv_s_kinv = kinv_s.transpose().to_owned();
+        llt.solve_in_place(&mut kinv_s_kinv);
+        let mut kinv = Mat::<f64>::identity(m, m);
+        llt.solve_in_place(&mut kinv);
+        let mut var_b = vec![0.0; m * m];
+        for i in 0..m {
+            for j in 0..m {
+                // Symmetrise: rounding makes the two triangles differ in the last bits.
+                let a = kinv[(i, j)] - kinv_s_kinv[(i, j)];
+                let b = kinv[(j, i)] - kinv_s_kinv[(j, i)];
+                var_b[i * m + j] = 0.5 * (a + b);
+            }
+        }
+        let inv_lengthscales: Vec<f64> = kernel.lengthscales.iter().map(|l| 1.0 / l).collect();
+        let z_scaled = inducing
+            .chunks_exact(d)
+            .flat_map(|z| z.iter().zip(&inv_lengthscales).map(|(z, il)| z * il))
+            .collect();
+        let cache = Cache {
+            z_scaled,
+            inv_lengthscales,
+            alpha: (0..m).map(|i| kernel.outputscale * alpha[(i, 0)]).collect(),
+            var_b,
+        };
+        let gp = Self {
+            kernel,
+            mean,
+            noise,
+            jitter,
+            inducing,
+            q_mean,
+            q_cov,
+            cache,
+        };
+        gp.validate_cache()?;
+        Ok(gp)
+    }
+
+    /// Checks a deserialised GP: dimensions, finiteness, positivity, and a cache consistent
+    /// with the shapes. (The snapshot checksum guards the values themselves.)
+    pub fn validate(&self) -> Result<(), GpError> {
+        self.kernel.validate()?;
+        check_parts(
+            self.input_dim(),
+            self.num_inducing(),
+            self.mean,
+            self.noise,
+            &self.inducing,
+            &self.q_mean,
+            &self.q_cov,
+        )?;
+        self.validate_cache()
+    }
+
+    fn validate_cache(&self) -> Result<(), GpError> {
+        let (m, d) = (self.num_inducing(), self.input_dim());
+        let c = &self.cache;
+        for (what, v, expected) in [
+            ("cache z_scaled", &c.z_scaled, m * d),
+            ("cache inv_lengthscales", &c.inv_lengthscales, d),
+            ("cache alpha", &c.alpha, m),
+            ("cache var_b", &c.var_b, m * m),
+        ] {
+            if v.len() != expected {
+                return Err(GpError::Dimension {
+                    what,
+                    expected,
+                    got: v.len(),
+                });
+            }
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(GpError::NonFinite { what });
+            }
+        }
+        Ok(())
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.kernel.dim()
+    }
+
+    pub fn num_inducing(&self) -> usize {
+        self.q_mean.len()
+    }
+
+    /// Latent predictive mean at a standardised input: `m` exponentials, no allocation.
+    #[inline]
+    pub fn predict_mean(&self, x: &[f64]) -> f64 {
+        let c = &self.cache;
+        let d = c.inv_lengthscales.len();
+        let mut acc = 0.0;
+        for (z, a) in c.z_scaled.chunks_exact(d).zip(&c.alpha) {
+            let mut r = 0.0;
+            for ((xk, zk), il) in x.iter().zip(z).zip(&c.inv_lengthscales) {
+                let t = xk * il - zk;
+                r += t * t;
+            }
+            acc += a * (-0.5 * r).exp();
+        }
+        self.mean + acc
+    }
+
+    /// Latent predictive variance at a standardised input (allocates one `m`-vector; meant for
+    /// diagnostics and densities, not the per-step path). Clamped at zero against rounding.
+    pub fn predict_var(&self, x: &[f64]) -> f64 {
+        let m = self.num_inducing();
+        let d = self.input_dim();
+        let k: Vec<f64> = self
+            .inducing
+            .chunks_exact(d)
+            .map(|z| self.kernel.eval(x, z))
+            .collect();
+        let b = &self.cache.var_b;
+        let mut quad = 0.0;
+        for i in 0..m {
+            let row = &b[i * m..(i + 1) * m];
+            quad += k[i] * row.iter().zip(&k).map(|(b, k)| b * k).sum::<f64>();
+        }
+        (self.kernel.outputscale - quad).max(0.0)
+    }
+}
+
+fn check_parts(
+    d: usize,
+    m: usize,
+    mean: f64,
+    noise: f64,
+    inducing: &[f64],
+    q_mean: &[f64],
+    q_cov: &[f64],
+) -> Result<(), GpError> {
+    if m == 0 {
+        return Err(GpError::Invalid(
+            "a sparse GP needs at least one inducing point".into(),
+        ));
+    }
+    if !mean.is_finite() {
+        return Err(GpError::NonFinite { what: "mean" });
+    }
+    positive("noise", noise)?;
+    for (what, v, expected) in [
+        ("inducing inputs", inducing, m * d),
+        ("q(u) mean", q_mean, m),
+        ("q(u) covariance", q_cov, m * m),
+    ] {
+        if v.len() != expected {
+            return Err(GpError::Dimension {
+                what,
+                expected,
+                got: v.len(),
+            });
+        }
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(GpError::NonFinite { what });
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An exact GP on a few points, written as a sparse GP whose inducing points are the data
+    /// and whose q(u) is the exact posterior over f(Z): predictions must match the textbook
+    /// formulas computed independently here.
+    fn exact_case() -> (SparseGp, Vec<f64>, Vec<f64>, SeArd, f64) {
+        let kernel = SeArd::new(1.5, vec![0.7, 1.3]).unwrap();
+        let z = vec![0.0, 0.0, 1.0, 0.5, -0.5, 1.0, 0.3, -1.2];
+        let y = vec![0.2, -0.4, 1.0, 0.1];
+        let noise = 0.05;
+        let m = 4;
+        let kzz = kernel.cross(&z, &z);
+        // Posterior over f(Z) given y: mean K (K + s2 I)^{-1} y, cov K - K (K + s2 I)^{-1} K.
+        let mut ks = kzz.clone();
+        for i in 0..m {
+            ks[(i, i)] += noise;
+        }
+        let llt = ks.llt(faer::Side::Lower).unwrap();
+        let mut w = Mat::from_fn(m, 1, |i, _| y[i]);
+        llt.solve_in_place(&mut w);
+        let qm: Vec<f64> = (0..m)
+            .map(|i| (0..m).map(|j| kzz[(i, j)] * w[(j, 0)]).sum())
+            .collect();
+        let mut kinv_k = kzz.clone();
+        llt.solve_in_place(&mut kinv_k);
+        let qc: Vec<f64> = (0..m * m)
+            .map(|ij| {
+                let (i, j) = (ij / m, ij % m);
+                kzz[(i, j)] - (0..m).map(|l| kzz[(i, l)] * kinv_k[(l, j)]).sum::<f64>()
+            })
+            .collect();
+        let gp = SparseGp::new(kernel.clone(), 0.0, noise, Some(0.0), z.clone(), qm, qc).unwrap();
+        (gp, z, y, kernel, noise)
+    }
+
+    #[test]
+    fn matches_exact_gp_posterior() {
+        let (gp, z, y, kernel, noise) = exact_case();
+        let m = 4;
+        let x = [0.4, 0.2];
+        let kx: Vec<f64> = z.chunks(2).map(|zi| kernel.eval(&x, zi)).collect();
+        let mut ks = kernel.cross(&z, &z);
+        for i in 0..m {
+            ks[(i, i)] += noise;
+        }
+        let llt = ks.llt(faer::Side::Lower).unwrap();
+        let mut w = Mat::from_fn(m, 1, |i, _| y[i]);
+        llt.solve_in_place(&mut w);
+        let mean: f64 = (0..m).map(|i| kx[i] * w[(i, 0)]).sum();
+        let mut v = Mat::from_fn(m, 1, |i, _| kx[i]);
+        llt.solve_in_place(&mut v);
+        let var = kernel.outputscale - (0..m).map(|i| kx[i] * v[(i, 0)]).sum::<f64>();
+        assert!(
+            (gp.predict_mean(&x) - mean).abs() < 1e-10,
+            "{} vs {mean}",
+            gp.predict_mean(&x)
+        );
+        assert!(
+            (gp.predict_var(&x) - var).abs() < 1e-8,
+            "{} vs {var}",
+            gp.predict_var(&x)
+        );
+    }
+
+    #[test]
+    fn far_from_data_reverts_to_the_prior() {
+        let (gp, ..) = exact_case();
+        let far = [50.0, -50.0];
+        assert!(gp.predict_mean(&far).abs() < 1e-12);
+        assert!((gp.predict_var(&far) - 1.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn rejects_inconsistent_parts() {
+        let k = SeArd::new(1.0, vec![1.0]).unwrap();
+        let err = SparseGp::new(
+            k.clone(),
+            0.0,
+            0.1,
+            None,
+            vec![0.0, 1.0],
+            vec![0.0],
+            vec![1.0],
+        );
+        assert!(matches!(
+            err,
+            Err(GpError::Dimension {
+                what: "inducing inputs",
+                ..
+            })
+        ));
+        let err = SparseGp::new(
+            k.clone(),
+            f64::NAN,
+            0.1,
+            None,
+            vec![0.0],
+            vec![0.0],
+            vec![1.0],
+        );
+        assert!(matches!(err, Err(GpError::NonFinite { .. })));
+        let err = SparseGp::new(k, 0.0, -1.0, None, vec![0.0], vec![0.0], vec![1.0]);
+        assert!(matches!(
+            err,
+            Err(GpError::NotPositive { what: "noise", .. })
+        ));
+    }
+}

@@ -1,0 +1,43 @@
+//! envdrift watches deployed reinforcement-learning agents and raises an alarm when the
+//! environment they act in drifts, using the GPAction method: a sparse variational Gaussian
+//! process trained offline predicts the action `A_t` from `(S_t, S_{t+1} - S_t)`; online, the
+//! squared error between predicted and actual action is normalised with reference statistics
+//! and fed to a drift detector.
+//!
+//! # Map of the crate
+//!
+//! The numeric core does no I/O and knows nothing of tokio or Zenoh:
+//!
+//! - [`data`]: the transition (one step of an agent) and the JSON Lines transition file used for
+//!   training data, replays and recordings.
+//! - [`gp`]: the SE-ARD kernel, the input standardiser and sparse-GP prediction from a cache
+//!   precomputed at load.
+//! - [`detect`]: the drift detectors (Page-Hinkley, ADWIN, KSWIN, Prob CUSUM) behind one trait.
+//! - [`model`]: the model snapshot: what a trained monitor is, and its versioned file format.
+//! - [`monitor`]: monitors turn a transition into a score (GPAction, GPState, AveStepRew); the
+//!   normaliser and the per-agent [`monitor::Pipeline`] that joins monitor and detector.
+//! - [`train`]: the offline fit of the sparse GP (collapsed variational bound, analytic
+//!   gradients, L-BFGS).
+//! - [`sim`]: simulated environments and fixed controllers, for demos, tests and load.
+//!
+//! The daemon layer (feature `daemon`, on by default) depends on the core, never the reverse:
+//!
+//! - `daemon`: `run(config, shutdown)`: Zenoh ingest, HTTP endpoints, Prometheus metrics, the
+//!   durable alarm log and systemd integration.
+//!
+//! ```text
+//! Zenoh sample -> wire decode -> join (state t + action t + state t+1) -> Pipeline
+//!     (Monitor::score -> Normaliser -> Detector) -> Alarm -> log + Zenoh + metrics + HTTP
+//! transition file (JSONL) -> the same Pipeline (replay)     model file <- train <- JSONL
+//! ```
+
+pub mod data;
+pub mod detect;
+pub mod gp;
+pub mod model;
+pub mod monitor;
+pub mod sim;
+pub mod train;
+
+#[cfg(feature = "daemon")]
+pub mod daemon;

@@ -1,0 +1,277 @@
+//! The byte layout of a model file:
+//!
+//! ```text
+//! offset  size  field
+//! 0       8     magic  b"ENVDRIFT"
+//! 8       4     format version, u32 little-endian (this build reads and writes 1)
+//! 12      8     payload length in bytes, u64 little-endian
+//! 20      32    SHA-256 of the payload
+//! 52      ...   payload: the ModelSnapshot, bincode 2 (standard config) via serde
+//! ```
+//!
+//! The checksum is verified before the payload is decoded, so a truncated or corrupted file is
+//! reported as such and never reaches the decoder; the version is checked before anything else
+//! so a future format is refused by name.
+
+use std::path::Path;
+
+use sha2::{Digest, Sha256};
+
+use super::ModelSnapshot;
+use crate::gp::GpError;
+
+pub const MAGIC: &[u8; 8] = b"ENVDRIFT";
+pub const FORMAT_VERSION: u32 = 1;
+const HEADER_LEN: usize = 8 + 4 + 8 + 32;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SnapshotError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("not an envdrift model file (bad magic bytes)")]
+    BadMagic,
+    #[error(
+        "model format version {found} is not supported (this build reads version {FORMAT_VERSION})"
+    )]
+    UnsupportedVersion { found: u32 },
+    #[error("model file is truncated: expected {expected} bytes, found {found}")]
+    Truncated { expected: u64, found: u64 },
+    #[error("model file has {extra} unexpected trailing bytes")]
+    TrailingBytes { extra: u64 },
+    #[error("model file is corrupted: checksum mismatch")]
+    Checksum,
+    #[error("model payload cannot be decoded: {0}")]
+    Decode(String),
+    #[error("model cannot be encoded: {0}")]
+    Encode(String),
+    #[error("model is invalid: {0}")]
+    Gp(#[source] GpError),
+    #[error("model is invalid: {0}")]
+    Invalid(String),
+}
+
+fn payload(snapshot: &ModelSnapshot) -> Result<Vec<u8>, SnapshotError> {
+    bincode::serde::encode_to_vec(snapshot, bincode::config::standard())
+        .map_err(|e| SnapshotError::Encode(e.to_string()))
+}
+
+pub(super) fn encode(snapshot: &ModelSnapshot) -> Result<Vec<u8>, SnapshotError> {
+    snapshot.validate()?;
+    let body = payload(snapshot)?;
+    let mut out = Vec::with_capacity(HEADER_LEN + body.len());
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    out.extend_from_slice(&Sha256::digest(&body));
+    out.extend_from_slice(&body);
+    Ok(out)
+}
+
+pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
+    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+        return Err(SnapshotError::BadMagic);
+    }
+    if bytes.len() < HEADER_LEN {
+        return Err(SnapshotError::Truncated {
+            expected: HEADER_LEN as u64,
+            found: bytes.len() as u64,
+        });
+    }
+    let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+    if version != FORMAT_VERSION {
+        return Err(SnapshotError::UnsupportedVersion { found: version });
+    }
+    let mut len = [0u8; 8];
+    len.copy_from_slice(&bytes[12..20]);
+    let len = u64::from_le_bytes(len);
+    let body = &bytes[HEADER_LEN..];
+    let found = body.len() as u64;
+    if found < len {
+        return Err(SnapshotError::Truncated {
+            expected: HEADER_LEN as u64 + len,
+            found: bytes.len() as u64,
+        });
+    }
+    if found > len {
+        return Err(SnapshotError::TrailingBytes { extra: found - len });
+    }
+    if Sha256::digest(body).as_slice() != &bytes[20..52] {
+        return Err(SnapshotError::Checksum);
+    }
+    let (snapshot, used): (ModelSnapshot, usize) =
+        bincode::serde::decode_from_slice(body, bincode::config::standard())
+            .map_err(|e| SnapshotError::Decode(e.to_string()))?;
+    if used != body.len() {
+        return Err(SnapshotError::Decode(format!(
+            "payload has {} bytes after the snapshot",
+            body.len() - used
+        )));
+    }
+    snapshot.validate()?;
+    Ok(snapshot)
+}
+
+pub(super) fn model_id(snapshot: &ModelSnapshot) -> Result<String, SnapshotError> {
+    let digest = Sha256::digest(payload(snapshot)?);
+    Ok(digest.iter().take(6).map(|b| format!("{b:02x}")).collect())
+}
+
+/// Writes to a temporary file beside `path`, syncs it, then renames it into place, so a reader
+/// (or a daemon reloading) never sees a half-written model.
+pub(super) fn save(snapshot: &ModelSnapshot, path: &Path) -> Result<(), SnapshotError> {
+    use std::io::Write;
+    let bytes = encode(snapshot)?;
+    let io = |source| SnapshotError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
+    let mut f = std::fs::File::create(&tmp).map_err(io)?;
+    f.write_all(&bytes).map_err(io)?;
+    f.sync_all().map_err(io)?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+pub(super) fn load(path: &Path) -> Result<ModelSnapshot, SnapshotError> {
+    let bytes = std::fs::read(path).map_err(|source| SnapshotError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    decode(&bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gp::{GpModel, SeArd, SparseGp, Standardizer};
+    use crate::model::{MonitorKind, ReferenceStats, TrainingMeta};
+
+    pub(crate) fn sample_snapshot() -> ModelSnapshot {
+        let gp = SparseGp::new(
+            SeArd::new(1.2, vec![0.8, 1.1]).unwrap(),
+            0.1,
+            0.01,
+            None,
+            vec![0.0, 0.0, 1.0, -1.0, -0.5, 0.5],
+            vec![0.3, -0.2, 0.4],
+            vec![0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.1],
+        )
+        .unwrap();
+        ModelSnapshot {
+            kind: MonitorKind::GpAction,
+            obs_dim: 1,
+            action_dim: 1,
+            gp: Some(
+                GpModel::new(
+                    Standardizer {
+                        mean: vec![0.0, 1.0],
+                        std: vec![1.0, 2.0],
+                    },
+                    vec![gp],
+                )
+                .unwrap(),
+            ),
+            label_transform: None,
+            reference: ReferenceStats::from_scores(&[0.1, 0.2, 0.4]).unwrap(),
+            meta: TrainingMeta {
+                data_sha256: "ab".repeat(32),
+                rows: 10,
+                train_rows: 8,
+                seed: 7,
+                created_unix: 1,
+                created_by: "test".into(),
+                ..Default::default()
+            },
+        }
+    }
+
+    #[test]
+    fn round_trips() {
+        let s = sample_snapshot();
+        let bytes = s.to_bytes().unwrap();
+        assert_eq!(&bytes[..8], MAGIC);
+        let back = ModelSnapshot::from_bytes(&bytes).unwrap();
+        assert_eq!(back, s);
+        let x = [0.3, 0.9];
+        let mut scratch = [0.0; 2];
+        let (mut a, mut b) = ([0.0], [0.0]);
+        s.gp.as_ref()
+            .unwrap()
+            .predict_mean_into(&x, &mut scratch, &mut a);
+        back.gp
+            .as_ref()
+            .unwrap()
+            .predict_mean_into(&x, &mut scratch, &mut b);
+        assert_eq!(a[0].to_bits(), b[0].to_bits());
+        assert_eq!(s.id().unwrap().len(), 12);
+    }
+
+    #[test]
+    fn every_truncation_and_bit_flip_is_an_error_not_a_panic() {
+        let bytes = sample_snapshot().to_bytes().unwrap();
+        for cut in 0..bytes.len() {
+            assert!(
+                ModelSnapshot::from_bytes(&bytes[..cut]).is_err(),
+                "cut at {cut}"
+            );
+        }
+        for i in 0..bytes.len() {
+            let mut b = bytes.clone();
+            b[i] ^= 0x10;
+            assert!(ModelSnapshot::from_bytes(&b).is_err(), "flip at {i}");
+        }
+        let mut longer = bytes.clone();
+        longer.push(0);
+        assert!(matches!(
+            ModelSnapshot::from_bytes(&longer),
+            Err(SnapshotError::TrailingBytes { extra: 1 })
+        ));
+    }
+
+    #[test]
+    fn names_the_version_and_truncation() {
+        let mut bytes = sample_snapshot().to_bytes().unwrap();
+        let n = bytes.len();
+        assert!(matches!(
+            ModelSnapshot::from_bytes(&bytes[..n - 3]),
+            Err(SnapshotError::Truncated { .. })
+        ));
+        bytes[8] = 9;
+        let err = ModelSnapshot::from_bytes(&bytes).unwrap_err();
+        assert!(
+            matches!(err, SnapshotError::UnsupportedVersion { found: 9 }),
+            "{err}"
+        );
+        assert!(matches!(
+            ModelSnapshot::from_bytes(b"hello"),
+            Err(SnapshotError::BadMagic)
+        ));
+    }
+
+    #[test]
+    fn rejects_a_gp_of_the_wrong_shape() {
+        let mut s = sample_snapshot();
+        s.obs_dim = 2;
+        assert!(matches!(s.to_bytes(), Err(SnapshotError::Invalid(_))));
+    }
+
+    #[test]
+    fn saves_atomically_and_loads() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.envdrift");
+        let s = sample_snapshot();
+        s.save(&path).unwrap();
+        assert_eq!(ModelSnapshot::load(&path).unwrap(), s);
+        let err = ModelSnapshot::load(&dir.path().join("missing")).unwrap_err();
+        assert!(err.to_string().contains("missing"), "{err}");
+    }
+}

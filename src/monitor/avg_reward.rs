@@ -1,0 +1,109 @@
+use super::{Monitor, MonitorError};
+use crate::data::TransitionRef;
+use crate::detect::DriftDirection;
+use crate::model::MonitorKind;
+
+/// AveStepRew-W: the mean of the last `W` step rewards. Gives no score until `W` rewards have
+/// been seen (the paper's code pre-filled the window with reference rewards, which carried the
+/// reference run into production; we do not).
+///
+/// The window runs across episode boundaries: it is a moving mean over steps.
+#[derive(Debug)]
+pub struct AvgRewardMonitor {
+    window: Vec<f64>,
+    next: usize,
+    filled: bool,
+    sum: f64,
+    since_resum: usize,
+}
+
+impl AvgRewardMonitor {
+    pub fn new(window: usize) -> Self {
+        Self {
+            window: vec![0.0; window.max(1)],
+            next: 0,
+            filled: false,
+            sum: 0.0,
+            since_resum: 0,
+        }
+    }
+}
+
+impl Monitor for AvgRewardMonitor {
+    fn kind(&self) -> MonitorKind {
+        MonitorKind::AvgReward {
+            window: self.window.len(),
+        }
+    }
+
+    fn direction(&self) -> DriftDirection {
+        DriftDirection::Down
+    }
+
+    fn score(&mut self, tr: &TransitionRef<'_>) -> Result<Option<f64>, MonitorError> {
+        if !tr.reward.is_finite() {
+            return Err(MonitorError::NonFinite {
+                field: "reward",
+                index: 0,
+            });
+        }
+        let w = self.window.len();
+        let old = std::mem::replace(&mut self.window[self.next], tr.reward);
+        self.sum += tr.reward - old;
+        self.next = (self.next + 1) % w;
+        self.filled |= self.next == 0;
+        // The running sum drifts by rounding; recompute it exactly once per window.
+        self.since_resum += 1;
+        if self.since_resum >= w {
+            self.sum = self.window.iter().sum();
+            self.since_resum = 0;
+        }
+        Ok(self.filled.then(|| self.sum / w as f64))
+    }
+
+    fn reset(&mut self) {
+        *self = Self::new(self.window.len());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step(m: &mut AvgRewardMonitor, r: f64) -> Option<f64> {
+        let tr = TransitionRef {
+            obs: &[],
+            action: &[],
+            reward: r,
+            next_obs: &[],
+            terminated: false,
+            truncated: false,
+        };
+        m.score(&tr).unwrap()
+    }
+
+    #[test]
+    fn moving_mean_after_warm_up() {
+        let mut m = AvgRewardMonitor::new(3);
+        assert_eq!(step(&mut m, 1.0), None);
+        assert_eq!(step(&mut m, 2.0), None);
+        assert_eq!(step(&mut m, 3.0), Some(2.0));
+        assert_eq!(step(&mut m, 6.0), Some(11.0 / 3.0));
+        m.reset();
+        assert_eq!(step(&mut m, 1.0), None);
+    }
+
+    #[test]
+    fn stays_exact_over_long_runs() {
+        let mut m = AvgRewardMonitor::new(7);
+        let mut last = None;
+        for i in 0..100_000 {
+            last = step(&mut m, ((i * 7919) % 1000) as f64 * 1e-3 + 1e6);
+        }
+        let exact: f64 = (100_000 - 7..100_000)
+            .map(|i| ((i * 7919) % 1000) as f64 * 1e-3 + 1e6)
+            .sum::<f64>()
+            / 7.0;
+        assert!((last.unwrap() - exact).abs() < 1e-9);
+    }
+}

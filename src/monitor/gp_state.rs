@@ -1,0 +1,67 @@
+use std::sync::Arc;
+
+use super::{LoadedModel, Monitor, MonitorError, check_transition, mse};
+use crate::data::TransitionRef;
+use crate::detect::DriftDirection;
+use crate::model::MonitorKind;
+
+/// GPState, the paper's baseline: a forward model of the state change; drift makes its error
+/// grow.
+#[derive(Debug)]
+pub struct GpStateMonitor {
+    model: Arc<LoadedModel>,
+    input: Vec<f64>,
+    scratch: Vec<f64>,
+    predicted: Vec<f64>,
+    target: Vec<f64>,
+}
+
+impl GpStateMonitor {
+    /// The model must be a GPState snapshot (as [`LoadedModel::monitor`] guarantees).
+    pub(super) fn new(model: Arc<LoadedModel>) -> Self {
+        let (o, a) = (model.snapshot.obs_dim, model.snapshot.action_dim);
+        Self {
+            model,
+            input: vec![0.0; o + a],
+            scratch: vec![0.0; o + a],
+            predicted: vec![0.0; o],
+            target: vec![0.0; o],
+        }
+    }
+}
+
+impl Monitor for GpStateMonitor {
+    fn kind(&self) -> MonitorKind {
+        MonitorKind::GpState
+    }
+
+    fn direction(&self) -> DriftDirection {
+        DriftDirection::Up
+    }
+
+    fn score(&mut self, tr: &TransitionRef<'_>) -> Result<Option<f64>, MonitorError> {
+        let s = &self.model.snapshot;
+        check_transition(tr, s.obs_dim, s.action_dim)?;
+        let Some(gp) = s.gp.as_ref() else {
+            return Err(MonitorError::NonFiniteScore);
+        };
+        let o = s.obs_dim;
+        self.input[..o].copy_from_slice(tr.obs);
+        self.input[o..].copy_from_slice(tr.action);
+        if let Some(t) = s.label_transform {
+            t.apply(&mut self.input[o..]);
+        }
+        for ((d, n), x) in self.target.iter_mut().zip(tr.next_obs).zip(tr.obs) {
+            *d = n - x;
+        }
+        gp.predict_mean_into(&self.input, &mut self.scratch, &mut self.predicted);
+        let score = mse(&self.target, &self.predicted);
+        if score.is_finite() {
+            Ok(Some(score))
+        } else {
+            Err(MonitorError::NonFiniteScore)
+        }
+    }
+
+    fn reset(&mut self) {}
+}

@@ -1,0 +1,111 @@
+//! Monitors turn a transition into a score; the [`Pipeline`] normalises the score with the
+//! model's reference statistics and feeds the drift detector.
+//!
+//! - [`GpActionMonitor`]: MSE over action dimensions between the true `A_t` and the GP's
+//!   prediction from `(S_t, S_{t+1} - S_t)`. The paper's method.
+//! - [`GpStateMonitor`]: MSE over state dimensions between the true `S_{t+1} - S_t` and the
+//!   GP's prediction from `(S_t, A_t)`. A baseline.
+//! - [`AvgRewardMonitor`]: mean of the last `W` step rewards (AveStepRew-W). A baseline.
+
+mod avg_reward;
+mod gp_action;
+mod gp_state;
+mod loaded;
+mod pipeline;
+
+pub use avg_reward::AvgRewardMonitor;
+pub use gp_action::GpActionMonitor;
+pub use gp_state::GpStateMonitor;
+pub use loaded::LoadedModel;
+pub use pipeline::{Pipeline, PipelineError, PipelineOptions, StepOutcome};
+
+use crate::data::TransitionRef;
+use crate::detect::DriftDirection;
+use crate::model::MonitorKind;
+
+/// A per-agent scorer of transitions. Implementations hold only small per-agent state (scratch
+/// buffers, a reward window); the model itself is shared.
+pub trait Monitor: Send + Sync + std::fmt::Debug {
+    fn kind(&self) -> MonitorKind;
+    /// Which way the score moves under drift.
+    fn direction(&self) -> DriftDirection;
+    /// The raw score of one transition, or `None` while the monitor is still warming up
+    /// (AveStepRew before its window is full). Allocates nothing.
+    fn score(&mut self, tr: &TransitionRef<'_>) -> Result<Option<f64>, MonitorError>;
+    /// Forgets per-agent history (the reward window).
+    fn reset(&mut self);
+}
+
+/// Why a transition could not be scored. The transition is rejected; the monitor's state is
+/// unchanged.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MonitorError {
+    #[error("{field} has {got} values, the model expects {expected}")]
+    Dimension {
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{field}[{index}] is not a finite number")]
+    NonFinite { field: &'static str, index: usize },
+    #[error("the score is not finite (input far outside the model's range?)")]
+    NonFiniteScore,
+}
+
+impl MonitorError {
+    /// A short stable reason, for metrics labels and counters.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            MonitorError::Dimension { .. } => "wrong_dimension",
+            MonitorError::NonFinite { .. } => "non_finite",
+            MonitorError::NonFiniteScore => "non_finite_score",
+        }
+    }
+}
+
+/// Checks a transition against the model's dimensions and for non-finite values.
+fn check_transition(
+    tr: &TransitionRef<'_>,
+    obs_dim: usize,
+    action_dim: usize,
+) -> Result<(), MonitorError> {
+    for (field, got, expected) in [
+        ("obs", tr.obs.len(), obs_dim),
+        ("next_obs", tr.next_obs.len(), obs_dim),
+        ("action", tr.action.len(), action_dim),
+    ] {
+        if got != expected {
+            return Err(MonitorError::Dimension {
+                field,
+                expected,
+                got,
+            });
+        }
+    }
+    match tr.first_non_finite() {
+        Some((field, index)) => Err(MonitorError::NonFinite { field, index }),
+        None => Ok(()),
+    }
+}
+
+/// Mean squared difference of two equal-length slices.
+#[inline]
+fn mse(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>() / a.len() as f64
+}
+
+/// Scores every transition in order with a fresh monitor of the model; warm-up steps give no
+/// score. Used to compute reference statistics from a reference run.
+pub fn score_all<'a>(
+    model: &std::sync::Arc<LoadedModel>,
+    transitions: impl IntoIterator<Item = TransitionRef<'a>>,
+) -> Result<Vec<f64>, (usize, MonitorError)> {
+    let mut monitor = model.monitor();
+    let mut scores = Vec::new();
+    for (i, tr) in transitions.into_iter().enumerate() {
+        if let Some(s) = monitor.score(&tr).map_err(|e| (i, e))? {
+            scores.push(s);
+        }
+    }
+    Ok(scores)
+}

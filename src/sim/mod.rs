@@ -1,0 +1,2 @@
+//! Simulated environments (ports of gymnasium's Pendulum-v1 and MountainCarContinuous-v0, with
+//! the paper's drifts as parameters) and fixed controllers, for demos, tests and load.

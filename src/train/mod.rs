@@ -1,0 +1,1 @@
+//! The offline fit of the sparse GP monitors.
