@@ -1,9 +1,162 @@
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// (being built)
-#[derive(Debug, clap::Args)]
-pub struct Args {}
+use anyhow::Context;
+use envdrift::model::{FORMAT_VERSION, ModelSnapshot};
+use serde::Serialize;
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`inspect` is not built yet")
+/// Summarise a model snapshot: what it monitors, its dimensions, hyperparameters, reference
+/// statistics and how it was made.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model file.
+    pub model: PathBuf,
+    /// Print a JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Serialize)]
+struct Summary<'a> {
+    file: String,
+    bytes: u64,
+    format_version: u32,
+    model_id: String,
+    monitor: String,
+    obs_dim: usize,
+    action_dim: usize,
+    gp_input_dim: Option<usize>,
+    gp_outputs: Vec<OutputSummary<'a>>,
+    label_transform: Option<&'static str>,
+    reference: ReferenceSummary,
+    meta: &'a envdrift::model::TrainingMeta,
+}
+
+#[derive(Serialize)]
+struct OutputSummary<'a> {
+    inducing: usize,
+    outputscale: f64,
+    lengthscales: &'a [f64],
+    mean: f64,
+    noise: f64,
+    jitter: f64,
+}
+
+#[derive(Serialize)]
+struct ReferenceSummary {
+    mu: f64,
+    sigma: f64,
+    n: u64,
+    sample: usize,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let bytes =
+        std::fs::read(&args.model).with_context(|| format!("reading {}", args.model.display()))?;
+    let snap =
+        ModelSnapshot::from_bytes(&bytes).with_context(|| format!("{}", args.model.display()))?;
+    let gp_outputs = snap
+        .gp
+        .iter()
+        .flat_map(|gp| &gp.outputs)
+        .map(|o| OutputSummary {
+            inducing: o.num_inducing(),
+            outputscale: o.kernel.outputscale,
+            lengthscales: &o.kernel.lengthscales,
+            mean: o.mean,
+            noise: o.noise,
+            jitter: o.jitter,
+        })
+        .collect();
+    let s = Summary {
+        file: args.model.display().to_string(),
+        bytes: bytes.len() as u64,
+        format_version: FORMAT_VERSION,
+        model_id: snap.id()?,
+        monitor: snap.kind.name(),
+        obs_dim: snap.obs_dim,
+        action_dim: snap.action_dim,
+        gp_input_dim: snap.gp.as_ref().map(|g| g.input_dim()),
+        gp_outputs,
+        label_transform: snap.label_transform.map(|t| t.name()),
+        reference: ReferenceSummary {
+            mu: snap.reference.mu,
+            sigma: snap.reference.sigma,
+            n: snap.reference.n,
+            sample: snap.reference.sample.len(),
+        },
+        meta: &snap.meta,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        print_text(&s);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_text(s: &Summary<'_>) {
+    println!(
+        "model      {} ({} bytes, format v{}, id {})",
+        s.file, s.bytes, s.format_version, s.model_id
+    );
+    println!(
+        "monitor    {} (obs_dim {}, action_dim {})",
+        s.monitor, s.obs_dim, s.action_dim
+    );
+    if let Some(t) = s.label_transform {
+        println!("labels     cleaned with {t}");
+    }
+    if let Some(d) = s.gp_input_dim {
+        println!(
+            "gp         {} -> {} (one SE-ARD sparse GP per output)",
+            d,
+            s.gp_outputs.len()
+        );
+    }
+    for (i, o) in s.gp_outputs.iter().enumerate() {
+        let ls: Vec<String> = o.lengthscales.iter().map(|l| format!("{l:.4}")).collect();
+        println!(
+            "  output {i}: inducing {}, outputscale {:.6}, mean {:.6}, noise {:.6e}, jitter {:.1e}",
+            o.inducing, o.outputscale, o.mean, o.noise, o.jitter
+        );
+        println!("            lengthscales [{}]", ls.join(", "));
+    }
+    let r = &s.reference;
+    println!(
+        "reference  mu {:.6e}, sigma {:.6e} (n {}, {} stored for Prob CUSUM)",
+        r.mu, r.sigma, r.n, r.sample
+    );
+    let m = s.meta;
+    if !m.data_sha256.is_empty() {
+        println!(
+            "trained    on {} rows ({} fitted), seed {}, data sha256 {}",
+            m.rows, m.train_rows, m.seed, m.data_sha256
+        );
+    }
+    if !m.created_by.is_empty() {
+        println!(
+            "written    by {} at unix time {}",
+            m.created_by, m.created_unix
+        );
+    }
+    for (i, (mse, nlpd)) in m
+        .heldout_mse
+        .iter()
+        .zip(
+            m.heldout_nlpd
+                .iter()
+                .map(Some)
+                .chain(std::iter::repeat(None)),
+        )
+        .enumerate()
+    {
+        match nlpd {
+            Some(n) => println!("  held-out output {i}: mse {mse:.6e}, nlpd {n:.4}"),
+            None => println!("  held-out output {i}: mse {mse:.6e}"),
+        }
+    }
+    for (k, v) in &m.notes {
+        println!("  {k}: {v}");
+    }
 }

@@ -1,9 +1,204 @@
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
 
-/// (being built)
+use anyhow::{Context, bail};
+use envdrift::data::{TransitionReader, read_transitions};
+use envdrift::detect::DetectorSpec;
+use envdrift::model::ReferenceStats;
+use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions, avg_reward_reference};
+use serde::Serialize;
+
+/// Run a monitor and a detector over a transition file, as the daemon would, and report the
+/// alarms. Agents in a file with an `agent` field each get their own pipeline.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// A model snapshot from `envdrift train` (GPAction or GPState).
+    #[arg(long, required_unless_present = "monitor", conflicts_with = "monitor")]
+    pub model: Option<PathBuf>,
+    /// A monitor that needs no model: `avg-reward` (AveStepRew).
+    #[arg(long, value_parser = ["avg-reward"])]
+    pub monitor: Option<String>,
+    /// AveStepRew window, in steps.
+    #[arg(long, default_value_t = 100)]
+    pub window: usize,
+    /// AveStepRew reference: a transition file of the training environment.
+    #[arg(long, conflicts_with_all = ["mu", "sigma"])]
+    pub reference: Option<PathBuf>,
+    /// AveStepRew reference mean of the windowed reward (with --sigma).
+    #[arg(long, requires = "sigma", allow_negative_numbers = true)]
+    pub mu: Option<f64>,
+    /// AveStepRew reference standard deviation of the windowed reward (with --mu).
+    #[arg(long, requires = "mu")]
+    pub sigma: Option<f64>,
+    /// The transitions to replay (JSON Lines).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// page-hinkley, adwin, kswin or prob-cusum.
+    #[arg(long)]
+    pub detector: String,
+    /// A detector parameter by river's name, for example `--param delta=0.05`.
+    #[arg(long = "param", value_parser = super::parse_key_value)]
+    pub params: Vec<(String, String)>,
+    /// Seed for randomised detectors.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Raise an alarm on every detection, whatever the sign of the current score.
+    #[arg(long)]
+    pub no_sign_filter: bool,
+    /// Write every step's scores as CSV (agent, step, raw, score, alarm) to this file.
+    #[arg(long)]
+    pub scores: Option<PathBuf>,
+    /// Print a JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`replay` is not built yet")
+#[derive(Serialize)]
+struct Report {
+    model_id: String,
+    monitor: String,
+    detector: String,
+    steps: u64,
+    alarms: Vec<AlarmRow>,
+    suppressed: u64,
+}
+
+#[derive(Serialize)]
+struct AlarmRow {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    agent: Option<String>,
+    step: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    t: Option<u64>,
+    score: f64,
+}
+
+fn load_model(args: &Args) -> anyhow::Result<Arc<LoadedModel>> {
+    if let Some(path) = &args.model {
+        return LoadedModel::load(path)
+            .with_context(|| format!("loading model {}", path.display()));
+    }
+    let reference = match (&args.reference, args.mu, args.sigma) {
+        (Some(path), _, _) => {
+            let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+            let rows = read_transitions(BufReader::new(file))
+                .with_context(|| format!("{}", path.display()))?;
+            avg_reward_reference(args.window, &rows).map_err(anyhow::Error::msg)?
+        }
+        (None, Some(mu), Some(sigma)) => {
+            let r = ReferenceStats {
+                mu,
+                sigma,
+                n: 0,
+                sample: Vec::new(),
+            };
+            r.validate().map_err(anyhow::Error::msg)?;
+            r
+        }
+        _ => bail!(
+            "--monitor avg-reward needs reference statistics: --reference FILE, or --mu and --sigma"
+        ),
+    };
+    Ok(LoadedModel::avg_reward(args.window, reference)?)
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let model = load_model(&args)?;
+    let spec = DetectorSpec::parse(&args.detector, &args.params)?;
+    let options = PipelineOptions {
+        sign_filter: !args.no_sign_filter,
+        seed: args.seed,
+    };
+    // Fail on a bad detector before reading any data.
+    Pipeline::new(Arc::clone(&model), &spec, options)?;
+
+    let file =
+        File::open(&args.data).with_context(|| format!("opening {}", args.data.display()))?;
+    let mut reader = TransitionReader::new(BufReader::new(file));
+    let s = &model.snapshot;
+    if s.obs_dim > 0 {
+        reader = reader.with_dims(s.obs_dim, s.action_dim);
+    }
+    let mut scores = match &args.scores {
+        Some(path) => {
+            let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+            let mut w = BufWriter::new(f);
+            writeln!(w, "agent,step,raw,score,alarm")?;
+            Some(w)
+        }
+        None => None,
+    };
+    let mut pipelines: BTreeMap<Option<String>, Pipeline> = BTreeMap::new();
+    let mut alarms = Vec::new();
+    for row in reader {
+        let (line, tr) = row.with_context(|| args.data.display().to_string())?;
+        let pipeline = match pipelines.get_mut(&tr.agent) {
+            Some(p) => p,
+            None => {
+                let p = Pipeline::new(Arc::clone(&model), &spec, options)?;
+                pipelines.entry(tr.agent.clone()).or_insert(p)
+            }
+        };
+        let out = pipeline
+            .step(&tr.as_ref())
+            .with_context(|| format!("{}: line {line}", args.data.display()))?;
+        if let Some(w) = scores.as_mut() {
+            let fmt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+            writeln!(
+                w,
+                "{},{},{},{},{}",
+                tr.agent.as_deref().unwrap_or(""),
+                out.step,
+                fmt(out.raw),
+                fmt(out.score),
+                u8::from(out.alarm)
+            )?;
+        }
+        if out.alarm {
+            alarms.push(AlarmRow {
+                agent: tr.agent.clone(),
+                step: out.step,
+                t: tr.t,
+                score: out.score.unwrap_or(f64::NAN),
+            });
+        }
+    }
+    if let Some(mut w) = scores {
+        w.flush()?;
+    }
+    if pipelines.is_empty() {
+        bail!("{}: the file holds no transitions", args.data.display());
+    }
+    let report = Report {
+        model_id: model.id.clone(),
+        monitor: model.kind().name(),
+        detector: spec.name().to_string(),
+        steps: pipelines.values().map(Pipeline::steps).sum(),
+        suppressed: pipelines.values().map(Pipeline::suppressed).sum(),
+        alarms,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        for a in &report.alarms {
+            match &a.agent {
+                Some(agent) => println!("alarm agent {agent} step {} score {:.4}", a.step, a.score),
+                None => println!("alarm step {} score {:.4}", a.step, a.score),
+            }
+        }
+        eprintln!(
+            "{} steps, {} alarms ({} detections suppressed by the sign filter); monitor {}, detector {}, model {}",
+            report.steps,
+            report.alarms.len(),
+            report.suppressed,
+            report.monitor,
+            report.detector,
+            report.model_id
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }

@@ -107,6 +107,7 @@ pub struct TrainingMeta {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelSnapshot {
     pub kind: MonitorKind,
+    /// The agent's observation and action sizes; 0 for AveStepRew, which reads only rewards.
     pub obs_dim: usize,
     pub action_dim: usize,
     /// Present for GPAction and GPState, absent for AveStepRew.
@@ -120,7 +121,8 @@ impl ModelSnapshot {
     /// Checks that the parts fit together: GP dimensions match the monitor kind and agent
     /// dimensions, reference statistics are usable.
     pub fn validate(&self) -> Result<(), SnapshotError> {
-        if self.obs_dim == 0 || self.action_dim == 0 {
+        let needs_dims = !matches!(self.kind, MonitorKind::AvgReward { .. });
+        if needs_dims && (self.obs_dim == 0 || self.action_dim == 0) {
             return Err(SnapshotError::Invalid(format!(
                 "observation and action dimensions must be positive, got {} and {}",
                 self.obs_dim, self.action_dim

@@ -1,7 +1,8 @@
 use std::sync::Arc;
 
 use super::{AvgRewardMonitor, GpActionMonitor, GpStateMonitor, Monitor};
-use crate::model::{ModelSnapshot, MonitorKind, SnapshotError};
+use crate::data::Transition;
+use crate::model::{ModelSnapshot, MonitorKind, ReferenceStats, SnapshotError, TrainingMeta};
 
 /// A model ready to serve: the snapshot, its id, and what every pipeline on it shares (the
 /// normalised reference sample that seeds Prob CUSUM), computed once at load.
@@ -25,6 +26,26 @@ impl LoadedModel {
         }))
     }
 
+    /// An AveStepRew-`window` monitor, which needs no trained model: only the reference
+    /// statistics of the windowed mean reward (see [`avg_reward_reference`]).
+    pub fn avg_reward(
+        window: usize,
+        reference: ReferenceStats,
+    ) -> Result<Arc<Self>, SnapshotError> {
+        Self::new(ModelSnapshot {
+            kind: MonitorKind::AvgReward { window },
+            obs_dim: 0,
+            action_dim: 0,
+            gp: None,
+            label_transform: None,
+            reference,
+            meta: TrainingMeta {
+                created_by: concat!("envdrift ", env!("CARGO_PKG_VERSION")).into(),
+                ..Default::default()
+            },
+        })
+    }
+
     pub fn load(path: &std::path::Path) -> Result<Arc<Self>, SnapshotError> {
         Self::new(ModelSnapshot::load(path)?)
     }
@@ -46,4 +67,32 @@ impl LoadedModel {
             MonitorKind::AvgReward { window } => Box::new(AvgRewardMonitor::new(window)),
         }
     }
+}
+
+/// Reference statistics of AveStepRew-`window` from a reference run of the training
+/// environment: the windowed mean reward at every step once the window is full.
+pub fn avg_reward_reference(
+    window: usize,
+    reference: &[Transition],
+) -> Result<ReferenceStats, String> {
+    if window == 0 {
+        return Err("avg-reward window must be at least 1".into());
+    }
+    let mut m = AvgRewardMonitor::new(window);
+    let mut scores = Vec::with_capacity(reference.len());
+    for (i, tr) in reference.iter().enumerate() {
+        match m.score(&tr.as_ref()) {
+            Ok(Some(s)) => scores.push(s),
+            Ok(None) => {}
+            Err(e) => return Err(format!("reference transition {}: {e}", i + 1)),
+        }
+    }
+    if scores.len() < 2 {
+        return Err(format!(
+            "a reference run of {} steps gives {} windowed means with window {window}; need at least 2",
+            reference.len(),
+            scores.len()
+        ));
+    }
+    ReferenceStats::from_scores(&scores)
 }

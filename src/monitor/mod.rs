@@ -16,7 +16,7 @@ mod pipeline;
 pub use avg_reward::AvgRewardMonitor;
 pub use gp_action::GpActionMonitor;
 pub use gp_state::GpStateMonitor;
-pub use loaded::LoadedModel;
+pub use loaded::{LoadedModel, avg_reward_reference};
 pub use pipeline::{Pipeline, PipelineError, PipelineOptions, StepOutcome};
 
 use crate::data::TransitionRef;
