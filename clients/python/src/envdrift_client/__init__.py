@@ -1,0 +1,77 @@
+"""envdrift-client: publish an RL agent's steps to the envdrift daemon and receive its alarms.
+
+The daemon (``envdrift serve``) watches every step an agent takes and raises an alarm when the
+environment drifts. This package is the agent's side of that: a :class:`Publisher` for
+``state``/``action``/``step`` messages over Zenoh, a gymnasium wrapper
+(:class:`EnvdriftMonitor`, needs the ``gym`` extra) that publishes every step of an
+environment, and :func:`subscribe_alarms` / :func:`alarm_stream` for the alarms.
+
+Every Zenoh session it opens has multicast scouting off and connects only to explicit
+``tcp/HOST:PORT`` endpoints, by default the daemon's on loopback (:data:`DEFAULT_CONNECT`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .alarms import AlarmStream, AlarmSubscription, alarm_stream, subscribe_alarms
+from .config import DEFAULT_CONNECT, validate_endpoint, zenoh_config
+from .errors import (
+    AlarmDecodeError,
+    DimensionError,
+    EndpointError,
+    EnvdriftClientError,
+    NonFiniteError,
+    OrderError,
+    ValidationError,
+)
+from .messages import (
+    DEFAULT_PREFIX,
+    Alarm,
+    action_message,
+    encode_json,
+    key_expr,
+    state_message,
+    step_message,
+    validate_agent,
+)
+from .publisher import Publisher
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DEFAULT_CONNECT",
+    "DEFAULT_PREFIX",
+    "Alarm",
+    "AlarmDecodeError",
+    "AlarmStream",
+    "AlarmSubscription",
+    "DimensionError",
+    "EndpointError",
+    "EnvdriftClientError",
+    "EnvdriftMonitor",
+    "NonFiniteError",
+    "OrderError",
+    "Publisher",
+    "ValidationError",
+    "action_message",
+    "alarm_stream",
+    "encode_json",
+    "key_expr",
+    "state_message",
+    "step_message",
+    "subscribe_alarms",
+    "validate_agent",
+    "validate_endpoint",
+    "zenoh_config",
+]
+
+
+def __getattr__(name: str) -> Any:
+    # The wrapper needs gymnasium and numpy, which are an optional extra: import it on first use
+    # so that a plain publisher works without them.
+    if name == "EnvdriftMonitor":
+        from .gym import EnvdriftMonitor
+
+        return EnvdriftMonitor
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,169 @@
+"""A gymnasium wrapper that publishes every step of an environment to the daemon.
+
+Requires the ``gym`` extra (``pip install envdrift-client[gym]``).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, List, Optional, Sequence, SupportsFloat, Tuple
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from .errors import ValidationError
+from .messages import DEFAULT_PREFIX
+from .publisher import Publisher
+
+__all__ = ["EnvdriftMonitor"]
+
+_log = logging.getLogger(__name__)
+
+_MESSAGES = ("state-action", "step")
+_ON_ERROR = ("warn", "raise")
+
+
+def _flat(space: spaces.Space, x: Any) -> List[float]:
+    # spaces.flatten gives Box values raveled and Discrete values one-hot: a fixed-length
+    # float vector for any space, which is what the GP models regress on.
+    return np.asarray(spaces.flatten(space, x), dtype=np.float64).tolist()
+
+
+class EnvdriftMonitor(gymnasium.Wrapper):
+    """Publishes every transition of ``env`` under ``<prefix>/<agent>/...``; one line to add:
+
+    ``env = EnvdriftMonitor(gymnasium.make("Pendulum-v1"), agent="pendulum-1")``
+
+    With ``messages="state-action"`` (the default) it publishes the state after ``reset()``
+    with ``episode_start=True``, the action before each ``env.step``, and the next state with
+    its reward, terminated and truncated after it. With ``messages="step"`` it publishes one
+    ``step`` message per transition instead (half the messages). ``t`` counts steps over the
+    wrapper's whole life, across episodes, as the daemon expects.
+
+    Observations and actions are flattened with ``gymnasium.spaces.flatten`` (Box raveled,
+    Discrete one-hot), so any space works; the lengths are fixed from the spaces up front.
+
+    Monitoring must not break the agent: with ``on_error="warn"`` (the default) a message that
+    cannot be built or sent (a NaN observation, a closed session) is logged, counted in
+    :attr:`errors` and skipped, and the environment's result is returned as usual. Use
+    ``on_error="raise"`` in tests and while developing an environment.
+    """
+
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        agent: str,
+        *,
+        publisher: Optional[Publisher] = None,
+        prefix: str = DEFAULT_PREFIX,
+        connect: Optional[Sequence[str]] = None,
+        messages: str = "state-action",
+        on_error: str = "warn",
+        start_t: int = 0,
+    ) -> None:
+        super().__init__(env)
+        if messages not in _MESSAGES:
+            raise ValidationError(f"messages must be one of {', '.join(_MESSAGES)}, got {messages!r}")
+        if on_error not in _ON_ERROR:
+            raise ValidationError(f"on_error must be one of {', '.join(_ON_ERROR)}, got {on_error!r}")
+        self._messages = messages
+        self._on_error = on_error
+        obs_dim = spaces.flatdim(env.observation_space)
+        action_dim = spaces.flatdim(env.action_space)
+        if publisher is None:
+            publisher = Publisher(
+                agent, prefix=prefix, connect=connect, obs_dim=obs_dim, action_dim=action_dim
+            )
+            self._owns_publisher = True
+        else:
+            if publisher.agent != agent:
+                raise ValidationError(
+                    f"publisher is for agent {publisher.agent!r}, not {agent!r}"
+                )
+            self._owns_publisher = False
+        self.publisher = publisher
+        #: The step index of the current observation.
+        self.t = start_t
+        self._started = False
+        self._obs: Optional[List[float]] = None
+        #: Messages that could not be built or sent (``on_error="warn"``).
+        self.errors = 0
+
+    def _guard(self, what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        """``fn(*args, **kwargs)``, or ``None`` after handling its exception per ``on_error``."""
+        try:
+            return fn(*args, **kwargs)
+        except Exception as e:  # noqa: BLE001 - see on_error in the class docstring
+            if self._on_error == "raise":
+                raise
+            self.errors += 1
+            # Bounded logging: the first few, then one in a thousand.
+            if self.errors <= 5 or self.errors % 1000 == 0:
+                _log.warning(
+                    "envdrift: could not publish %s of agent %r at t=%d (%d errors so far): %s",
+                    what,
+                    self.publisher.agent,
+                    self.t,
+                    self.errors,
+                    e,
+                )
+            return None
+
+    def reset(self, **kwargs: Any) -> Tuple[Any, dict]:
+        obs, info = self.env.reset(**kwargs)
+        if self._started:
+            self.t += 1
+        self._started = True
+        flat = self._guard("state", _flat, self.observation_space, obs)
+        self._obs = flat
+        if flat is not None and self._messages == "state-action":
+            self._guard("state", self.publisher.state, self.t, flat, episode_start=True)
+        return obs, info
+
+    def step(self, action: Any) -> Tuple[Any, SupportsFloat, bool, bool, dict]:
+        if not self._started:
+            raise gymnasium.error.ResetNeeded("call reset() before step()")
+        flat_action = self._guard("action", _flat, self.action_space, action)
+        if flat_action is not None and self._messages == "state-action":
+            self._guard("action", self.publisher.action, self.t, flat_action)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        t0 = self.t
+        self.t += 1
+        flat = self._guard("state", _flat, self.observation_space, obs)
+        if flat is not None:
+            if self._messages == "state-action":
+                self._guard(
+                    "state",
+                    lambda: self.publisher.state(
+                        self.t,
+                        flat,
+                        reward=float(reward),
+                        terminated=bool(terminated),
+                        truncated=bool(truncated),
+                    ),
+                )
+            elif self._obs is not None and flat_action is not None:
+                prev = self._obs
+                self._guard(
+                    "step",
+                    lambda: self.publisher.step(
+                        prev,
+                        flat_action,
+                        float(reward),
+                        flat,
+                        bool(terminated),
+                        bool(truncated),
+                        t=t0,
+                    ),
+                )
+        self._obs = flat
+        return obs, reward, terminated, truncated, info
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            if self._owns_publisher:
+                self.publisher.close()
+
