@@ -139,3 +139,20 @@ def test_owned_publisher_is_closed_with_the_env(port: int) -> None:
     assert env.publisher.obs_dim == 2 and env.publisher.action_dim == 3
     env.close()
     assert env.publisher._closed
+
+
+def test_binary_batches_from_the_wrapper() -> None:
+    rec = Recorder("walk")
+    batches: List[List[dict]] = []
+    rec.steps = lambda steps: batches.append(list(steps))  # type: ignore[attr-defined]
+    env = EnvdriftMonitor(Walk(episode=100), agent="walk", publisher=rec, messages="step",  # type: ignore[arg-type]
+                          batch=4, on_error="raise")
+    env.reset()
+    for _ in range(10):
+        env.step(2)
+    assert [len(b) for b in batches] == [4, 4]
+    env.close()
+    assert [len(b) for b in batches] == [4, 4, 2]
+    assert [s["t"] for b in batches for s in b] == list(range(10))
+    with pytest.raises(ValidationError, match="batch"):
+        EnvdriftMonitor(Walk(), agent="walk", publisher=Recorder("walk"), batch=2)  # type: ignore[arg-type]

@@ -113,32 +113,47 @@ def test_shared_session_is_not_closed_by_the_publisher(port: int, listener: zeno
         session.close()
 
 
-def test_alarms_are_received_by_callback_and_stream(port: int, listener: zenoh.Session) -> None:
-    alarm = {"agent": "agent-3", "monitor": "gp", "detector": "adwin", "step": 12, "t": 13,
-             "score": 3.5, "raw_score": 0.2, "time": "2026-12-12T13:00:00Z",
-             "time_unix_ms": 1796994000000, "model_id": "m1"}
+ALARM = {"seq": 0, "agent": "agent-3", "monitor": "gp", "kind": "gp-action", "detector": "adwin",
+         "step": 12, "t": 13, "score": 3.5, "raw_score": 0.2, "time": "2026-12-12T13:00:00.000Z",
+         "time_unix_ms": 1796994000000, "model_id": "3f2a9c0d1e4b"}
+
+
+def daemon_side_publisher(listener: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher on the listener (the daemon's role), once our one subscriber is matched."""
+    pub = listener.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_JSON)
+    deadline = time.monotonic() + 10
+    while not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert pub.matching_status.matching
+    return pub
+
+
+def test_alarm_callback_gets_every_agent(port: int, listener: zenoh.Session) -> None:
     got: "queue.Queue[Alarm]" = queue.Queue()
-    connect = [f"tcp/127.0.0.1:{port}"]
-    with subscribe_alarms(got.put, connect=connect) as sub, \
-            alarm_stream(agent="agent-3", connect=connect) as stream:
-        daemon_pub = listener.declare_publisher(
-            "envdrift/agent-3/alarm", encoding=zenoh.Encoding.APPLICATION_JSON
-        )
-        deadline = time.monotonic() + 10
-        while not daemon_pub.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.02)
-        listener.put("envdrift/agent-3/alarm", b"garbage")
-        daemon_pub.put(json.dumps(alarm).encode())
-        listener.put("envdrift/other/alarm", json.dumps({**alarm, "agent": "other"}).encode())
-        first = got.get(timeout=10)
-        from_stream = stream.get(timeout=10)
-        second = got.get(timeout=10)
-        assert {first.agent, second.agent} == {"agent-3", "other"}
-        assert from_stream is not None and from_stream.agent == "agent-3"
-        assert from_stream.score == 3.5 and from_stream.model_id == "m1"
-        assert stream.get(timeout=0.3) is None  # the other agent's alarm is not in this stream
+    with subscribe_alarms(got.put, connect=[f"tcp/127.0.0.1:{port}"]) as sub:
+        pub = daemon_side_publisher(listener, "envdrift/agent-3/alarm")
+        pub.put(b"garbage")
+        pub.put(json.dumps(ALARM).encode())
+        other = daemon_side_publisher(listener, "envdrift/other/alarm")
+        other.put(json.dumps({**ALARM, "agent": "other", "seq": 1}).encode())
+        first, second = got.get(timeout=10), got.get(timeout=10)
+        assert (first.agent, first.seq, second.agent, second.seq) == ("agent-3", 0, "other", 1)
+        assert first == Alarm.from_dict(ALARM)
         assert sub.malformed == 1 and sub.received == 2
-        daemon_pub.undeclare()
+        pub.undeclare()
+        other.undeclare()
+
+
+def test_alarm_stream_filters_by_agent(port: int, listener: zenoh.Session) -> None:
+    with alarm_stream(agent="agent-3", connect=[f"tcp/127.0.0.1:{port}"]) as stream:
+        pub = daemon_side_publisher(listener, "envdrift/agent-3/alarm")
+        listener.put("envdrift/other/alarm", json.dumps({**ALARM, "agent": "other"}).encode())
+        pub.put(json.dumps(ALARM).encode())
+        alarm = stream.get(timeout=10)
+        assert alarm is not None and alarm.agent == "agent-3" and alarm.score == 3.5
+        assert stream.get(timeout=0.3) is None  # the other agent's alarm is not in this stream
+        assert stream.subscription.key_expr == "envdrift/agent-3/alarm"
+        pub.undeclare()
 
 
 def test_gym_wrapper_publishes_every_step(port: int, inbox: "queue.Queue[Received]") -> None:
@@ -167,3 +182,31 @@ def test_gym_wrapper_publishes_every_step(port: int, inbox: "queue.Queue[Receive
     assert all(len(s["obs"]) == 3 for s in states)
     assert states[5]["obs"] == np.asarray(obs, dtype=np.float64).tolist()
     assert actions == [{"t": t, "action": [0.5]} for t in range(5)]
+
+
+def test_step_batches_arrive_binary_or_json(port: int, listener: zenoh.Session) -> None:
+    from envdrift_client.binary import BINARY_ENCODING, decode_step_batch
+
+    got: "queue.Queue[Tuple[str, bytes]]" = queue.Queue()
+    sub = listener.declare_subscriber(
+        "envdrift/*/step", lambda s: got.put((str(s.encoding), s.payload.to_bytes()))
+    )
+    steps = [{"obs": [float(i), 1.0], "action": [0.5], "reward": -float(i),
+              "next_obs": [float(i + 1), 1.0], "terminated": False, "truncated": i == 2, "t": i}
+             for i in range(3)]
+    try:
+        with Publisher("agent-4", connect=[f"tcp/127.0.0.1:{port}"]) as pub:
+            assert pub.wait_for_subscriber(("step",))
+            pub.steps(steps)
+            pub.steps([{**steps[0], "t": 3}], binary=False)
+            with pytest.raises(OrderError, match="t=3"):
+                pub.steps([{**steps[0], "t": 3}])
+            enc, payload = got.get(timeout=10)
+            assert enc == BINARY_ENCODING
+            assert decode_step_batch(payload) == (2, 1, steps)
+            enc, payload = got.get(timeout=10)
+            assert enc.startswith("application/json")
+            assert json.loads(payload) == [{**steps[0], "t": 3}]
+            assert pub.sent["step"] == 4
+    finally:
+        sub.undeclare()

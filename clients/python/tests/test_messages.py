@@ -186,3 +186,14 @@ def test_alarm_decodes_and_keeps_unknown_fields() -> None:
 def test_bad_alarms_are_refused(payload: bytes, match: str) -> None:
     with pytest.raises(AlarmDecodeError, match=match):
         Alarm.from_json(payload)
+
+
+def test_agent_names_are_at_most_128_characters() -> None:
+    assert validate_agent("a" * 128)
+    with pytest.raises(ValidationError, match="1 to 128"):
+        validate_agent("a" * 129)
+
+
+def test_alarm_has_seq_and_kind() -> None:
+    alarm = Alarm.from_dict({**ALARM, "seq": 41, "kind": "gp-action"})
+    assert alarm.seq == 41 and alarm.kind == "gp-action" and alarm.extra == {}

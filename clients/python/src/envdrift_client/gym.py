@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .errors import ValidationError
-from .messages import DEFAULT_PREFIX
+from .messages import DEFAULT_PREFIX, step_message
 from .publisher import Publisher
 
 __all__ = ["EnvdriftMonitor"]
@@ -38,7 +38,9 @@ class EnvdriftMonitor(gymnasium.Wrapper):
     With ``messages="state-action"`` (the default) it publishes the state after ``reset()``
     with ``episode_start=True``, the action before each ``env.step``, and the next state with
     its reward, terminated and truncated after it. With ``messages="step"`` it publishes one
-    ``step`` message per transition instead (half the messages). ``t`` counts steps over the
+    ``step`` message per transition instead (half the messages), and with ``batch=N`` as well
+    one binary batch of N transitions (for high step rates; alarms then lag by up to N steps,
+    and :meth:`flush` or ``close()`` sends a partial batch). ``t`` counts steps over the
     wrapper's whole life, across episodes, as the daemon expects.
 
     Observations and actions are flattened with ``gymnasium.spaces.flatten`` (Box raveled,
@@ -61,13 +63,20 @@ class EnvdriftMonitor(gymnasium.Wrapper):
         messages: str = "state-action",
         on_error: str = "warn",
         start_t: int = 0,
+        batch: int = 1,
     ) -> None:
         super().__init__(env)
         if messages not in _MESSAGES:
             raise ValidationError(f"messages must be one of {', '.join(_MESSAGES)}, got {messages!r}")
         if on_error not in _ON_ERROR:
             raise ValidationError(f"on_error must be one of {', '.join(_ON_ERROR)}, got {on_error!r}")
+        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+            raise ValidationError(f"batch must be a positive int, got {batch!r}")
+        if batch > 1 and messages != "step":
+            raise ValidationError("batch > 1 needs messages='step'")
         self._messages = messages
+        self._batch_size = batch
+        self._pending: List[dict] = []
         self._on_error = on_error
         obs_dim = spaces.flatdim(env.observation_space)
         action_dim = spaces.flatdim(env.action_space)
@@ -143,6 +152,23 @@ class EnvdriftMonitor(gymnasium.Wrapper):
                         truncated=bool(truncated),
                     ),
                 )
+            elif self._obs is not None and flat_action is not None and self._batch_size > 1:
+                # Validated now, so one bad step is skipped alone rather than failing its batch.
+                msg = self._guard(
+                    "step",
+                    step_message,
+                    self._obs,
+                    flat_action,
+                    reward,
+                    flat,
+                    bool(terminated),
+                    bool(truncated),
+                    t0,
+                )
+                if msg is not None:
+                    self._pending.append(msg)
+                if len(self._pending) >= self._batch_size:
+                    self.flush()
             elif self._obs is not None and flat_action is not None:
                 prev = self._obs
                 self._guard(
@@ -160,8 +186,15 @@ class EnvdriftMonitor(gymnasium.Wrapper):
         self._obs = flat
         return obs, reward, terminated, truncated, info
 
+    def flush(self) -> None:
+        """Send the transitions waiting for a full batch (``batch > 1``), if any."""
+        if self._pending:
+            pending, self._pending = self._pending, []
+            self._guard("step batch", self.publisher.steps, pending)
+
     def close(self) -> None:
         try:
+            self.flush()
             super().close()
         finally:
             if self._owns_publisher:

@@ -45,7 +45,7 @@ DEFAULT_PREFIX = "envdrift"
 #: The per-agent topics: what agents publish, and ``alarm``, which only the daemon publishes.
 TOPICS = ("state", "action", "step", "alarm")
 
-_AGENT_RE = re.compile(r"[A-Za-z0-9_.\-]+\Z")
+_AGENT_RE = re.compile(r"[A-Za-z0-9_.\-]{1,128}\Z")
 # A prefix is one or more plain key segments; wildcards and Zenoh's reserved characters would
 # make the daemon's subscription and ours disagree about which keys are meant.
 _SEGMENT_RE = re.compile(r"[A-Za-z0-9_.\-]+\Z")
@@ -56,7 +56,7 @@ VectorLike = Union[Sequence[Real], Real, Any]
 
 
 def validate_agent(agent: str) -> str:
-    """Return ``agent`` if it is one key segment of ``[A-Za-z0-9_.-]+``, else raise.
+    """Return ``agent`` if it is one key segment of ``[A-Za-z0-9_.-]{1,128}``, else raise.
 
     One agent per segment is what lets one daemon subscribe to ``<prefix>/*/state`` and tell
     agents apart by the key alone.
@@ -65,8 +65,8 @@ def validate_agent(agent: str) -> str:
         raise ValidationError(f"agent name must be a str, got {type(agent).__name__}")
     if not _AGENT_RE.match(agent):
         raise ValidationError(
-            f"agent name {agent!r} must be one key segment of letters, digits, '_', '.' or '-' "
-            "(no '/', '*', spaces or empty names)"
+            f"agent name {agent!r} must be one key segment of 1 to 128 letters, digits, '_', "
+            "'.' or '-' (no '/', '*' or spaces)"
         )
     return agent
 
@@ -244,7 +244,7 @@ def step_message(
     return msg
 
 
-def encode_json(msg: Dict[str, Any]) -> bytes:
+def encode_json(msg: Union[Dict[str, Any], List[Dict[str, Any]]]) -> bytes:
     """A message dict as the compact JSON bytes published with encoding ``application/json``.
 
     ``allow_nan=False`` is a second guard: validation already refused non-finite values.
@@ -271,10 +271,14 @@ class Alarm:
     raw_score: Optional[float] = None
     time_unix_ms: Optional[int] = None
     model_id: Optional[str] = None
+    #: The alarm's position in the daemon's alarm log (0, 1, 2, ...; survives restarts).
+    seq: Optional[int] = None
+    #: What the monitor scores: ``gp-action``, ``gp-state`` or ``avg-reward-W``.
+    kind: Optional[str] = None
     extra: Dict[str, Any] = field(default_factory=dict)
 
     _REQUIRED = ("agent", "monitor", "detector", "step", "score", "time")
-    _OPTIONAL = ("t", "raw_score", "time_unix_ms", "model_id")
+    _OPTIONAL = ("t", "raw_score", "time_unix_ms", "model_id", "seq", "kind")
 
     @classmethod
     def from_json(cls, payload: Union[bytes, str]) -> "Alarm":
@@ -308,6 +312,8 @@ class Alarm:
                 if obj.get("time_unix_ms") is None
                 else int(obj["time_unix_ms"]),
                 model_id=None if obj.get("model_id") is None else str(obj["model_id"]),
+                seq=None if obj.get("seq") is None else int(obj["seq"]),
+                kind=None if obj.get("kind") is None else str(obj["kind"]),
                 extra={k: v for k, v in obj.items() if k not in known},
             )
         except (TypeError, ValueError) as e:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import time
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Dict, Mapping, Optional, Sequence
 
 import zenoh
 
+from .binary import BINARY_ENCODING, pack_step_batch, validate_steps
 from .config import zenoh_config
 from .errors import OrderError, ValidationError
 from .messages import (
@@ -23,6 +24,8 @@ from .messages import (
 )
 
 __all__ = ["Publisher"]
+
+_BINARY = zenoh.Encoding(BINARY_ENCODING)
 
 _CONGESTION = {
     "block": zenoh.CongestionControl.BLOCK,
@@ -75,7 +78,8 @@ class Publisher:
         self.obs_dim: Optional[int] = obs_dim
         self.action_dim: Optional[int] = action_dim
         self._last_state_t: Optional[int] = None
-        #: Messages published so far, by topic.
+        self._last_step_t: Optional[int] = None
+        #: Messages published so far, by topic (a batch counts its steps).
         self.sent: Dict[str, int] = {"state": 0, "action": 0, "step": 0}
         self._publishers: Dict[str, Any] = {}
         if session is None:
@@ -107,10 +111,11 @@ class Publisher:
         ``reset()`` pass ``episode_start=True`` and none of them.
         """
         tt = validate_t(t)
-        if self._last_state_t is not None and tt <= self._last_state_t:
+        last = self._last_state_t
+        if last is not None and tt <= last and not episode_start:
             raise OrderError(
-                f"state t={tt} does not come after the previous state t={self._last_state_t}; "
-                "t must increase across episodes too"
+                f"state t={tt} does not come after the previous state t={last}; within an "
+                "episode t grows by 1 per state (only episode_start=True may start it again)"
             )
         msg = state_message(
             tt, obs, reward, terminated, truncated, episode_start, obs_dim=self.obs_dim
@@ -138,6 +143,8 @@ class Publisher:
         t: Optional[int] = None,
     ) -> None:
         """Publish one whole transition (``t`` is the step index of ``obs``, optional)."""
+        if t is not None:
+            self._check_step_t(validate_t(t))
         msg = step_message(
             obs,
             action,
@@ -154,6 +161,40 @@ class Publisher:
             self.obs_dim = len(msg["obs"])
         if self.action_dim is None:
             self.action_dim = len(msg["action"])
+        if t is not None:
+            self._last_step_t = int(t)
+
+    def steps(self, steps: Sequence[Mapping[str, Any]], *, binary: bool = True) -> None:
+        """Publish many transitions of this agent in one message.
+
+        Each step is a mapping with ``obs``, ``action``, ``reward``, ``next_obs`` and
+        optionally ``terminated``, ``truncated`` and ``t``. ``binary=True`` sends the compact
+        ``envdrift-steps-v1`` batch (little-endian f64, a fraction of the JSON's size and
+        parsing cost); ``binary=False`` a JSON array. The whole batch is validated before
+        anything is sent, and the daemon processes it in order.
+        """
+        msgs = validate_steps(list(steps), self.obs_dim or 0, self.action_dim or 0)
+        last = self._last_step_t
+        for m in msgs:
+            t = m.get("t")
+            if t is not None:
+                if last is not None and t <= last:
+                    raise OrderError(f"step t={t} does not come after the previous step t={last}")
+                last = t
+        if binary:
+            self._publisher("step").put(pack_step_batch(msgs), encoding=_BINARY)
+        else:
+            self._publisher("step").put(encode_json(msgs))
+        self.sent["step"] += len(msgs)
+        if self.obs_dim is None:
+            self.obs_dim = len(msgs[0]["obs"])
+        if self.action_dim is None:
+            self.action_dim = len(msgs[0]["action"])
+        self._last_step_t = last
+
+    def _check_step_t(self, t: int) -> None:
+        if self._last_step_t is not None and t <= self._last_step_t:
+            raise OrderError(f"step t={t} does not come after the previous step t={self._last_step_t}")
 
     # -- plumbing ------------------------------------------------------------------------
 
