@@ -5,8 +5,17 @@
 //! next update. [`DetectorSpec`] is the serialisable description (CLI `--param NAME=VALUE`, the
 //! daemon's TOML); [`DetectorSpec::build`] makes the running detector.
 
+mod adwin;
+pub mod ks;
+mod kswin;
+mod page_hinkley;
+mod prob_cusum;
 mod spec;
 
+pub use adwin::Adwin;
+pub use kswin::Kswin;
+pub use page_hinkley::PageHinkley;
+pub use prob_cusum::ProbCusum;
 pub use spec::{
     AdwinParams, Alternative, DetectorSpec, KswinParams, PageHinkleyMode, PageHinkleyParams,
     ProbCusumParams,

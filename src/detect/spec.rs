@@ -1,6 +1,8 @@
 use serde::{Deserialize, Serialize};
 
-use super::{Detector, DetectorContext, DetectorError};
+use super::{
+    Adwin, Detector, DetectorContext, DetectorError, DriftDirection, Kswin, PageHinkley, ProbCusum,
+};
 
 /// A detector and its parameters, by river's names and with river's defaults.
 ///
@@ -157,33 +159,281 @@ impl DetectorSpec {
         Ok(spec)
     }
 
-    /// Sets one parameter from its text form.
+    /// Sets one parameter from its text form, by river's name (`delta=0.05`, `mode=up`).
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), DetectorError> {
-        todo_build::set(self, key, value)
-    }
-
-    /// Checks the parameters and makes the running detector.
-    pub fn build(&self, ctx: &DetectorContext) -> Result<Box<dyn Detector>, DetectorError> {
-        todo_build::build(self, ctx)
-    }
-}
-
-/// Placeholder until the detector implementations land (issue 2); replaced, not shipped.
-mod todo_build {
-    use super::*;
-
-    pub fn set(spec: &mut DetectorSpec, key: &str, _value: &str) -> Result<(), DetectorError> {
-        Err(DetectorError::UnknownParam {
-            detector: spec.name(),
+        let detector = self.name();
+        let known = |names: &[&str]| DetectorError::UnknownParam {
+            detector,
             name: key.to_string(),
-            known: String::new(),
+            known: names.join(", "),
+        };
+        match self {
+            DetectorSpec::PageHinkley(p) => match key {
+                "min_instances" => p.min_instances = parse(detector, key, value)?,
+                "delta" => p.delta = parse(detector, key, value)?,
+                "threshold" => p.threshold = parse(detector, key, value)?,
+                "alpha" => p.alpha = parse(detector, key, value)?,
+                "mode" => {
+                    p.mode = match value {
+                        "up" => Some(PageHinkleyMode::Up),
+                        "down" => Some(PageHinkleyMode::Down),
+                        "both" => Some(PageHinkleyMode::Both),
+                        "auto" | "" => None,
+                        _ => {
+                            return Err(bad(
+                                detector,
+                                key,
+                                value,
+                                "expected up, down, both or auto",
+                            ));
+                        }
+                    }
+                }
+                _ => return Err(known(PAGE_HINKLEY_PARAMS)),
+            },
+            DetectorSpec::Adwin(p) => match key {
+                "delta" => p.delta = parse(detector, key, value)?,
+                "clock" => p.clock = parse(detector, key, value)?,
+                "max_buckets" => p.max_buckets = parse(detector, key, value)?,
+                "min_window_length" => p.min_window_length = parse(detector, key, value)?,
+                "grace_period" => p.grace_period = parse(detector, key, value)?,
+                _ => return Err(known(ADWIN_PARAMS)),
+            },
+            DetectorSpec::Kswin(p) => match key {
+                "alpha" => p.alpha = parse(detector, key, value)?,
+                "window_size" => p.window_size = parse(detector, key, value)?,
+                "stat_size" => p.stat_size = parse(detector, key, value)?,
+                "seed" => p.seed = Some(parse(detector, key, value)?),
+                _ => return Err(known(KSWIN_PARAMS)),
+            },
+            DetectorSpec::ProbCusum(p) => match key {
+                "p_limit" => p.p_limit = parse(detector, key, value)?,
+                "mu" => p.mu = parse(detector, key, value)?,
+                "sigma" => p.sigma = parse(detector, key, value)?,
+                "seed_size" => p.seed_size = parse(detector, key, value)?,
+                "alternative" => {
+                    p.alternative = match value {
+                        "greater" => Some(Alternative::Greater),
+                        "less" => Some(Alternative::Less),
+                        "two-sided" | "two_sided" => Some(Alternative::TwoSided),
+                        "auto" | "" => None,
+                        _ => {
+                            return Err(bad(
+                                detector,
+                                key,
+                                value,
+                                "expected greater, less, two-sided or auto",
+                            ));
+                        }
+                    }
+                }
+                "seed" => p.seed = Some(parse(detector, key, value)?),
+                _ => return Err(known(PROB_CUSUM_PARAMS)),
+            },
+        }
+        Ok(())
+    }
+
+    /// Checks the parameters and makes the running detector. Directions left unset follow
+    /// `ctx.direction`; randomised detectors without their own `seed` use `ctx.seed`.
+    pub fn build(&self, ctx: &DetectorContext) -> Result<Box<dyn Detector>, DetectorError> {
+        Ok(match self {
+            DetectorSpec::PageHinkley(p) => {
+                let mode = p.mode.unwrap_or(match ctx.direction {
+                    Some(DriftDirection::Up) => PageHinkleyMode::Up,
+                    Some(DriftDirection::Down) => PageHinkleyMode::Down,
+                    None => PageHinkleyMode::Both,
+                });
+                Box::new(PageHinkley::new(p, mode)?)
+            }
+            DetectorSpec::Adwin(p) => Box::new(Adwin::new(p)?),
+            DetectorSpec::Kswin(p) => Box::new(Kswin::new(p, p.seed.unwrap_or(ctx.seed))?),
+            DetectorSpec::ProbCusum(p) => {
+                let alternative = p.alternative.unwrap_or(match ctx.direction {
+                    Some(DriftDirection::Down) => Alternative::Less,
+                    Some(DriftDirection::Up) | None => Alternative::Greater,
+                });
+                Box::new(ProbCusum::new(
+                    p,
+                    alternative,
+                    ctx.reference.clone(),
+                    p.seed.unwrap_or(ctx.seed),
+                )?)
+            }
         })
     }
 
-    pub fn build(
-        spec: &DetectorSpec,
-        _ctx: &DetectorContext,
-    ) -> Result<Box<dyn Detector>, DetectorError> {
-        Err(DetectorError::UnknownDetector(spec.name().to_string()))
+    /// The parameter names this detector takes, river's spelling.
+    pub fn param_names(&self) -> &'static [&'static str] {
+        match self {
+            DetectorSpec::PageHinkley(_) => PAGE_HINKLEY_PARAMS,
+            DetectorSpec::Adwin(_) => ADWIN_PARAMS,
+            DetectorSpec::Kswin(_) => KSWIN_PARAMS,
+            DetectorSpec::ProbCusum(_) => PROB_CUSUM_PARAMS,
+        }
+    }
+}
+
+const PAGE_HINKLEY_PARAMS: &[&str] = &["min_instances", "delta", "threshold", "alpha", "mode"];
+const ADWIN_PARAMS: &[&str] = &[
+    "delta",
+    "clock",
+    "max_buckets",
+    "min_window_length",
+    "grace_period",
+];
+const KSWIN_PARAMS: &[&str] = &["alpha", "window_size", "stat_size", "seed"];
+const PROB_CUSUM_PARAMS: &[&str] = &["p_limit", "mu", "sigma", "seed_size", "alternative", "seed"];
+
+/// river's spelling of a Page-Hinkley mode.
+pub(super) fn mode_name(mode: PageHinkleyMode) -> &'static str {
+    match mode {
+        PageHinkleyMode::Up => "up",
+        PageHinkleyMode::Down => "down",
+        PageHinkleyMode::Both => "both",
+    }
+}
+
+/// The CLI spelling of a Prob CUSUM alternative.
+pub(super) fn alternative_name(alt: Alternative) -> &'static str {
+    match alt {
+        Alternative::Greater => "greater",
+        Alternative::Less => "less",
+        Alternative::TwoSided => "two-sided",
+    }
+}
+
+fn bad(detector: &'static str, name: &str, value: &str, reason: &str) -> DetectorError {
+    DetectorError::BadValue {
+        detector,
+        name: name.to_string(),
+        value: value.to_string(),
+        reason: reason.to_string(),
+    }
+}
+
+fn parse<T>(detector: &'static str, name: &str, value: &str) -> Result<T, DetectorError>
+where
+    T: std::str::FromStr,
+    T::Err: std::fmt::Display,
+{
+    value
+        .trim()
+        .parse::<T>()
+        .map_err(|e| bad(detector, name, value, &e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kv(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
+        pairs
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect()
+    }
+
+    #[test]
+    fn parses_river_names_and_values() {
+        let s =
+            DetectorSpec::parse("page-hinkley", &kv(&[("delta", "0.05"), ("mode", "up")])).unwrap();
+        assert_eq!(
+            s,
+            DetectorSpec::PageHinkley(PageHinkleyParams {
+                delta: 0.05,
+                mode: Some(PageHinkleyMode::Up),
+                ..Default::default()
+            })
+        );
+        let s = DetectorSpec::parse("kswin", &kv(&[("seed", "7"), ("stat_size", "20")])).unwrap();
+        assert_eq!(
+            s,
+            DetectorSpec::Kswin(KswinParams {
+                seed: Some(7),
+                stat_size: 20,
+                ..Default::default()
+            })
+        );
+    }
+
+    #[test]
+    fn unknown_parameter_lists_the_known_ones() {
+        let err = DetectorSpec::parse("adwin", &kv(&[("dleta", "0.1")])).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("dleta"), "{msg}");
+        assert!(msg.contains("grace_period"), "{msg}");
+    }
+
+    #[test]
+    fn bad_value_names_parameter_and_value() {
+        let err = DetectorSpec::parse("adwin", &kv(&[("clock", "often")])).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("clock") && msg.contains("often"), "{msg}");
+        let err = DetectorSpec::parse("page-hinkley", &kv(&[("mode", "sideways")])).unwrap_err();
+        assert!(err.to_string().contains("sideways"));
+    }
+
+    #[test]
+    fn unset_directions_follow_the_context() {
+        let ph = DetectorSpec::default_for("page-hinkley").unwrap();
+        let ctx = |direction| DetectorContext {
+            direction,
+            ..Default::default()
+        };
+        let mode_of = |d: &dyn Detector| {
+            d.params()
+                .into_iter()
+                .find(|(k, _)| *k == "mode")
+                .map(|(_, v)| v)
+                .unwrap()
+        };
+        assert_eq!(
+            mode_of(&*ph.build(&ctx(Some(DriftDirection::Up))).unwrap()),
+            "up"
+        );
+        assert_eq!(
+            mode_of(&*ph.build(&ctx(Some(DriftDirection::Down))).unwrap()),
+            "down"
+        );
+        assert_eq!(mode_of(&*ph.build(&ctx(None)).unwrap()), "both");
+        let pc = DetectorSpec::parse("prob-cusum", &kv(&[("seed_size", "0")])).unwrap();
+        let alt_of = |d: &dyn Detector| {
+            d.params()
+                .into_iter()
+                .find(|(k, _)| *k == "alternative")
+                .map(|(_, v)| v)
+                .unwrap()
+        };
+        assert_eq!(
+            alt_of(&*pc.build(&ctx(Some(DriftDirection::Down))).unwrap()),
+            "less"
+        );
+        assert_eq!(alt_of(&*pc.build(&ctx(None)).unwrap()), "greater");
+    }
+
+    #[test]
+    fn every_detector_builds_with_defaults() {
+        let ctx = DetectorContext {
+            direction: Some(DriftDirection::Up),
+            reference: Some((0..500).map(|i| (i as f64 * 0.37).sin()).collect()),
+            seed: 1,
+        };
+        for name in ["page-hinkley", "adwin", "kswin", "prob-cusum"] {
+            let d = DetectorSpec::default_for(name)
+                .unwrap()
+                .build(&ctx)
+                .unwrap();
+            assert_eq!(d.name(), name);
+        }
+    }
+
+    #[test]
+    fn toml_style_serde_round_trip() {
+        let s = DetectorSpec::parse("adwin", &kv(&[("delta", "0.01")])).unwrap();
+        let json = serde_json::to_string(&s).unwrap();
+        assert!(json.contains("\"kind\":\"adwin\""), "{json}");
+        let back: DetectorSpec = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, s);
     }
 }
