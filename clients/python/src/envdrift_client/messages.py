@@ -96,6 +96,8 @@ def key_expr(prefix: str, agent: str, topic: str) -> str:
 
 def validate_t(t: Any, name: str = "t") -> int:
     """Return ``t`` as an int if it is an integer in ``[0, 2**64)``; bools are refused."""
+    if type(t) is int and 0 <= t <= _U64_MAX:
+        return t
     if isinstance(t, bool) or not isinstance(t, Integral):
         raise ValidationError(f"{name} must be a non-negative integer, got {t!r}")
     value = int(t)
@@ -105,6 +107,8 @@ def validate_t(t: Any, name: str = "t") -> int:
 
 
 def _finite(value: Any, name: str) -> float:
+    if type(value) is float and value - value == 0.0:
+        return value
     if isinstance(value, bool) or not isinstance(value, Real):
         raise ValidationError(f"{name} must be a real number, got {value!r}")
     x = float(value)
@@ -115,7 +119,9 @@ def _finite(value: Any, name: str) -> float:
 
 def _flag(value: Any, name: str) -> bool:
     # numpy.bool_ is not a bool subclass but has the same truth semantics; accept it by value.
-    if isinstance(value, bool) or type(value).__name__ in ("bool_", "bool"):
+    if value is True or value is False:
+        return value
+    if type(value).__name__ in ("bool_", "bool"):
         return bool(value)
     raise ValidationError(f"{name} must be a bool, got {value!r}")
 
@@ -127,10 +133,13 @@ def as_vector(value: VectorLike, name: str, dim: Optional[int] = None) -> List[f
     single number (a 1-vector, for one-dimensional actions). Arrays of two or more dimensions
     are refused rather than flattened: which axis order is meant is the caller's decision.
     """
-    if hasattr(value, "ndim") and hasattr(value, "tolist"):
+    tv = type(value)
+    if tv is list or tv is tuple:  # the common case, without the ABC checks below
+        items: Sequence[Any] = value
+    elif hasattr(value, "ndim") and hasattr(value, "tolist"):
         ndim = value.ndim
         if ndim == 0:
-            items: Sequence[Any] = [value.tolist()]
+            items = [value.tolist()]
         elif ndim == 1:
             items = value.tolist()
         else:
@@ -151,10 +160,16 @@ def as_vector(value: VectorLike, name: str, dim: Optional[int] = None) -> List[f
         raise DimensionError(f"{name} has {len(items)} values, expected {dim}")
     out = []
     for i, v in enumerate(items):
-        if isinstance(v, bool) or not isinstance(v, Real):
+        t = type(v)
+        if t is float:
+            x = v
+        elif t is int:
+            x = float(v)
+        elif isinstance(v, bool) or not isinstance(v, Real):
             raise ValidationError(f"{name}[{i}] must be a real number, got {v!r}")
-        x = float(v)
-        if not math.isfinite(x):
+        else:
+            x = float(v)
+        if x - x != 0.0:  # NaN or an infinity (inf - inf is NaN); cheaper than isfinite
             raise NonFiniteError(f"{name}[{i}] is {x}, not a finite number")
         out.append(x)
     return out

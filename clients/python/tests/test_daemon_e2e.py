@@ -1,0 +1,216 @@
+"""End to end: the real ``envdrift serve`` binary, fed by this client, raises a drift alarm.
+
+The daemon runs on free loopback ports (Zenoh ``tcp/127.0.0.1``, multicast scouting off, HTTP
+``127.0.0.1``) with an average-reward monitor whose reference (mu, sigma) is inline in the
+config; an agent wrapped in :class:`EnvdriftMonitor` publishes a stream whose rewards drop
+half-way. The alarm must arrive over Zenoh and be served by ``GET /alarms``, and the metric
+names that ``deploy/`` relies on must be in ``GET /metrics``.
+
+The binary comes from ``ENVDRIFT_BIN`` (default ``target/debug/envdrift`` at the repository
+root, which ``bash tests/run.sh`` builds). Without it the test skips, except under CI
+(``CI=true``), where that is a failure.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+from typing import Any, Iterator, List, NamedTuple, Optional
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from envdrift_client import Alarm, EnvdriftMonitor, alarm_stream
+
+from conftest import free_port
+
+ROOT = Path(__file__).resolve().parents[3]
+AGENT = "e2e-walker"
+DRIFT_AT = 600
+STEPS = 1200
+
+
+def daemon_binary() -> Path:
+    path = Path(os.environ.get("ENVDRIFT_BIN") or ROOT / "target" / "debug" / "envdrift")
+    if not os.access(path, os.X_OK):
+        msg = f"daemon binary {path} not found (set ENVDRIFT_BIN or run `cargo build`)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return path
+
+
+class Daemon(NamedTuple):
+    proc: subprocess.Popen
+    zenoh: str
+    http: str
+    log: Path
+
+
+def http_get(url: str, timeout: float = 5.0) -> Any:
+    with urllib.request.urlopen(url, timeout=timeout) as r:  # loopback only
+        body = r.read()
+        return json.loads(body) if r.headers.get_content_type() == "application/json" else body.decode()
+
+
+def wait_ready(d: Daemon, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if d.proc.poll() is not None:
+            pytest.fail(f"daemon exited with {d.proc.returncode}:\n{d.log.read_text()[-4000:]}")
+        try:
+            with urllib.request.urlopen(f"{d.http}/readyz", timeout=2) as r:
+                if r.status == 200:
+                    return
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            pass
+        time.sleep(0.1)
+    pytest.fail(f"daemon not ready after {timeout} s:\n{d.log.read_text()[-4000:]}")
+
+
+@pytest.fixture
+def daemon(tmp_path: Path) -> Iterator[Daemon]:
+    binary = daemon_binary()
+    zport, hport = free_port(), free_port()
+    config = tmp_path / "envdrift.toml"
+    config.write_text(
+        f"""
+[zenoh]
+mode = "peer"
+listen = ["tcp/127.0.0.1:{zport}"]
+connect = []
+
+[bus]
+prefix = "envdrift"
+
+[http]
+listen = "127.0.0.1:{hport}"
+
+[alarms]
+log = "{tmp_path / 'alarms.jsonl'}"
+
+[limits]
+max_agents = 8
+
+[[monitor]]
+name = "avg-reward-20"
+agents = ["e2e-*"]
+avg_reward = {{ window = 20, mu = 0.0, sigma = 1.0 }}
+detector = {{ kind = "page-hinkley", threshold = 50.0 }}
+"""
+    )
+    log = tmp_path / "daemon.log"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ENVDRIFT_")}
+    env.setdefault("RUST_LOG", "info")
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            [str(binary), "serve", "--config", str(config)],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+        )
+    d = Daemon(proc, f"tcp/127.0.0.1:{zport}", f"http://127.0.0.1:{hport}", log)
+    try:
+        wait_ready(d)
+        yield d
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGTERM)  # our child, by its PID
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=10)
+                pytest.fail(f"daemon ignored SIGTERM:\n{log.read_text()[-4000:]}")
+
+
+class DriftingWalk(gymnasium.Env):
+    """A 2-D random walk whose step reward is N(0, 0.3) until ``drift_at``, then N(-3, 0.3)."""
+
+    def __init__(self, drift_at: int, seed: int = 7) -> None:
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.drift_at, self.total, self.rng = drift_at, 0, random.Random(seed)
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None) -> Any:
+        super().reset(seed=seed)
+        self.n, self.pos = 0, np.zeros(2)
+        return self.pos.copy(), {}
+
+    def step(self, action: Any) -> Any:
+        self.n += 1
+        self.total += 1
+        self.pos = self.pos + np.array([float(action[0]), self.rng.gauss(0.0, 0.1)])
+        mean = 0.0 if self.total <= self.drift_at else -3.0
+        return self.pos.copy(), self.rng.gauss(mean, 0.3), False, self.n >= 200, {}
+
+
+def test_drifting_agent_raises_an_alarm_over_zenoh_and_http(daemon: Daemon) -> None:
+    with alarm_stream(agent=AGENT, connect=[daemon.zenoh]) as alarms:
+        env = EnvdriftMonitor(DriftingWalk(DRIFT_AT), agent=AGENT, connect=[daemon.zenoh],
+                              on_error="raise")
+        assert env.publisher.wait_for_subscriber(timeout=30), "daemon never subscribed"
+        env.reset(seed=0)
+        for i in range(STEPS):
+            _, _, terminated, truncated, _ = env.step(np.array([0.1 * ((i % 7) - 3)], dtype=np.float32))
+            if terminated or truncated:
+                env.reset()
+        env.close()
+        alarm = alarms.get(timeout=30)
+        assert alarm is not None, f"no alarm over Zenoh:\n{daemon.log.read_text()[-4000:]}"
+
+    assert isinstance(alarm, Alarm)
+    assert (alarm.agent, alarm.monitor, alarm.detector) == (AGENT, "avg-reward-20", "page-hinkley")
+    assert alarm.score < 0  # average reward dropped
+    # Raised after the drift, not before: t of the transition's first state, and t counts
+    # every state, the episode_start ones included (one per 200 steps).
+    assert alarm.t is not None and alarm.t >= DRIFT_AT
+    assert alarm.step >= DRIFT_AT - 1
+
+    served = http_get(f"{daemon.http}/alarms?agent={AGENT}")
+    served_list: List[dict] = served["alarms"] if isinstance(served, dict) else served
+    assert any(Alarm.from_dict(a) == alarm for a in served_list), served
+
+    metrics = http_get(f"{daemon.http}/metrics")
+    m = re.search(
+        rf'^envdrift_alarms_total\{{[^}}]*agent="{AGENT}"[^}}]*\}} (\S+)', metrics, re.M
+    )
+    assert m and float(m.group(1)) >= 1, metrics
+    steps = re.search(rf'^envdrift_steps_total\{{[^}}]*agent="{AGENT}"[^}}]*\}} (\S+)', metrics, re.M)
+    assert steps and float(steps.group(1)) > DRIFT_AT, metrics
+
+
+def test_deploy_files_use_metrics_the_daemon_exports(daemon: Daemon) -> None:
+    """Every metric in deploy/ (dashboard, alert rules) is a family in the live /metrics."""
+    text = http_get(f"{daemon.http}/metrics")
+    families = dict(re.findall(r"^# TYPE (\S+) (\S+)$", text, re.M))
+    suffix_type = {"_total": "counter", "_bucket": "histogram", "_sum": "histogram",
+                   "_count": "histogram"}
+    used = set()
+    for f in [ROOT / "deploy" / "grafana" / "envdrift-dashboard.json",
+              ROOT / "deploy" / "prometheus" / "alerts.yml"]:
+        used |= set(re.findall(r"\b(envdrift_[a-z_]+)\b", f.read_text()))
+    assert used
+    for name in sorted(used):
+        family, kind = name, None
+        for suffix, t in suffix_type.items():
+            if name.endswith(suffix) and name[: -len(suffix)] in families:
+                family, kind = name[: -len(suffix)], t
+        assert family in families, f"{name} is used in deploy/ but the daemon exports no {family}"
+        if kind:
+            assert families[family] == kind, f"{family} is a {families[family]}, not a {kind}"
+        else:
+            assert families[family] in ("gauge", "unknown", "info", "stateset"), (
+                f"{name} is a {families[family]}: query it with its suffix"
+            )
