@@ -7,9 +7,11 @@
 
 mod reference;
 mod snapshot;
+mod synthetic;
 
 pub use reference::ReferenceStats;
 pub use snapshot::{FORMAT_VERSION, MAGIC, SnapshotError};
+pub use synthetic::synthetic_snapshot;
 
 use serde::{Deserialize, Serialize};
 

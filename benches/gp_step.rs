@@ -1,0 +1,55 @@
+//! The per-step cost of GPAction: GP mean prediction, then the whole pipeline step (predict,
+//! score, normalise, detector update), with 100 inducing points at GP input dims 6 (obs 3,
+//! Pendulum-like) and 22 (obs 11, Reacher-like).
+//!
+//! `cargo bench --bench gp_step`
+
+use std::hint::black_box;
+use std::sync::Arc;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use envdrift::data::TransitionRef;
+use envdrift::detect::DetectorSpec;
+use envdrift::model::{MonitorKind, synthetic_snapshot};
+use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions};
+
+fn bench(c: &mut Criterion) {
+    for (obs_dim, action_dim) in [(3usize, 1usize), (11, 2)] {
+        let d = 2 * obs_dim;
+        let snap = synthetic_snapshot(MonitorKind::GpAction, obs_dim, action_dim, 100, 1).expect("model");
+        let model = LoadedModel::new(snap).expect("load");
+        let obs: Vec<f64> = (0..obs_dim).map(|i| 0.1 * i as f64).collect();
+        let next: Vec<f64> = obs.iter().map(|x| x + 0.01).collect();
+        let action = vec![0.3; action_dim];
+        let tr = TransitionRef {
+            obs: &obs,
+            action: &action,
+            reward: -1.0,
+            next_obs: &next,
+            terminated: false,
+            truncated: false,
+        };
+
+        let gp = model.snapshot.gp.as_ref().expect("gp");
+        let x: Vec<f64> = (0..d).map(|i| 0.05 * i as f64).collect();
+        let mut scratch = vec![0.0; d];
+        let mut out = vec![0.0; action_dim];
+        c.bench_function(&format!("gp_predict_mean/m100_d{d}"), |b| {
+            b.iter(|| {
+                gp.predict_mean_into(black_box(&x), &mut scratch, &mut out);
+                black_box(out[0])
+            })
+        });
+
+        for detector in ["page-hinkley", "adwin", "kswin", "prob-cusum"] {
+            let spec = DetectorSpec::parse(detector, &[]).expect("spec");
+            let mut p = Pipeline::new(Arc::clone(&model), &spec, PipelineOptions::default()).expect("pipeline");
+            c.bench_function(&format!("gp_action_step/m100_d{d}/{detector}"), |b| {
+                b.iter(|| black_box(p.step(black_box(&tr)).map(|o| o.alarm)))
+            });
+        }
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
