@@ -16,7 +16,8 @@ use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions};
 fn bench(c: &mut Criterion) {
     for (obs_dim, action_dim) in [(3usize, 1usize), (11, 2)] {
         let d = 2 * obs_dim;
-        let snap = synthetic_snapshot(MonitorKind::GpAction, obs_dim, action_dim, 100, 1).expect("model");
+        let snap =
+            synthetic_snapshot(MonitorKind::GpAction, obs_dim, action_dim, 100, 1).expect("model");
         let model = LoadedModel::new(snap).expect("load");
         let obs: Vec<f64> = (0..obs_dim).map(|i| 0.1 * i as f64).collect();
         let next: Vec<f64> = obs.iter().map(|x| x + 0.01).collect();
@@ -43,7 +44,8 @@ fn bench(c: &mut Criterion) {
 
         for detector in ["page-hinkley", "adwin", "kswin", "prob-cusum"] {
             let spec = DetectorSpec::parse(detector, &[]).expect("spec");
-            let mut p = Pipeline::new(Arc::clone(&model), &spec, PipelineOptions::default()).expect("pipeline");
+            let mut p = Pipeline::new(Arc::clone(&model), &spec, PipelineOptions::default())
+                .expect("pipeline");
             c.bench_function(&format!("gp_action_step/m100_d{d}/{detector}"), |b| {
                 b.iter(|| black_box(p.step(black_box(&tr)).map(|o| o.alarm)))
             });

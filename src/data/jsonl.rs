@@ -227,4 +227,25 @@ mod tests {
             "{err}"
         );
     }
+
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_text_never_panics(text in "\\PC{0,200}") {
+            let _ = read_transitions(text.as_bytes());
+        }
+
+        #[test]
+        fn valid_records_always_read_back(
+            obs in proptest::collection::vec(-1e6f64..1e6, 1..5),
+            action in proptest::collection::vec(-1e3f64..1e3, 1..3),
+            reward in -1e6f64..1e6,
+        ) {
+            let t = tr(obs, action);
+            let t = Transition { reward, ..t };
+            let mut w = TransitionWriter::new(Vec::new());
+            w.write(&t).unwrap();
+            let back = read_transitions(&w.finish().unwrap()[..]).unwrap();
+            proptest::prop_assert_eq!(back, vec![t]);
+        }
+    }
 }

@@ -274,4 +274,14 @@ mod tests {
         let err = ModelSnapshot::load(&dir.path().join("missing")).unwrap_err();
         assert!(err.to_string().contains("missing"), "{err}");
     }
+
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..400)) {
+            let _ = ModelSnapshot::from_bytes(&bytes);
+            let mut with_magic = MAGIC.to_vec();
+            with_magic.extend_from_slice(&bytes);
+            proptest::prop_assert!(ModelSnapshot::from_bytes(&with_magic).is_err());
+        }
+    }
 }

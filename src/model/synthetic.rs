@@ -25,7 +25,9 @@ pub fn synthetic_snapshot(
     for _ in 0..dout {
         let lengthscales = (0..din).map(|_| rng.random_range(0.5..2.0)).collect();
         let kernel = SeArd::new(rng.random_range(0.5..1.5), lengthscales)?;
-        let z: Vec<f64> = (0..inducing * din).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let z: Vec<f64> = (0..inducing * din)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
         let q_mean: Vec<f64> = (0..inducing).map(|_| rng.random_range(-1.0..1.0)).collect();
         let mut q_cov = vec![0.0; inducing * inducing];
         for i in 0..inducing {
@@ -54,4 +56,23 @@ pub fn synthetic_snapshot(
             ..Default::default()
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn is_valid_deterministic_and_round_trips() {
+        let a = synthetic_snapshot(MonitorKind::GpState, 3, 1, 10, 4).unwrap();
+        let b = synthetic_snapshot(MonitorKind::GpState, 3, 1, 10, 4).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.gp.as_ref().unwrap().input_dim(), 4);
+        assert_eq!(a.gp.as_ref().unwrap().output_dim(), 3);
+        assert_eq!(
+            ModelSnapshot::from_bytes(&a.to_bytes().unwrap()).unwrap(),
+            a
+        );
+        assert!(synthetic_snapshot(MonitorKind::AvgReward { window: 5 }, 3, 1, 10, 4).is_err());
+    }
 }

@@ -106,4 +106,24 @@ mod tests {
             / 7.0;
         assert!((last.unwrap() - exact).abs() < 1e-9);
     }
+
+    proptest::proptest! {
+        #[test]
+        fn equals_the_naive_mean_of_the_last_window(
+            rewards in proptest::collection::vec(-100.0f64..100.0, 1..300),
+            window in 1usize..40,
+        ) {
+            let mut m = AvgRewardMonitor::new(window);
+            for (i, &r) in rewards.iter().enumerate() {
+                let got = step(&mut m, r);
+                if i + 1 < window {
+                    proptest::prop_assert_eq!(got, None);
+                } else {
+                    let naive = rewards[i + 1 - window..=i].iter().sum::<f64>() / window as f64;
+                    let got = got.unwrap();
+                    proptest::prop_assert!((got - naive).abs() < 1e-9, "{} vs {}", got, naive);
+                }
+            }
+        }
+    }
 }
