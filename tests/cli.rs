@@ -1,0 +1,212 @@
+//! The `replay` and `inspect` subcommands, end to end through the binary.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use envdrift::data::{Transition, TransitionWriter};
+use envdrift::model::{MonitorKind, synthetic_snapshot};
+
+fn envdrift(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .args(args)
+        .output()
+        .expect("run envdrift")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Rewards around -1 (a deterministic wobble) that fall to around -3 from step `drift_at`.
+fn reward_file(path: &Path, steps: usize, drift_at: usize) {
+    let mut w = TransitionWriter::new(std::fs::File::create(path).unwrap());
+    for i in 0..steps {
+        let wobble = ((i * 37) % 11) as f64 / 10.0 - 0.5;
+        let reward = if i < drift_at { -1.0 } else { -3.0 } + wobble;
+        w.write(&Transition {
+            obs: vec![0.0],
+            action: vec![0.0],
+            reward,
+            next_obs: vec![0.0],
+            terminated: false,
+            truncated: i % 200 == 199,
+            agent: None,
+            t: Some(i as u64),
+        })
+        .unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn replay_avg_reward_detects_a_reward_drop_after_the_drift() {
+    let dir = tempfile::tempdir().unwrap();
+    let (reference, production) = (dir.path().join("ref.jsonl"), dir.path().join("prod.jsonl"));
+    reward_file(&reference, 1000, usize::MAX);
+    reward_file(&production, 2000, 1000);
+    let scores = dir.path().join("scores.csv");
+    let out = envdrift(&[
+        "replay",
+        "--monitor",
+        "avg-reward",
+        "--window",
+        "20",
+        "--reference",
+        reference.to_str().unwrap(),
+        "--data",
+        production.to_str().unwrap(),
+        "--detector",
+        "page-hinkley",
+        "--json",
+        "--scores",
+        scores.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let report: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(report["steps"], 2000);
+    assert_eq!(report["monitor"], "avg-reward-20");
+    let alarms = report["alarms"].as_array().unwrap();
+    assert!(!alarms.is_empty(), "no alarm: {report}");
+    let first = alarms[0]["step"].as_u64().unwrap();
+    assert!((1000..1200).contains(&first), "first alarm at {first}");
+    assert!(alarms.iter().all(|a| a["score"].as_f64().unwrap() < 0.0));
+    let csv = std::fs::read_to_string(&scores).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "agent,step,raw,score,alarm");
+    assert_eq!(lines.len(), 2001);
+    // Warm-up: no score until the window is full.
+    assert_eq!(lines[1], ",0,,,0");
+    assert!(lines[20].starts_with(",19,"));
+    assert!(!lines[20].ends_with(",,0"));
+}
+
+#[test]
+fn replay_gp_action_model_and_inspect() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m.envdrift");
+    synthetic_snapshot(MonitorKind::GpAction, 3, 1, 20, 5)
+        .unwrap()
+        .save(&model)
+        .unwrap();
+    let data = dir.path().join("d.jsonl");
+    let mut w = TransitionWriter::new(std::fs::File::create(&data).unwrap());
+    for i in 0..300 {
+        let x = (i as f64 * 0.1).sin();
+        w.write(&Transition {
+            obs: vec![x, 0.5 * x, 1.0],
+            action: vec![if i < 150 { 0.0 } else { 3.0 }],
+            reward: 0.0,
+            next_obs: vec![x + 0.1, 0.5 * x, 1.0],
+            terminated: false,
+            truncated: false,
+            agent: Some(if i % 2 == 0 { "a".into() } else { "b".into() }),
+            t: None,
+        })
+        .unwrap();
+    }
+    w.finish().unwrap();
+    let out = envdrift(&[
+        "replay",
+        "--model",
+        model.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--detector",
+        "adwin",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // Two agents of 150 steps each; both see the action jump at their step 75.
+    assert!(stderr(&out).starts_with("300 steps"), "{}", stderr(&out));
+    for agent in ["a", "b"] {
+        let first = stdout(&out)
+            .lines()
+            .find(|l| l.starts_with(&format!("alarm agent {agent} ")))
+            .map(|l| l.split_whitespace().nth(4).unwrap().parse::<u64>().unwrap());
+        assert!(
+            matches!(first, Some(s) if s >= 75),
+            "agent {agent}: {}",
+            stdout(&out)
+        );
+    }
+
+    let out = envdrift(&["inspect", model.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(v["monitor"], "gp-action");
+    assert_eq!(v["gp_input_dim"], 6);
+    assert_eq!(v["gp_outputs"].as_array().unwrap().len(), 1);
+    assert_eq!(v["gp_outputs"][0]["inducing"], 20);
+    assert_eq!(v["reference"]["sample"], 400);
+    let text = envdrift(&["inspect", model.to_str().unwrap()]);
+    assert!(stdout(&text).contains("gp-action"), "{}", stdout(&text));
+}
+
+#[test]
+fn bad_input_names_the_problem_and_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m.envdrift");
+    synthetic_snapshot(MonitorKind::GpAction, 3, 1, 5, 5)
+        .unwrap()
+        .save(&model)
+        .unwrap();
+    let data = dir.path().join("d.jsonl");
+    std::fs::write(
+        &data,
+        "{\"obs\":[0,0,0],\"action\":[0],\"reward\":0,\"next_obs\":[0,0,0]}\n{\"obs\":[0,0],\"action\":[0],\"reward\":0,\"next_obs\":[0,0]}\n",
+    )
+    .unwrap();
+    let m = model.to_str().unwrap();
+    let d = data.to_str().unwrap();
+    let out = envdrift(&["replay", "--model", m, "--data", d, "--detector", "adwin"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("line 2") && stderr(&out).contains("obs"),
+        "{}",
+        stderr(&out)
+    );
+
+    let out = envdrift(&["replay", "--model", m, "--data", d, "--detector", "cusum"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("unknown detector `cusum`"),
+        "{}",
+        stderr(&out)
+    );
+
+    let out = envdrift(&[
+        "replay",
+        "--model",
+        m,
+        "--data",
+        d,
+        "--detector",
+        "adwin",
+        "--param",
+        "deltaa=1",
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("deltaa"), "{}", stderr(&out));
+
+    let mut bytes = std::fs::read(&model).unwrap();
+    bytes.truncate(bytes.len() - 10);
+    std::fs::write(&model, bytes).unwrap();
+    let out = envdrift(&["inspect", m]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("truncated"), "{}", stderr(&out));
+
+    let out = envdrift(&[
+        "replay",
+        "--monitor",
+        "avg-reward",
+        "--data",
+        d,
+        "--detector",
+        "adwin",
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--reference"), "{}", stderr(&out));
+}
