@@ -19,6 +19,8 @@
 //! - [`train`]: the offline fit of the sparse GP (collapsed variational bound, analytic
 //!   gradients, L-BFGS).
 //! - [`sim`]: simulated environments and fixed controllers, for demos, tests and load.
+//! - [`eval`]: the paper's evaluation metrics (false alarms, delay, normalised score, ranks,
+//!   AUC).
 //!
 //! The daemon layer (feature `daemon`, on by default) depends on the core, never the reverse:
 //!
@@ -33,6 +35,7 @@
 
 pub mod data;
 pub mod detect;
+pub mod eval;
 pub mod gp;
 pub mod model;
 pub mod monitor;
