@@ -8,10 +8,12 @@ use std::collections::BTreeMap;
 use envdrift::eval::{RunOutcome, friedman, normalised_scores};
 
 type Key = (String, String); // (env, detector)
+/// run -> method -> metric -> value
+type Runs = BTreeMap<u32, BTreeMap<String, BTreeMap<String, f64>>>;
 
 struct Published {
     /// (env, detector) -> run -> method -> (metric -> value)
-    blocks: BTreeMap<Key, BTreeMap<u32, BTreeMap<String, BTreeMap<String, f64>>>>,
+    blocks: BTreeMap<Key, Runs>,
 }
 
 fn load() -> Published {
@@ -20,8 +22,7 @@ fn load() -> Published {
         "/tests/data/published/published-runs.csv"
     ))
     .unwrap();
-    let mut blocks: BTreeMap<Key, BTreeMap<u32, BTreeMap<String, BTreeMap<String, f64>>>> =
-        BTreeMap::new();
+    let mut blocks: BTreeMap<Key, Runs> = BTreeMap::new();
     for line in text.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         assert_eq!(f.len(), 6, "{line}");
