@@ -1,1 +1,423 @@
-//! The daemon: `run(config, shutdown)` around the core pipeline.
+//! The daemon: `envdrift serve` around the core pipeline.
+//!
+//! ```text
+//! Zenoh callbacks --try_send--> bounded ingest queue --> processing thread (Engine: decode,
+//!   join, one Pipeline per agent x monitor) --alarms--> alarm writer thread (log + fsync,
+//!   then Zenoh publish, /alarms store, SSE broadcast)
+//! HTTP (axum, tokio) reads shared views and metrics; reset and reload are commands the
+//!   processing thread applies between messages.
+//! ```
+//!
+//! Zenoh's threads never block on us (a full queue drops and counts), the processing thread
+//! never waits on disk (alarms go to their own thread), and an alarm is on disk before it is
+//! published anywhere.
+
+pub mod agents;
+pub mod alarms;
+pub mod bus;
+pub mod config;
+pub mod http;
+pub mod join;
+pub mod metrics;
+pub mod monitors;
+mod ratelog;
+pub mod reload;
+pub mod systemd;
+pub mod wire;
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use tokio::sync::{broadcast, oneshot, watch};
+
+pub use config::{Config, ConfigError};
+pub use reload::ReloadReport;
+
+use agents::{AgentsView, Command, Engine};
+use alarms::{Alarm, AlarmLog, AlarmStore};
+use bus::Inbound;
+use metrics::{Metrics, ModelInfo};
+use monitors::MonitorDef;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{0}")]
+    Monitor(String),
+    #[error(transparent)]
+    AlarmLog(#[from] alarms::AlarmLogError),
+    #[error(transparent)]
+    Bus(#[from] bus::BusError),
+    #[error("http.listen {addr}: {source}")]
+    Http {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("internal: {0}")]
+    Internal(String),
+}
+
+/// What reset and reload need, shared by HTTP handlers and the signal loop.
+pub struct Control {
+    commands: Mutex<mpsc::Sender<Command>>,
+    state: tokio::sync::Mutex<(Config, Vec<Arc<MonitorDef>>)>,
+    metrics: Metrics,
+}
+
+impl Control {
+    /// Fresh detectors for one agent. `None` when the daemon is stopping.
+    pub async fn reset(&self, agent: String) -> Option<bool> {
+        let (reply, rx) = oneshot::channel();
+        self.send(Command::Reset { agent, reply })?;
+        rx.await.ok()
+    }
+
+    fn send(&self, cmd: Command) -> Option<()> {
+        let tx = self.commands.lock().unwrap_or_else(|p| p.into_inner());
+        tx.send(cmd).ok()
+    }
+
+    /// Re-reads the configuration file the daemon was started with, and every model.
+    pub async fn reload(&self) -> ReloadReport {
+        let source = self.state.lock().await.0.source.clone();
+        let new = match source {
+            Some(path) => match tokio::task::spawn_blocking(move || Config::load(&path)).await {
+                Ok(r) => r.map_err(|e| e.to_string()),
+                Err(e) => Err(e.to_string()),
+            },
+            None => Err("the daemon was started without a configuration file".into()),
+        };
+        self.reload_with(new).await
+    }
+
+    /// Applies a new configuration (or reports why there is none).
+    pub async fn reload_with(&self, new: Result<Config, String>) -> ReloadReport {
+        systemd::reloading();
+        let mut state = self.state.lock().await;
+        let report = match new {
+            Err(e) => {
+                tracing::error!(error = %e, "reload: configuration not applied");
+                ReloadReport::failed(e)
+            }
+            Ok(new) => {
+                let (old_config, old) = (state.0.clone(), state.1.clone());
+                let planned = {
+                    let new = new.clone();
+                    tokio::task::spawn_blocking(move || reload::plan(&old_config, &old, &new)).await
+                };
+                match planned {
+                    Err(e) => ReloadReport::failed(format!("reload task failed: {e}")),
+                    Ok((monitors, report)) => {
+                        let (reply, rx) = oneshot::channel();
+                        let sent = self.send(Command::Swap {
+                            monitors: monitors.clone(),
+                            reply,
+                        });
+                        if sent.is_none() || rx.await.is_err() {
+                            ReloadReport::failed("the daemon is stopping".into())
+                        } else {
+                            set_model_info(&self.metrics, &state.1, &monitors);
+                            let mut kept = new;
+                            // Restart-only sections stay as they run.
+                            kept.zenoh = state.0.zenoh.clone();
+                            kept.bus = state.0.bus.clone();
+                            kept.http = state.0.http.clone();
+                            kept.alarms = state.0.alarms.clone();
+                            kept.limits = state.0.limits.clone();
+                            *state = (kept, monitors);
+                            report
+                        }
+                    }
+                }
+            }
+        };
+        let result = match (&report.error, report.ok) {
+            (Some(_), _) => "failed",
+            (None, true) => "ok",
+            (None, false) => "partial",
+        };
+        self.metrics
+            .reloads
+            .get_or_create(&metrics::ReloadResult {
+                result: result.into(),
+            })
+            .inc();
+        let summary = report.summary();
+        tracing::info!("{summary}");
+        systemd::reloaded(&summary);
+        report
+    }
+}
+
+fn model_labels(m: &MonitorDef) -> ModelInfo {
+    ModelInfo {
+        monitor: m.name.clone(),
+        model_id: m.model.id.clone(),
+        kind: m.kind_name(),
+    }
+}
+
+fn set_model_info(metrics: &Metrics, old: &[Arc<MonitorDef>], new: &[Arc<MonitorDef>]) {
+    for m in old {
+        metrics.model_info.remove(&model_labels(m));
+    }
+    for m in new {
+        metrics.model_info.get_or_create(&model_labels(m)).set(1);
+    }
+}
+
+/// A running daemon. Dropping it without [`Daemon::shutdown`] leaves threads to die with the
+/// process; call `shutdown` to drain queues and flush the alarm log.
+pub struct Daemon {
+    http_addr: SocketAddr,
+    control: Arc<Control>,
+    ready: Arc<AtomicBool>,
+    metrics: Metrics,
+    stop_tx: watch::Sender<bool>,
+    session: zenoh::Session,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    ingest: SyncSender<Inbound>,
+    worker: JoinHandle<()>,
+    writer: JoinHandle<()>,
+    http_task: tokio::task::JoinHandle<()>,
+}
+
+impl Daemon {
+    /// Loads models, opens the alarm log and the Zenoh session, binds HTTP, and reports ready
+    /// (to `/readyz` and systemd) only once all of that has worked.
+    pub async fn start(config: Config) -> Result<Self, DaemonError> {
+        let (metrics, registry) = Metrics::new();
+        let token = config.token()?.map(Arc::<str>::from);
+        let monitor_cfgs = config.monitors.clone();
+        let monitors = tokio::task::spawn_blocking(move || monitors::load_all(&monitor_cfgs))
+            .await
+            .map_err(|e| DaemonError::Internal(e.to_string()))?
+            .map_err(DaemonError::Monitor)?;
+        set_model_info(&metrics, &[], &monitors);
+        for m in &monitors {
+            tracing::info!(monitor = %m.name, kind = %m.kind_name(), model_id = %m.model.id, source = %m.source, detector = m.detector.name(), "monitor loaded");
+        }
+
+        let (log, loaded) = AlarmLog::open(&config.alarms.log, config.alarms.memory)?;
+        tracing::info!(path = %config.alarms.log.display(), alarms = loaded.total, unreadable_lines = loaded.bad_lines, "alarm log opened");
+        let store = Arc::new(AlarmStore::new(loaded.recent, config.alarms.memory));
+        let (live, _) = broadcast::channel(config.limits.sse_buffer);
+
+        let session = bus::open(&config.zenoh).await?;
+        tracing::info!(mode = config.zenoh.mode.as_str(), listen = ?config.zenoh.listen, connect = ?config.zenoh.connect, "zenoh session open");
+
+        let prefix = config.bus.prefix.clone();
+        let (alarm_tx, alarm_rx) = mpsc::sync_channel::<Alarm>(1024);
+        let writer = {
+            let (session, prefix, store, live, metrics) = (
+                session.clone(),
+                prefix.clone(),
+                Arc::clone(&store),
+                live.clone(),
+                metrics.clone(),
+            );
+            std::thread::Builder::new()
+                .name("envdrift-alarms".into())
+                .spawn(move || {
+                    alarm_writer(alarm_rx, log, |a| {
+                        bus::publish_alarm(&session, &prefix, a);
+                        store.push(a.clone());
+                        let _ = live.send(Arc::new(a.clone()));
+                    }, &metrics)
+                })
+                .map_err(|e| DaemonError::Internal(e.to_string()))?
+        };
+
+        let view = Arc::new(AgentsView::default());
+        let (ingest, ingest_rx) = mpsc::sync_channel::<Inbound>(config.limits.ingest_queue);
+        let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
+        let engine = Engine::new(
+            prefix.clone(),
+            monitors.clone(),
+            config.limits.max_agents,
+            metrics.clone(),
+            Arc::clone(&view),
+            alarm_tx,
+        );
+        let worker = std::thread::Builder::new()
+            .name("envdrift-process".into())
+            .spawn(move || process(engine, ingest_rx, cmd_rx))
+            .map_err(|e| DaemonError::Internal(e.to_string()))?;
+
+        let subscribers = bus::subscribe(&session, &prefix, ingest.clone(), &metrics).await?;
+
+        let control = Arc::new(Control {
+            commands: Mutex::new(cmd_tx),
+            state: tokio::sync::Mutex::new((config.clone(), monitors)),
+            metrics: metrics.clone(),
+        });
+        let ready = Arc::new(AtomicBool::new(false));
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let listener = tokio::net::TcpListener::bind(config.http.listen)
+            .await
+            .map_err(|source| DaemonError::Http {
+                addr: config.http.listen,
+                source,
+            })?;
+        let http_addr = listener.local_addr().map_err(|source| DaemonError::Http {
+            addr: config.http.listen,
+            source,
+        })?;
+        let app = http::router(http::AppState {
+            ready: Arc::clone(&ready),
+            registry: Arc::new(registry),
+            view,
+            store,
+            live,
+            token,
+            control: Arc::clone(&control),
+            stopping: stop_rx.clone(),
+        });
+        let http_task = {
+            let mut stop = stop_rx;
+            tokio::spawn(async move {
+                let serve = axum::serve(listener, app).with_graceful_shutdown(async move {
+                    let _ = stop.wait_for(|v| *v).await;
+                });
+                if let Err(e) = serve.await {
+                    tracing::error!(error = %e, "http server failed");
+                }
+            })
+        };
+        tracing::info!(addr = %http_addr, "http listening");
+
+        ready.store(true, Ordering::SeqCst);
+        metrics.up.set(1);
+        systemd::ready();
+        tracing::info!("ready");
+        Ok(Self {
+            http_addr,
+            control,
+            ready,
+            metrics,
+            stop_tx,
+            session,
+            subscribers,
+            ingest,
+            worker,
+            writer,
+            http_task,
+        })
+    }
+
+    /// The bound HTTP address (useful with port 0).
+    pub fn http_addr(&self) -> SocketAddr {
+        self.http_addr
+    }
+
+    pub fn control(&self) -> Arc<Control> {
+        Arc::clone(&self.control)
+    }
+
+    /// Graceful stop: readiness fails first, intake stops, queued messages are processed,
+    /// the alarm log is synced and queued alarms published, then HTTP and Zenoh close.
+    pub async fn shutdown(self) -> Result<(), DaemonError> {
+        tracing::info!("stopping");
+        self.ready.store(false, Ordering::SeqCst);
+        self.metrics.up.set(0);
+        systemd::stopping();
+        for s in self.subscribers {
+            if let Err(e) = s.undeclare().await {
+                tracing::warn!(error = %e, "undeclaring a subscriber failed");
+            }
+        }
+        let ingest = self.ingest;
+        let worker = self.worker;
+        let writer = self.writer;
+        tokio::task::spawn_blocking(move || {
+            // Behind everything already queued.
+            let _ = ingest.send(Inbound::Stop);
+            drop(ingest);
+            let w = worker.join();
+            // The engine (and with it the alarm sender) is gone: the writer drains and ends.
+            let a = writer.join();
+            w.and(a)
+        })
+        .await
+        .map_err(|e| DaemonError::Internal(e.to_string()))?
+        .map_err(|_| DaemonError::Internal("a daemon thread panicked".into()))?;
+        let _ = self.stop_tx.send(true);
+        if tokio::time::timeout(Duration::from_secs(10), self.http_task)
+            .await
+            .is_err()
+        {
+            tracing::warn!("http server did not stop within 10 s");
+        }
+        if let Err(e) = self.session.close().await {
+            tracing::warn!(error = %e, "closing the zenoh session failed");
+        }
+        tracing::info!("stopped");
+        Ok(())
+    }
+}
+
+/// Runs the daemon until `shutdown` completes, then stops it gracefully.
+pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> Result<(), DaemonError> {
+    let daemon = Daemon::start(config).await?;
+    shutdown.await;
+    daemon.shutdown().await
+}
+
+/// The processing thread: messages in order, commands between messages, watchdog pings.
+fn process(mut engine: Engine, rx: mpsc::Receiver<Inbound>, commands: mpsc::Receiver<Command>) {
+    let binary = bus::binary_encoding();
+    let mut watchdog = systemd::Watchdog::from_env();
+    let tick = watchdog.tick();
+    loop {
+        match rx.recv_timeout(tick) {
+            Ok(Inbound::Sample(sample)) => {
+                let payload = sample.payload().to_bytes();
+                engine.handle(
+                    sample.key_expr().as_str(),
+                    bus::is_binary(&sample, &binary),
+                    &payload,
+                );
+            }
+            Ok(Inbound::Stop) | Err(RecvTimeoutError::Disconnected) => break,
+            Err(RecvTimeoutError::Timeout) => {}
+        }
+        while let Ok(cmd) = commands.try_recv() {
+            engine.command(cmd);
+        }
+        watchdog.maybe_ping();
+    }
+    tracing::info!(agents = engine.agents(), "processing stopped");
+}
+
+/// The alarm writer thread: each batch of alarms is written and synced, then handed on.
+fn alarm_writer(
+    rx: mpsc::Receiver<Alarm>,
+    mut log: AlarmLog,
+    mut deliver: impl FnMut(&Alarm),
+    metrics: &Metrics,
+) {
+    while let Ok(first) = rx.recv() {
+        let mut batch = vec![first];
+        while batch.len() < 256 {
+            match rx.try_recv() {
+                Ok(a) => batch.push(a),
+                Err(_) => break,
+            }
+        }
+        if let Err(e) = log.append(&mut batch) {
+            metrics.alarm_log_errors.inc_by(batch.len() as u64);
+            tracing::error!(error = %e, alarms = batch.len(), "alarm log write failed; publishing anyway");
+        }
+        for a in &batch {
+            deliver(a);
+        }
+    }
+    tracing::info!(next_seq = log.next_seq(), "alarm log closed");
+}

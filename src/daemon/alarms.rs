@@ -1,0 +1,370 @@
+//! Alarms: the record, the durable log (JSON Lines, synced to disk before an alarm is
+//! published anywhere, reloaded at start) and the in-memory store that `GET /alarms` pages
+//! through.
+
+use std::collections::VecDeque;
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::sync::RwLock;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+
+/// One alarm, as published on `<prefix>/<agent>/alarm`, logged and served over HTTP.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Alarm {
+    /// Position in the alarm log, assigned when the alarm is written.
+    pub seq: u64,
+    pub agent: String,
+    pub monitor: String,
+    pub kind: String,
+    pub detector: String,
+    pub model_id: String,
+    pub step: u64,
+    pub t: Option<u64>,
+    pub score: f64,
+    pub raw_score: f64,
+    pub time: String,
+    pub time_unix_ms: u64,
+}
+
+/// The time fields of an alarm raised now.
+pub fn now() -> (String, u64) {
+    let now = SystemTime::now();
+    let ms = now
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0);
+    (humantime::format_rfc3339_millis(now).to_string(), ms)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AlarmLogError {
+    #[error("alarm log {path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// The append-only alarm log.
+#[derive(Debug)]
+pub struct AlarmLog {
+    path: PathBuf,
+    file: File,
+    next_seq: u64,
+}
+
+/// What was found in an existing log at start.
+#[derive(Debug, Default)]
+pub struct Loaded {
+    /// The most recent alarms, oldest first, at most `memory` of them.
+    pub recent: Vec<Alarm>,
+    pub total: u64,
+    /// Lines that could not be read (a torn last line after a crash, for example).
+    pub bad_lines: u64,
+}
+
+impl AlarmLog {
+    /// Opens (creating it and its directory if needed) and reads the log.
+    pub fn open(path: &Path, memory: usize) -> Result<(Self, Loaded), AlarmLogError> {
+        let io = |source| AlarmLogError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let created = !path.exists();
+        if let Some(dir) = path.parent()
+            && !dir.as_os_str().is_empty()
+        {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let mut file = OpenOptions::new()
+            .read(true)
+            .append(true)
+            .create(true)
+            .open(path)
+            .map_err(io)?;
+        if created {
+            file.sync_all().map_err(io)?;
+            sync_dir(path);
+        }
+        let mut loaded = Loaded::default();
+        let mut recent = VecDeque::new();
+        let mut max_seq: Option<u64> = None;
+        let mut reader = BufReader::new(&mut file);
+        let mut line = String::new();
+        let mut ends_with_newline = true;
+        loop {
+            line.clear();
+            let n = reader.read_line(&mut line).map_err(io)?;
+            if n == 0 {
+                break;
+            }
+            ends_with_newline = line.ends_with('\n');
+            let text = line.trim();
+            if text.is_empty() {
+                continue;
+            }
+            match serde_json::from_str::<Alarm>(text) {
+                Ok(a) => {
+                    loaded.total += 1;
+                    max_seq = Some(max_seq.map_or(a.seq, |m| m.max(a.seq)));
+                    if recent.len() == memory {
+                        recent.pop_front();
+                    }
+                    recent.push_back(a);
+                }
+                Err(e) => {
+                    loaded.bad_lines += 1;
+                    tracing::warn!(path = %path.display(), error = %e, "skipping unreadable alarm log line");
+                }
+            }
+        }
+        drop(reader);
+        if !ends_with_newline {
+            // A torn last line: end it so the next alarm starts on a line of its own.
+            file.write_all(b"\n").map_err(io)?;
+            file.sync_data().map_err(io)?;
+        }
+        loaded.recent = recent.into();
+        Ok((
+            Self {
+                path: path.to_path_buf(),
+                file,
+                next_seq: max_seq.map_or(0, |m| m + 1),
+            },
+            loaded,
+        ))
+    }
+
+    /// Numbers, writes and syncs the alarms; when this returns Ok they survive a crash.
+    pub fn append(&mut self, alarms: &mut [Alarm]) -> Result<(), AlarmLogError> {
+        let mut buf = Vec::with_capacity(256 * alarms.len());
+        for a in alarms.iter_mut() {
+            a.seq = self.next_seq;
+            self.next_seq += 1;
+            // Serialising plain data to a Vec cannot fail.
+            let _ = serde_json::to_writer(&mut buf, a);
+            buf.push(b'\n');
+        }
+        let io = |source| AlarmLogError::Io {
+            path: self.path.display().to_string(),
+            source,
+        };
+        self.file.write_all(&buf).map_err(io)?;
+        self.file.sync_data().map_err(io)
+    }
+
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
+    }
+
+    /// Size of the log in bytes (for the operations view).
+    pub fn len_bytes(&mut self) -> u64 {
+        self.file.seek(SeekFrom::End(0)).unwrap_or(0)
+    }
+}
+
+/// Makes a newly created file's directory entry durable.
+fn sync_dir(path: &Path) {
+    if let Some(dir) = path.parent() {
+        let dir = if dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            dir
+        };
+        if let Ok(d) = File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+}
+
+/// Reads a whole log (for tools and tests).
+pub fn read_log(path: &Path) -> std::io::Result<Vec<Alarm>> {
+    let mut text = String::new();
+    File::open(path)?.read_to_string(&mut text)?;
+    Ok(text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect())
+}
+
+/// A query on the alarm store: `GET /alarms?agent=&monitor=&since=&until=&cursor=&limit=&order=`.
+#[derive(Debug, Clone, Default)]
+pub struct Query {
+    pub agent: Option<String>,
+    pub monitor: Option<String>,
+    /// Unix milliseconds, inclusive.
+    pub since_ms: Option<u64>,
+    /// Unix milliseconds, exclusive.
+    pub until_ms: Option<u64>,
+    /// Ascending: start at this seq. Descending: start below it.
+    pub cursor: Option<u64>,
+    pub limit: usize,
+    pub descending: bool,
+}
+
+/// The most recent alarms in memory, oldest first.
+#[derive(Debug)]
+pub struct AlarmStore {
+    alarms: RwLock<VecDeque<Alarm>>,
+    capacity: usize,
+}
+
+impl AlarmStore {
+    pub fn new(initial: Vec<Alarm>, capacity: usize) -> Self {
+        let mut alarms: VecDeque<Alarm> = initial.into();
+        while alarms.len() > capacity {
+            alarms.pop_front();
+        }
+        Self {
+            alarms: RwLock::new(alarms),
+            capacity,
+        }
+    }
+
+    pub fn push(&self, alarm: Alarm) {
+        let mut a = self.alarms.write().unwrap_or_else(|p| p.into_inner());
+        if a.len() == self.capacity {
+            a.pop_front();
+        }
+        a.push_back(alarm);
+    }
+
+    pub fn len(&self) -> usize {
+        self.alarms.read().map(|a| a.len()).unwrap_or(0)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Matching alarms and the cursor for the next page (None when there is none).
+    pub fn query(&self, q: &Query) -> (Vec<Alarm>, Option<u64>) {
+        let a = self.alarms.read().unwrap_or_else(|p| p.into_inner());
+        let keep = |x: &Alarm| {
+            q.agent.as_deref().is_none_or(|g| g == x.agent)
+                && q.monitor.as_deref().is_none_or(|m| m == x.monitor)
+                && q.since_ms.is_none_or(|s| x.time_unix_ms >= s)
+                && q.until_ms.is_none_or(|u| x.time_unix_ms < u)
+        };
+        let limit = q.limit.max(1);
+        let mut out = Vec::new();
+        let mut next = None;
+        if q.descending {
+            let end = q.cursor.map_or(a.len(), |c| a.partition_point(|x| x.seq < c));
+            for x in a.range(..end).rev().filter(|x| keep(x)) {
+                if out.len() == limit {
+                    next = out.last().map(|l: &Alarm| l.seq);
+                    break;
+                }
+                out.push(x.clone());
+            }
+        } else {
+            let start = q.cursor.map_or(0, |c| a.partition_point(|x| x.seq < c));
+            for x in a.range(start..).filter(|x| keep(x)) {
+                if out.len() == limit {
+                    next = Some(x.seq);
+                    break;
+                }
+                out.push(x.clone());
+            }
+        }
+        (out, next)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn alarm(agent: &str, ms: u64) -> Alarm {
+        Alarm {
+            seq: 0,
+            agent: agent.into(),
+            monitor: "m".into(),
+            kind: "avg-reward-10".into(),
+            detector: "adwin".into(),
+            model_id: "abc".into(),
+            step: 1,
+            t: Some(2),
+            score: -3.0,
+            raw_score: -1.0,
+            time: "2026-01-01T00:00:00.000Z".into(),
+            time_unix_ms: ms,
+        }
+    }
+
+    #[test]
+    fn survives_reopen_and_a_torn_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub/alarms.jsonl");
+        let (mut log, loaded) = AlarmLog::open(&path, 10).unwrap();
+        assert_eq!(loaded.total, 0);
+        let mut batch = vec![alarm("a", 1), alarm("b", 2)];
+        log.append(&mut batch).unwrap();
+        assert_eq!((batch[0].seq, batch[1].seq), (0, 1));
+        drop(log);
+        // A crash in the middle of a write leaves half a line.
+        OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .unwrap()
+            .write_all(b"{\"seq\": 2, \"age")
+            .unwrap();
+        let (mut log, loaded) = AlarmLog::open(&path, 10).unwrap();
+        assert_eq!((loaded.total, loaded.bad_lines), (2, 1));
+        assert_eq!(loaded.recent[1].agent, "b");
+        let mut more = vec![alarm("c", 3)];
+        log.append(&mut more).unwrap();
+        assert_eq!(more[0].seq, 2);
+        let all = read_log(&path).unwrap();
+        assert_eq!(all.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![0, 1, 2]);
+        let (_, loaded) = AlarmLog::open(&path, 2).unwrap();
+        assert_eq!(loaded.recent.len(), 2);
+        assert_eq!(loaded.recent[0].seq, 1);
+    }
+
+    #[test]
+    fn pages_and_filters() {
+        let alarms: Vec<Alarm> = (0..10)
+            .map(|i| Alarm {
+                seq: i,
+                ..alarm(if i % 2 == 0 { "even" } else { "odd" }, 100 + i)
+            })
+            .collect();
+        let store = AlarmStore::new(alarms, 8);
+        assert_eq!(store.len(), 8);
+        let q = Query {
+            limit: 3,
+            ..Default::default()
+        };
+        let (page, next) = store.query(&q);
+        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![2, 3, 4]);
+        let (page, next) = store.query(&Query { cursor: next, ..q.clone() });
+        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![5, 6, 7]);
+        let (page, next) = store.query(&Query { cursor: next, ..q.clone() });
+        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![8, 9]);
+        assert_eq!(next, None);
+        let (page, _) = store.query(&Query {
+            agent: Some("odd".into()),
+            since_ms: Some(104),
+            until_ms: Some(109),
+            limit: 100,
+            ..Default::default()
+        });
+        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![5, 7]);
+        let desc = Query {
+            limit: 4,
+            descending: true,
+            ..Default::default()
+        };
+        let (page, next) = store.query(&desc);
+        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![9, 8, 7, 6]);
+        let (page, next) = store.query(&Query { cursor: next, ..desc.clone() });
+        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![5, 4, 3, 2]);
+        assert_eq!(next, None);
+    }
+}

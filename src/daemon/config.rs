@@ -1,0 +1,645 @@
+//! The daemon's TOML configuration: parsed strictly (unknown keys are errors), overridden by
+//! `ENVDRIFT_<SECTION>_<KEY>` environment variables, and validated as a whole so that a bad
+//! value is reported at start with the key it came from.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::detect::DetectorSpec;
+use crate::monitor::PipelineOptions;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("{key}: {reason}")]
+    Invalid { key: String, reason: String },
+}
+
+fn invalid(key: impl Into<String>, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        key: key.into(),
+        reason: reason.into(),
+    }
+}
+
+/// The whole daemon configuration. See `config/envdrift.toml` for the documented example.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default)]
+    pub zenoh: ZenohConfig,
+    #[serde(default)]
+    pub bus: BusConfig,
+    #[serde(default)]
+    pub http: HttpConfig,
+    #[serde(default)]
+    pub alarms: AlarmsConfig,
+    #[serde(default)]
+    pub limits: LimitsConfig,
+    #[serde(default, rename = "monitor")]
+    pub monitors: Vec<MonitorConfig>,
+    /// Where the configuration came from, so reload can read it again.
+    #[serde(skip)]
+    pub source: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    Peer,
+    Client,
+    Router,
+}
+
+impl ZenohMode {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+            ZenohMode::Router => "router",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohConfig {
+    pub mode: ZenohMode,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    pub config_file: Option<PathBuf>,
+}
+
+impl Default for ZenohConfig {
+    fn default() -> Self {
+        Self {
+            mode: ZenohMode::Peer,
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: Vec::new(),
+            config_file: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BusConfig {
+    pub prefix: String,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        Self {
+            prefix: "envdrift".into(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HttpConfig {
+    pub listen: SocketAddr,
+    pub token: Option<String>,
+    pub token_file: Option<PathBuf>,
+}
+
+impl Default for HttpConfig {
+    fn default() -> Self {
+        Self {
+            listen: SocketAddr::from(([127, 0, 0, 1], 9464)),
+            token: None,
+            token_file: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlarmsConfig {
+    pub log: PathBuf,
+    pub memory: usize,
+}
+
+impl Default for AlarmsConfig {
+    fn default() -> Self {
+        Self {
+            log: PathBuf::from("alarms.jsonl"),
+            memory: 100_000,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsConfig {
+    pub max_agents: usize,
+    pub ingest_queue: usize,
+    pub sse_buffer: usize,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        Self {
+            max_agents: 1000,
+            ingest_queue: 65536,
+            sse_buffer: 1024,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MonitorConfig {
+    pub name: String,
+    #[serde(default = "all_agents")]
+    pub agents: Vec<String>,
+    pub model: Option<PathBuf>,
+    pub avg_reward: Option<AvgRewardConfig>,
+    pub detector: DetectorSpec,
+    #[serde(default)]
+    pub options: PipelineOptions,
+}
+
+fn all_agents() -> Vec<String> {
+    vec!["*".into()]
+}
+
+/// AveStepRew-W configured in place of a model file: the reference statistics are given, or
+/// computed from a transition file of the training environment.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AvgRewardConfig {
+    pub window: usize,
+    pub mu: Option<f64>,
+    pub sigma: Option<f64>,
+    pub reference: Option<PathBuf>,
+}
+
+/// Environment overrides: variable suffix (after `ENVDRIFT_`), TOML section, key, kind.
+const OVERRIDES: &[(&str, &str, &str, Kind)] = &[
+    ("ZENOH_MODE", "zenoh", "mode", Kind::Str),
+    ("ZENOH_LISTEN", "zenoh", "listen", Kind::List),
+    ("ZENOH_CONNECT", "zenoh", "connect", Kind::List),
+    ("ZENOH_CONFIG_FILE", "zenoh", "config_file", Kind::Str),
+    ("BUS_PREFIX", "bus", "prefix", Kind::Str),
+    ("HTTP_LISTEN", "http", "listen", Kind::Str),
+    ("HTTP_TOKEN", "http", "token", Kind::Str),
+    ("HTTP_TOKEN_FILE", "http", "token_file", Kind::Str),
+    ("ALARMS_LOG", "alarms", "log", Kind::Str),
+    ("ALARMS_MEMORY", "alarms", "memory", Kind::Int),
+    ("LIMITS_MAX_AGENTS", "limits", "max_agents", Kind::Int),
+    ("LIMITS_INGEST_QUEUE", "limits", "ingest_queue", Kind::Int),
+    ("LIMITS_SSE_BUFFER", "limits", "sse_buffer", Kind::Int),
+];
+
+/// Variables under `ENVDRIFT_` that are not configuration overrides (read by the CLI).
+const NOT_OVERRIDES: &[&str] = &["CONFIG", "LOG"];
+
+#[derive(Debug, Clone, Copy)]
+enum Kind {
+    Str,
+    List,
+    Int,
+}
+
+/// Names of the environment variables that override the configuration, for docs and errors.
+pub fn override_variables() -> impl Iterator<Item = String> {
+    OVERRIDES.iter().map(|(v, ..)| format!("ENVDRIFT_{v}"))
+}
+
+impl Config {
+    /// Reads `path`, applies the process environment's `ENVDRIFT_*` overrides and validates.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text, Some(path), std::env::vars())
+    }
+
+    /// Parses TOML text with the given environment; relative paths are resolved against the
+    /// directory of `path` (the working directory when there is none).
+    pub fn from_toml(
+        text: &str,
+        path: Option<&Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Self, ConfigError> {
+        let shown = path.map_or_else(|| "<config>".to_string(), |p| p.display().to_string());
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: shown.clone(),
+            message: e.to_string(),
+        })?;
+        apply_env(&mut table, env)?;
+        let mut config: Config = table.try_into().map_err(|e: toml::de::Error| {
+            ConfigError::Parse {
+                path: shown,
+                message: e.to_string(),
+            }
+        })?;
+        let base = path
+            .and_then(Path::parent)
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        config.resolve_paths(&base);
+        config.source = path.map(Path::to_path_buf);
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn resolve_paths(&mut self, base: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() && !base.as_os_str().is_empty() {
+                *p = base.join(&*p);
+            }
+        };
+        if let Some(p) = self.zenoh.config_file.as_mut() {
+            fix(p);
+        }
+        if let Some(p) = self.http.token_file.as_mut() {
+            fix(p);
+        }
+        fix(&mut self.alarms.log);
+        for m in &mut self.monitors {
+            if let Some(p) = m.model.as_mut() {
+                fix(p);
+            }
+            if let Some(p) = m.avg_reward.as_mut().and_then(|a| a.reference.as_mut()) {
+                fix(p);
+            }
+        }
+    }
+
+    /// Checks every value; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (key, list) in [
+            ("zenoh.listen", &self.zenoh.listen),
+            ("zenoh.connect", &self.zenoh.connect),
+        ] {
+            for (i, ep) in list.iter().enumerate() {
+                check_endpoint(ep).map_err(|r| invalid(format!("{key}[{i}]"), r))?;
+            }
+        }
+        if self.zenoh.mode == ZenohMode::Client && self.zenoh.connect.is_empty() {
+            return Err(invalid(
+                "zenoh.connect",
+                "client mode needs at least one router endpoint to connect to",
+            ));
+        }
+        check_prefix(&self.bus.prefix).map_err(|r| invalid("bus.prefix", r))?;
+        if self.http.token.is_some() && self.http.token_file.is_some() {
+            return Err(invalid(
+                "http.token",
+                "set either http.token or http.token_file, not both",
+            ));
+        }
+        if let Some(t) = &self.http.token
+            && t.trim().len() < 8
+        {
+            return Err(invalid("http.token", "must be at least 8 characters"));
+        }
+        if self.alarms.log.as_os_str().is_empty() {
+            return Err(invalid("alarms.log", "must be a file path"));
+        }
+        for (key, v, min) in [
+            ("alarms.memory", self.alarms.memory, 1),
+            ("limits.max_agents", self.limits.max_agents, 1),
+            ("limits.ingest_queue", self.limits.ingest_queue, 16),
+            ("limits.sse_buffer", self.limits.sse_buffer, 1),
+        ] {
+            if v < min {
+                return Err(invalid(key, format!("must be at least {min}, got {v}")));
+            }
+        }
+        if self.limits.max_agents > 1_000_000 {
+            return Err(invalid("limits.max_agents", "must be at most 1000000"));
+        }
+        if self.monitors.is_empty() {
+            return Err(invalid(
+                "monitor",
+                "no [[monitor]] configured: the daemon would watch nothing",
+            ));
+        }
+        let mut names = std::collections::HashSet::new();
+        for (i, m) in self.monitors.iter().enumerate() {
+            let key = format!("monitor[{i}]");
+            if !is_name(&m.name) {
+                return Err(invalid(
+                    format!("{key}.name"),
+                    format!("`{}` must match [A-Za-z0-9_.-]{{1,128}}", m.name),
+                ));
+            }
+            if !names.insert(m.name.as_str()) {
+                return Err(invalid(
+                    format!("{key}.name"),
+                    format!("`{}` is used by an earlier monitor", m.name),
+                ));
+            }
+            if m.agents.is_empty() {
+                return Err(invalid(format!("{key}.agents"), "needs at least one pattern"));
+            }
+            for (j, p) in m.agents.iter().enumerate() {
+                if p.is_empty() || !p.chars().all(|c| c == '*' || is_name_char(c)) {
+                    return Err(invalid(
+                        format!("{key}.agents[{j}]"),
+                        format!("`{p}`: a pattern is agent-name characters and `*`"),
+                    ));
+                }
+            }
+            match (&m.model, &m.avg_reward) {
+                (Some(_), Some(_)) => {
+                    return Err(invalid(key, "set either `model` or `avg_reward`, not both"));
+                }
+                (None, None) => {
+                    return Err(invalid(key, "needs `model` (a model file) or `avg_reward`"));
+                }
+                (None, Some(a)) => {
+                    let k = format!("{key}.avg_reward");
+                    if a.window == 0 || a.window > 1_000_000 {
+                        return Err(invalid(
+                            format!("{k}.window"),
+                            format!("must be in 1..=1000000, got {}", a.window),
+                        ));
+                    }
+                    match (a.mu, a.sigma, &a.reference) {
+                        (Some(mu), Some(sigma), None) => {
+                            if !mu.is_finite() {
+                                return Err(invalid(format!("{k}.mu"), "must be finite"));
+                            }
+                            if !(sigma.is_finite() && sigma > 0.0) {
+                                return Err(invalid(
+                                    format!("{k}.sigma"),
+                                    "must be finite and positive",
+                                ));
+                            }
+                        }
+                        (None, None, Some(_)) => {}
+                        _ => {
+                            return Err(invalid(
+                                k,
+                                "give `mu` and `sigma`, or `reference` (a transition file), not both",
+                            ));
+                        }
+                    }
+                }
+                (Some(_), None) => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// The bearer token for state-changing endpoints, read from `token_file` when set.
+    pub fn token(&self) -> Result<Option<String>, ConfigError> {
+        if let Some(path) = &self.http.token_file {
+            let t = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+                path: path.display().to_string(),
+                source,
+            })?;
+            let t = t.trim().to_string();
+            if t.len() < 8 {
+                return Err(invalid(
+                    "http.token_file",
+                    "the token must be at least 8 characters",
+                ));
+            }
+            return Ok(Some(t));
+        }
+        Ok(self.http.token.as_ref().map(|t| t.trim().to_string()))
+    }
+}
+
+fn apply_env(
+    table: &mut toml::Table,
+    env: impl IntoIterator<Item = (String, String)>,
+) -> Result<(), ConfigError> {
+    for (var, value) in env {
+        let Some(suffix) = var.strip_prefix("ENVDRIFT_") else {
+            continue;
+        };
+        if NOT_OVERRIDES.contains(&suffix) {
+            continue;
+        }
+        let Some((_, section, key, kind)) = OVERRIDES.iter().find(|(v, ..)| *v == suffix) else {
+            let known: Vec<String> = override_variables().collect();
+            return Err(invalid(
+                var.clone(),
+                format!(
+                    "unknown override variable (known: {}, ENVDRIFT_CONFIG)",
+                    known.join(", ")
+                ),
+            ));
+        };
+        let v = match kind {
+            Kind::Str => toml::Value::String(value),
+            Kind::List => toml::Value::Array(
+                value
+                    .split(',')
+                    .map(str::trim)
+                    .filter(|s| !s.is_empty())
+                    .map(|s| toml::Value::String(s.to_string()))
+                    .collect(),
+            ),
+            Kind::Int => {
+                let n: i64 = value.trim().parse().map_err(|_| {
+                    invalid(var.clone(), format!("`{value}` is not a whole number"))
+                })?;
+                toml::Value::Integer(n)
+            }
+        };
+        let entry = table
+            .entry(section.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        match entry {
+            toml::Value::Table(t) => {
+                t.insert(key.to_string(), v);
+            }
+            _ => return Err(invalid(*section, "must be a table")),
+        }
+    }
+    Ok(())
+}
+
+/// Explicit TCP endpoints only: `tcp/HOST:PORT`, never a wildcard address, so the daemon never
+/// listens on interfaces nobody chose.
+fn check_endpoint(ep: &str) -> Result<(), String> {
+    let Some(rest) = ep.strip_prefix("tcp/") else {
+        return Err(format!(
+            "`{ep}`: only tcp/HOST:PORT endpoints are supported (this build has TCP only)"
+        ));
+    };
+    let addr = rest.split('#').next().unwrap_or(rest);
+    let Some((host, port)) = addr.rsplit_once(':') else {
+        return Err(format!("`{ep}`: expected tcp/HOST:PORT"));
+    };
+    if port.parse::<u16>().is_err() {
+        return Err(format!("`{ep}`: port `{port}` is not a number in 0..=65535"));
+    }
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    if host.is_empty() || host == "0.0.0.0" || host == "::" {
+        return Err(format!(
+            "`{ep}`: name the address explicitly (for example tcp/127.0.0.1:7447), not a wildcard"
+        ));
+    }
+    Ok(())
+}
+
+fn check_prefix(prefix: &str) -> Result<(), String> {
+    if prefix.is_empty() {
+        return Err("must not be empty".into());
+    }
+    for seg in prefix.split('/') {
+        if !is_name(seg) {
+            return Err(format!(
+                "`{prefix}`: each `/`-separated segment must match [A-Za-z0-9_.-]{{1,128}}"
+            ));
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn is_name_char(c: char) -> bool {
+    c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-')
+}
+
+/// Agent and monitor names: one key segment of safe characters.
+pub(crate) fn is_name(s: &str) -> bool {
+    !s.is_empty() && s.len() <= 128 && s.chars().all(is_name_char)
+}
+
+/// `*` matches any run of characters (including none); everything else matches itself.
+pub(crate) fn pattern_matches(pattern: &str, name: &str) -> bool {
+    let mut parts = pattern.split('*');
+    let Some(first) = parts.next() else {
+        return false;
+    };
+    let Some(mut rest) = name.strip_prefix(first) else {
+        return false;
+    };
+    let parts: Vec<&str> = parts.collect();
+    let Some((last, middle)) = parts.split_last() else {
+        return rest.is_empty();
+    };
+    for part in middle {
+        match rest.find(part) {
+            Some(i) => rest = &rest[i + part.len()..],
+            None => return false,
+        }
+    }
+    rest.len() >= last.len() && rest.ends_with(last)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+[[monitor]]
+name = "r"
+avg_reward = { window = 10, mu = 0.0, sigma = 1.0 }
+detector = { kind = "page-hinkley", threshold = 5.0 }
+"#;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::from_toml(text, None, Vec::new())
+    }
+
+    fn err(text: &str) -> String {
+        parse(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn the_documented_example_parses() {
+        let text = include_str!("../../config/envdrift.toml");
+        let c = Config::from_toml(text, Some(Path::new("/etc/envdrift/envdrift.toml")), [])
+            .unwrap();
+        assert_eq!(c.monitors.len(), 2);
+        assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+        assert_eq!(
+            c.monitors[0].model.as_deref(),
+            Some(Path::new("/etc/envdrift/models/pendulum-gp-action.envdrift"))
+        );
+        assert_eq!(c.alarms.log, PathBuf::from("/var/lib/envdrift/alarms.jsonl"));
+        assert!(matches!(c.monitors[1].detector, DetectorSpec::PageHinkley(_)));
+    }
+
+    #[test]
+    fn defaults_are_loopback_and_explicit() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.http.listen.to_string(), "127.0.0.1:9464");
+        assert_eq!(c.zenoh.mode, ZenohMode::Peer);
+        assert_eq!(c.monitors[0].agents, vec!["*".to_string()]);
+        assert!(c.token().unwrap().is_none());
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_with_their_name() {
+        let e = err(&format!("{MINIMAL}\n[http]\nlisten = \"127.0.0.1:1\"\nbind = 3\n"));
+        assert!(e.contains("bind"), "{e}");
+        let e = err(&MINIMAL.replace("threshold", "treshold"));
+        assert!(e.contains("treshold"), "{e}");
+    }
+
+    #[test]
+    fn validation_names_the_key() {
+        let e = err(&format!("{MINIMAL}\n[zenoh]\nlisten = [\"tcp/0.0.0.0:7447\"]\n"));
+        assert!(e.starts_with("zenoh.listen[0]:"), "{e}");
+        let e = err(&format!("{MINIMAL}\n[zenoh]\nlisten = [\"udp/127.0.0.1:7447\"]\n"));
+        assert!(e.starts_with("zenoh.listen[0]:"), "{e}");
+        let e = err(&format!("{MINIMAL}\n[limits]\nmax_agents = 0\n"));
+        assert!(e.starts_with("limits.max_agents:"), "{e}");
+        let e = err(&MINIMAL.replace("sigma = 1.0", "sigma = -1.0"));
+        assert!(e.starts_with("monitor[0].avg_reward.sigma:"), "{e}");
+        let e = err(&MINIMAL.replace("name = \"r\"", "name = \"a b\""));
+        assert!(e.starts_with("monitor[0].name:"), "{e}");
+        let e = err(&format!("{MINIMAL}{MINIMAL}"));
+        assert!(e.contains("monitor[1].name"), "{e}");
+        let e = err("[bus]\nprefix = \"envdrift\"\n");
+        assert!(e.starts_with("monitor:"), "{e}");
+        let e = err(&format!("{MINIMAL}\n[zenoh]\nmode = \"client\"\n"));
+        assert!(e.starts_with("zenoh.connect:"), "{e}");
+    }
+
+    #[test]
+    fn environment_overrides_the_file() {
+        let env = [
+            ("ENVDRIFT_HTTP_LISTEN".to_string(), "127.0.0.1:0".to_string()),
+            (
+                "ENVDRIFT_ZENOH_LISTEN".to_string(),
+                "tcp/127.0.0.1:1, tcp/127.0.0.1:2".to_string(),
+            ),
+            ("ENVDRIFT_LIMITS_MAX_AGENTS".to_string(), "5".to_string()),
+            ("ENVDRIFT_CONFIG".to_string(), "ignored".to_string()),
+            ("HOME".to_string(), "/root".to_string()),
+        ];
+        let c = Config::from_toml(MINIMAL, None, env).unwrap();
+        assert_eq!(c.http.listen.port(), 0);
+        assert_eq!(c.zenoh.listen.len(), 2);
+        assert_eq!(c.limits.max_agents, 5);
+        let bad = [("ENVDRIFT_HTTP_LISTN".to_string(), "x".to_string())];
+        let e = Config::from_toml(MINIMAL, None, bad).unwrap_err().to_string();
+        assert!(e.starts_with("ENVDRIFT_HTTP_LISTN:"), "{e}");
+        let bad = [("ENVDRIFT_LIMITS_MAX_AGENTS".to_string(), "many".to_string())];
+        assert!(Config::from_toml(MINIMAL, None, bad).is_err());
+    }
+
+    #[test]
+    fn patterns() {
+        assert!(pattern_matches("*", "a"));
+        assert!(pattern_matches("pendulum-*", "pendulum-1"));
+        assert!(!pattern_matches("pendulum-*", "cart-1"));
+        assert!(pattern_matches("a*b*c", "axxbyyc"));
+        assert!(!pattern_matches("a*b*c", "axxbyy"));
+        assert!(pattern_matches("exact", "exact"));
+        assert!(!pattern_matches("exact", "exact2"));
+        assert!(pattern_matches("*-1", "x-1"));
+        assert!(!pattern_matches("ab*ba", "aba"));
+    }
+}

@@ -1,0 +1,289 @@
+//! The HTTP API (axum): health, Prometheus metrics, agents, alarms (paged, and live as
+//! server-sent events), and the bearer-token endpoints that change state (reset, reload).
+//! See `docs/operations.md` for the reference.
+
+use std::convert::Infallible;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use axum::Json;
+use axum::Router;
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use futures_util::stream::{self, Stream, StreamExt};
+use prometheus_client::registry::Registry;
+use serde::Deserialize;
+use serde_json::json;
+use tokio::sync::{broadcast, watch};
+use tokio_stream::wrappers::BroadcastStream;
+
+use super::Control;
+use super::agents::AgentsView;
+use super::alarms::{self, Alarm, AlarmStore};
+use super::metrics;
+
+#[derive(Clone)]
+pub struct AppState {
+    pub ready: Arc<AtomicBool>,
+    pub registry: Arc<Registry>,
+    pub view: Arc<AgentsView>,
+    pub store: Arc<AlarmStore>,
+    pub live: broadcast::Sender<Arc<Alarm>>,
+    pub token: Option<Arc<str>>,
+    pub control: Arc<Control>,
+    /// Turns true when the daemon stops, to end live streams.
+    pub stopping: watch::Receiver<bool>,
+}
+
+pub fn router(state: AppState) -> Router {
+    Router::new()
+        .route("/livez", get(livez))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics_text))
+        .route("/agents", get(agents))
+        .route("/agents/{agent}/reset", post(reset))
+        .route("/alarms", get(alarms_page))
+        .route("/alarms/stream", get(alarm_stream))
+        .route("/reload", post(reload))
+        .with_state(state)
+}
+
+fn error(status: StatusCode, message: impl Into<String>) -> Response {
+    (status, Json(json!({ "error": message.into() }))).into_response()
+}
+
+async fn livez() -> &'static str {
+    "ok\n"
+}
+
+async fn readyz(State(s): State<AppState>) -> Response {
+    if s.ready.load(Ordering::SeqCst) {
+        (StatusCode::OK, Json(json!({ "ready": true }))).into_response()
+    } else {
+        (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(json!({ "ready": false })),
+        )
+            .into_response()
+    }
+}
+
+async fn metrics_text(State(s): State<AppState>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        )],
+        metrics::encode(&s.registry),
+    )
+        .into_response()
+}
+
+async fn agents(State(s): State<AppState>) -> Response {
+    Json(json!({ "agents": s.view.json() })).into_response()
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AlarmParams {
+    agent: Option<String>,
+    monitor: Option<String>,
+    since: Option<String>,
+    until: Option<String>,
+    cursor: Option<u64>,
+    limit: Option<usize>,
+    order: Option<String>,
+}
+
+const MAX_PAGE: usize = 1000;
+
+/// RFC 3339 UTC (`2026-12-12T13:00:00Z`, fractions allowed) or Unix milliseconds.
+fn parse_time(name: &str, s: &str) -> Result<u64, String> {
+    if let Ok(ms) = s.parse::<u64>() {
+        return Ok(ms);
+    }
+    humantime::parse_rfc3339_weak(s)
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|d| d.as_millis() as u64)
+        .ok_or_else(|| format!("`{name}`: `{s}` is neither RFC 3339 (UTC) nor Unix milliseconds"))
+}
+
+async fn alarms_page(
+    State(s): State<AppState>,
+    params: Result<Query<AlarmParams>, axum::extract::rejection::QueryRejection>,
+) -> Response {
+    let Query(p) = match params {
+        Ok(p) => p,
+        Err(e) => return error(StatusCode::BAD_REQUEST, e.body_text()),
+    };
+    let parse = |name, v: &Option<String>| v.as_deref().map(|v| parse_time(name, v)).transpose();
+    let (since_ms, until_ms) = match (parse("since", &p.since), parse("until", &p.until)) {
+        (Ok(a), Ok(b)) => (a, b),
+        (Err(e), _) | (_, Err(e)) => return error(StatusCode::BAD_REQUEST, e),
+    };
+    let descending = match p.order.as_deref() {
+        None | Some("asc") => false,
+        Some("desc") => true,
+        Some(o) => {
+            return error(
+                StatusCode::BAD_REQUEST,
+                format!("`order`: `{o}` is not asc or desc"),
+            );
+        }
+    };
+    let limit = p.limit.unwrap_or(100);
+    if limit == 0 || limit > MAX_PAGE {
+        return error(
+            StatusCode::BAD_REQUEST,
+            format!("`limit` must be in 1..={MAX_PAGE}"),
+        );
+    }
+    let q = alarms::Query {
+        agent: p.agent,
+        monitor: p.monitor,
+        since_ms,
+        until_ms,
+        cursor: p.cursor,
+        limit,
+        descending,
+    };
+    let store = Arc::clone(&s.store);
+    let (alarms, next) = store.query(&q);
+    Json(json!({ "alarms": alarms, "next_cursor": next })).into_response()
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StreamParams {
+    agent: Option<String>,
+}
+
+fn event(a: &Alarm) -> Event {
+    Event::default()
+        .event("alarm")
+        .id(a.seq.to_string())
+        .json_data(a)
+        .unwrap_or_else(|_| Event::default().comment("unencodable alarm"))
+}
+
+/// Live alarms as server-sent events (`event: alarm`, `id: <seq>`, `data: <alarm JSON>`).
+/// A client reconnecting with `Last-Event-ID` first gets the alarms it missed (from memory).
+async fn alarm_stream(
+    State(s): State<AppState>,
+    headers: HeaderMap,
+    params: Result<Query<StreamParams>, axum::extract::rejection::QueryRejection>,
+) -> Response {
+    let Query(p) = match params {
+        Ok(p) => p,
+        Err(e) => return error(StatusCode::BAD_REQUEST, e.body_text()),
+    };
+    let rx = s.live.subscribe();
+    let last_id = headers
+        .get("last-event-id")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    let agent = p.agent;
+    let backlog = match last_id {
+        Some(id) => {
+            s.store
+                .query(&alarms::Query {
+                    agent: agent.clone(),
+                    cursor: Some(id.saturating_add(1)),
+                    limit: usize::MAX,
+                    ..Default::default()
+                })
+                .0
+        }
+        None => Vec::new(),
+    };
+    let replayed = backlog.last().map(|a| a.seq);
+    let backlog = stream::iter(backlog.into_iter().map(|a| Ok(event(&a))));
+    let live = BroadcastStream::new(rx).filter_map(move |item| {
+        let agent = agent.clone();
+        async move {
+            match item {
+                Ok(a) => {
+                    if replayed.is_some_and(|r| a.seq <= r)
+                        || agent.as_deref().is_some_and(|g| g != a.agent)
+                    {
+                        None
+                    } else {
+                        Some(Ok::<_, Infallible>(event(&a)))
+                    }
+                }
+                Err(tokio_stream::wrappers::errors::BroadcastStreamRecvError::Lagged(n)) => {
+                    Some(Ok(Event::default().event("lagged").data(n.to_string())))
+                }
+            }
+        }
+    });
+    let mut stop = s.stopping.clone();
+    let until_stop = async move {
+        let _ = stop.wait_for(|v| *v).await;
+    };
+    let stream: std::pin::Pin<Box<dyn Stream<Item = Result<Event, Infallible>> + Send>> =
+        Box::pin(backlog.chain(live).take_until(until_stop));
+    Sse::new(stream)
+        .keep_alive(KeepAlive::new().interval(Duration::from_secs(15)))
+        .into_response()
+}
+
+/// Checks `Authorization: Bearer <token>`. No token configured: the endpoint is disabled.
+fn authorize(s: &AppState, headers: &HeaderMap) -> Result<(), Response> {
+    let Some(token) = &s.token else {
+        return Err(error(
+            StatusCode::FORBIDDEN,
+            "disabled: no http.token configured",
+        ));
+    };
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .map(str::trim);
+    match given {
+        Some(g) if constant_time_eq(g.as_bytes(), token.as_bytes()) => Ok(()),
+        _ => Err((
+            StatusCode::UNAUTHORIZED,
+            [(header::WWW_AUTHENTICATE, "Bearer")],
+            Json(json!({ "error": "missing or wrong bearer token" })),
+        )
+            .into_response()),
+    }
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+async fn reset(State(s): State<AppState>, Path(agent): Path<String>, headers: HeaderMap) -> Response {
+    if let Err(r) = authorize(&s, &headers) {
+        return r;
+    }
+    match s.control.reset(agent.clone()).await {
+        Some(true) => Json(json!({ "agent": agent, "reset": true })).into_response(),
+        Some(false) => error(StatusCode::NOT_FOUND, format!("no agent `{agent}`")),
+        None => error(StatusCode::SERVICE_UNAVAILABLE, "the daemon is stopping"),
+    }
+}
+
+async fn reload(State(s): State<AppState>, headers: HeaderMap) -> Response {
+    if let Err(r) = authorize(&s, &headers) {
+        return r;
+    }
+    let report = s.control.reload().await;
+    let status = if report.ok {
+        StatusCode::OK
+    } else {
+        StatusCode::UNPROCESSABLE_ENTITY
+    };
+    (status, Json(report)).into_response()
+}

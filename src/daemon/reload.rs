@@ -1,0 +1,141 @@
+//! Reload (SIGHUP or `POST /reload`): re-read the configuration and every model snapshot.
+//! Each monitor is judged on its own: one whose new model fails to load keeps serving the old
+//! one and the report says why; unchanged monitors keep their pipelines' state.
+
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use super::config::Config;
+use super::monitors::{self, MonitorDef};
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MonitorReport {
+    pub monitor: String,
+    /// `unchanged`, `reloaded`, `added`, `removed` or `failed`.
+    pub result: &'static str,
+    pub model_id: Option<String>,
+    pub previous_model_id: Option<String>,
+    pub error: Option<String>,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ReloadReport {
+    /// Everything asked for was applied.
+    pub ok: bool,
+    /// The configuration itself could not be read: nothing changed.
+    pub error: Option<String>,
+    pub monitors: Vec<MonitorReport>,
+    /// Sections that changed but only take effect at restart.
+    pub needs_restart: Vec<&'static str>,
+}
+
+impl ReloadReport {
+    pub fn failed(error: String) -> Self {
+        Self {
+            ok: false,
+            error: Some(error),
+            monitors: Vec::new(),
+            needs_restart: Vec::new(),
+        }
+    }
+
+    /// One line for logs and systemd's status.
+    pub fn summary(&self) -> String {
+        if let Some(e) = &self.error {
+            return format!("reload failed: {e}");
+        }
+        let parts: Vec<String> = self
+            .monitors
+            .iter()
+            .map(|m| match &m.error {
+                Some(e) => format!("{}: {} ({e})", m.monitor, m.result),
+                None => format!("{}: {}", m.monitor, m.result),
+            })
+            .collect();
+        let mut s = format!("reload {}: {}", if self.ok { "ok" } else { "partial" }, parts.join(", "));
+        if !self.needs_restart.is_empty() {
+            s.push_str(&format!("; needs restart: {}", self.needs_restart.join(", ")));
+        }
+        s
+    }
+}
+
+/// The new monitor set and the report. Blocking (reads model files).
+pub fn plan(old_config: &Config, old: &[Arc<MonitorDef>], new: &Config) -> (Vec<Arc<MonitorDef>>, ReloadReport) {
+    let mut out = Vec::new();
+    let mut reports = Vec::new();
+    for (i, cfg) in new.monitors.iter().enumerate() {
+        let previous = old.iter().find(|m| m.name == cfg.name);
+        let previous_model_id = previous.map(|m| m.model.id.clone());
+        match monitors::load(i, cfg) {
+            Ok(def) => {
+                let (result, def) = match previous {
+                    Some(p) if p.config == *cfg && p.model.id == def.model.id => {
+                        ("unchanged", Arc::clone(p))
+                    }
+                    Some(_) => ("reloaded", Arc::new(def)),
+                    None => ("added", Arc::new(def)),
+                };
+                reports.push(MonitorReport {
+                    monitor: cfg.name.clone(),
+                    result,
+                    model_id: Some(def.model.id.clone()),
+                    previous_model_id,
+                    error: None,
+                });
+                out.push(def);
+            }
+            Err(e) => {
+                tracing::error!(monitor = %cfg.name, error = %e, "reload: keeping the old model");
+                if let Some(p) = previous {
+                    out.push(Arc::clone(p));
+                }
+                reports.push(MonitorReport {
+                    monitor: cfg.name.clone(),
+                    result: "failed",
+                    model_id: previous_model_id.clone(),
+                    previous_model_id,
+                    error: Some(e),
+                });
+            }
+        }
+    }
+    for m in old {
+        if !new.monitors.iter().any(|c| c.name == m.name) {
+            reports.push(MonitorReport {
+                monitor: m.name.clone(),
+                result: "removed",
+                model_id: None,
+                previous_model_id: Some(m.model.id.clone()),
+                error: None,
+            });
+        }
+    }
+    let mut needs_restart = Vec::new();
+    if old_config.zenoh != new.zenoh {
+        needs_restart.push("zenoh");
+    }
+    if old_config.bus != new.bus {
+        needs_restart.push("bus");
+    }
+    if old_config.http != new.http {
+        needs_restart.push("http");
+    }
+    if old_config.alarms != new.alarms {
+        needs_restart.push("alarms");
+    }
+    if old_config.limits != new.limits {
+        needs_restart.push("limits");
+    }
+    let ok = reports.iter().all(|r| r.result != "failed");
+    (
+        out,
+        ReloadReport {
+            ok,
+            error: None,
+            monitors: reports,
+            needs_restart,
+        },
+    )
+}
