@@ -1,9 +1,81 @@
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// (being built)
-#[derive(Debug, clap::Args)]
-pub struct Args {}
+use anyhow::Context;
+use envdrift::daemon::{Config, Daemon, monitors};
+use tokio::signal::unix::{SignalKind, signal};
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`serve` is not built yet")
+/// Runs until SIGTERM or SIGINT (graceful: readiness fails, queues drain, the alarm log is
+/// synced, exit 0). SIGHUP re-reads the configuration and the model files.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The configuration file (see config/envdrift.toml).
+    #[arg(long, env = "ENVDRIFT_CONFIG")]
+    pub config: PathBuf,
+    /// Check the configuration and load every model, then exit (0 when all is well).
+    #[arg(long)]
+    pub check: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    init_logging();
+    let config = Config::load(&args.config)?;
+    if args.check {
+        let loaded = monitors::load_all(&config.monitors).map_err(anyhow::Error::msg)?;
+        config.token()?;
+        for m in &loaded {
+            println!(
+                "monitor {}: {} model {} from {}, detector {}",
+                m.name,
+                m.kind_name(),
+                m.model.id,
+                m.source,
+                m.detector.name()
+            );
+        }
+        println!("{}: ok", args.config.display());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("envdrift-io")
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    runtime.block_on(serve(config))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+async fn serve(config: Config) -> anyhow::Result<()> {
+    // Install the handlers before anything can take a while, so an early SIGTERM is graceful.
+    let mut term = signal(SignalKind::terminate()).context("SIGTERM handler")?;
+    let mut int = signal(SignalKind::interrupt()).context("SIGINT handler")?;
+    let mut hup = signal(SignalKind::hangup()).context("SIGHUP handler")?;
+    let daemon = Daemon::start(config).await?;
+    loop {
+        tokio::select! {
+            _ = term.recv() => { tracing::info!("SIGTERM"); break; }
+            _ = int.recv() => { tracing::info!("SIGINT"); break; }
+            _ = hup.recv() => {
+                tracing::info!("SIGHUP: reloading");
+                let report = daemon.control().reload().await;
+                if !report.ok {
+                    tracing::warn!("{}", report.summary());
+                }
+            }
+        }
+    }
+    daemon.shutdown().await?;
+    Ok(())
+}
+
+fn init_logging() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_env("ENVDRIFT_LOG")
+        .or_else(|_| EnvFilter::try_from_default_env())
+        .unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
 }

@@ -254,7 +254,9 @@ impl AlarmStore {
         let mut out = Vec::new();
         let mut next = None;
         if q.descending {
-            let end = q.cursor.map_or(a.len(), |c| a.partition_point(|x| x.seq < c));
+            let end = q
+                .cursor
+                .map_or(a.len(), |c| a.partition_point(|x| x.seq < c));
             for x in a.range(..end).rev().filter(|x| keep(x)) {
                 if out.len() == limit {
                     next = out.last().map(|l: &Alarm| l.seq);
@@ -342,10 +344,22 @@ mod tests {
             ..Default::default()
         };
         let (page, next) = store.query(&q);
-        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![2, 3, 4]);
-        let (page, next) = store.query(&Query { cursor: next, ..q.clone() });
-        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![5, 6, 7]);
-        let (page, next) = store.query(&Query { cursor: next, ..q.clone() });
+        assert_eq!(
+            page.iter().map(|a| a.seq).collect::<Vec<_>>(),
+            vec![2, 3, 4]
+        );
+        let (page, next) = store.query(&Query {
+            cursor: next,
+            ..q.clone()
+        });
+        assert_eq!(
+            page.iter().map(|a| a.seq).collect::<Vec<_>>(),
+            vec![5, 6, 7]
+        );
+        let (page, next) = store.query(&Query {
+            cursor: next,
+            ..q.clone()
+        });
         assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![8, 9]);
         assert_eq!(next, None);
         let (page, _) = store.query(&Query {
@@ -362,9 +376,18 @@ mod tests {
             ..Default::default()
         };
         let (page, next) = store.query(&desc);
-        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![9, 8, 7, 6]);
-        let (page, next) = store.query(&Query { cursor: next, ..desc.clone() });
-        assert_eq!(page.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![5, 4, 3, 2]);
+        assert_eq!(
+            page.iter().map(|a| a.seq).collect::<Vec<_>>(),
+            vec![9, 8, 7, 6]
+        );
+        let (page, next) = store.query(&Query {
+            cursor: next,
+            ..desc.clone()
+        });
+        assert_eq!(
+            page.iter().map(|a| a.seq).collect::<Vec<_>>(),
+            vec![5, 4, 3, 2]
+        );
         assert_eq!(next, None);
     }
 }

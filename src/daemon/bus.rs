@@ -74,11 +74,9 @@ pub async fn subscribe(
     metrics: &Metrics,
 ) -> Result<Vec<Subscriber<()>>, BusError> {
     let mut subs = Vec::new();
-    let dropped = metrics
-        .dropped
-        .get_or_create_owned(&super::metrics::Queue {
-            queue: "ingest".into(),
-        });
+    let dropped = metrics.dropped.get_or_create_owned(&super::metrics::Queue {
+        queue: "ingest".into(),
+    });
     for topic in ["state", "action", "step"] {
         let key = format!("{prefix}/*/{topic}");
         let q = queue.clone();
@@ -155,6 +153,9 @@ mod tests {
             config_file: Some(dir.path().join("missing.json5")),
             ..ZenohConfig::default()
         };
-        assert!(matches!(zenoh_config(&bad), Err(BusError::ConfigFile { .. })));
+        assert!(matches!(
+            zenoh_config(&bad),
+            Err(BusError::ConfigFile { .. })
+        ));
     }
 }

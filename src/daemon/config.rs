@@ -239,12 +239,13 @@ impl Config {
             message: e.to_string(),
         })?;
         apply_env(&mut table, env)?;
-        let mut config: Config = table.try_into().map_err(|e: toml::de::Error| {
-            ConfigError::Parse {
-                path: shown,
-                message: e.to_string(),
-            }
-        })?;
+        let mut config: Config =
+            table
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    path: shown,
+                    message: e.to_string(),
+                })?;
         let base = path
             .and_then(Path::parent)
             .map(Path::to_path_buf)
@@ -344,7 +345,10 @@ impl Config {
                 ));
             }
             if m.agents.is_empty() {
-                return Err(invalid(format!("{key}.agents"), "needs at least one pattern"));
+                return Err(invalid(
+                    format!("{key}.agents"),
+                    "needs at least one pattern",
+                ));
             }
             for (j, p) in m.agents.iter().enumerate() {
                 if p.is_empty() || !p.chars().all(|c| c == '*' || is_name_char(c)) {
@@ -480,7 +484,9 @@ fn check_endpoint(ep: &str) -> Result<(), String> {
         return Err(format!("`{ep}`: expected tcp/HOST:PORT"));
     };
     if port.parse::<u16>().is_err() {
-        return Err(format!("`{ep}`: port `{port}` is not a number in 0..=65535"));
+        return Err(format!(
+            "`{ep}`: port `{port}` is not a number in 0..=65535"
+        ));
     }
     let host = host.trim_start_matches('[').trim_end_matches(']');
     if host.is_empty() || host == "0.0.0.0" || host == "::" {
@@ -558,16 +564,24 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
     #[test]
     fn the_documented_example_parses() {
         let text = include_str!("../../config/envdrift.toml");
-        let c = Config::from_toml(text, Some(Path::new("/etc/envdrift/envdrift.toml")), [])
-            .unwrap();
+        let c =
+            Config::from_toml(text, Some(Path::new("/etc/envdrift/envdrift.toml")), []).unwrap();
         assert_eq!(c.monitors.len(), 2);
         assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
         assert_eq!(
             c.monitors[0].model.as_deref(),
-            Some(Path::new("/etc/envdrift/models/pendulum-gp-action.envdrift"))
+            Some(Path::new(
+                "/etc/envdrift/models/pendulum-gp-action.envdrift"
+            ))
         );
-        assert_eq!(c.alarms.log, PathBuf::from("/var/lib/envdrift/alarms.jsonl"));
-        assert!(matches!(c.monitors[1].detector, DetectorSpec::PageHinkley(_)));
+        assert_eq!(
+            c.alarms.log,
+            PathBuf::from("/var/lib/envdrift/alarms.jsonl")
+        );
+        assert!(matches!(
+            c.monitors[1].detector,
+            DetectorSpec::PageHinkley(_)
+        ));
     }
 
     #[test]
@@ -581,7 +595,9 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
 
     #[test]
     fn unknown_keys_are_rejected_with_their_name() {
-        let e = err(&format!("{MINIMAL}\n[http]\nlisten = \"127.0.0.1:1\"\nbind = 3\n"));
+        let e = err(&format!(
+            "{MINIMAL}\n[http]\nlisten = \"127.0.0.1:1\"\nbind = 3\n"
+        ));
         assert!(e.contains("bind"), "{e}");
         let e = err(&MINIMAL.replace("threshold", "treshold"));
         assert!(e.contains("treshold"), "{e}");
@@ -589,9 +605,13 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
 
     #[test]
     fn validation_names_the_key() {
-        let e = err(&format!("{MINIMAL}\n[zenoh]\nlisten = [\"tcp/0.0.0.0:7447\"]\n"));
+        let e = err(&format!(
+            "{MINIMAL}\n[zenoh]\nlisten = [\"tcp/0.0.0.0:7447\"]\n"
+        ));
         assert!(e.starts_with("zenoh.listen[0]:"), "{e}");
-        let e = err(&format!("{MINIMAL}\n[zenoh]\nlisten = [\"udp/127.0.0.1:7447\"]\n"));
+        let e = err(&format!(
+            "{MINIMAL}\n[zenoh]\nlisten = [\"udp/127.0.0.1:7447\"]\n"
+        ));
         assert!(e.starts_with("zenoh.listen[0]:"), "{e}");
         let e = err(&format!("{MINIMAL}\n[limits]\nmax_agents = 0\n"));
         assert!(e.starts_with("limits.max_agents:"), "{e}");
@@ -610,7 +630,10 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
     #[test]
     fn environment_overrides_the_file() {
         let env = [
-            ("ENVDRIFT_HTTP_LISTEN".to_string(), "127.0.0.1:0".to_string()),
+            (
+                "ENVDRIFT_HTTP_LISTEN".to_string(),
+                "127.0.0.1:0".to_string(),
+            ),
             (
                 "ENVDRIFT_ZENOH_LISTEN".to_string(),
                 "tcp/127.0.0.1:1, tcp/127.0.0.1:2".to_string(),
@@ -624,7 +647,9 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert_eq!(c.zenoh.listen.len(), 2);
         assert_eq!(c.limits.max_agents, 5);
         let bad = [("ENVDRIFT_HTTP_LISTN".to_string(), "x".to_string())];
-        let e = Config::from_toml(MINIMAL, None, bad).unwrap_err().to_string();
+        let e = Config::from_toml(MINIMAL, None, bad)
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("ENVDRIFT_HTTP_LISTN:"), "{e}");
         let bad = [("ENVDRIFT_LIMITS_MAX_AGENTS".to_string(), "many".to_string())];
         assert!(Config::from_toml(MINIMAL, None, bad).is_err());

@@ -264,7 +264,11 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-async fn reset(State(s): State<AppState>, Path(agent): Path<String>, headers: HeaderMap) -> Response {
+async fn reset(
+    State(s): State<AppState>,
+    Path(agent): Path<String>,
+    headers: HeaderMap,
+) -> Response {
     if let Err(r) = authorize(&s, &headers) {
         return r;
     }

@@ -78,11 +78,14 @@ impl Joiner {
         if let Some(p) = self.pending {
             let waiting = cur.t.saturating_add(1);
             if msg.t <= waiting {
-                return sink.reject(if msg.t == waiting || msg.t == cur.t {
-                    reason::DUPLICATE_T
-                } else {
-                    reason::OUT_OF_ORDER_T
-                }, &format_args!("state t={} while holding t={waiting}", msg.t));
+                return sink.reject(
+                    if msg.t == waiting || msg.t == cur.t {
+                        reason::DUPLICATE_T
+                    } else {
+                        reason::OUT_OF_ORDER_T
+                    },
+                    &format_args!("state t={} while holding t={waiting}", msg.t),
+                );
             }
             // The pending state never got its action: skip that step and move on.
             sink.reject(
@@ -93,11 +96,14 @@ impl Joiner {
             return self.on_state(msg, sink);
         }
         if msg.t <= cur.t {
-            return sink.reject(if msg.t == cur.t {
-                reason::DUPLICATE_T
-            } else {
-                reason::OUT_OF_ORDER_T
-            }, &format_args!("state t={} while holding t={}", msg.t, cur.t));
+            return sink.reject(
+                if msg.t == cur.t {
+                    reason::DUPLICATE_T
+                } else {
+                    reason::OUT_OF_ORDER_T
+                },
+                &format_args!("state t={} while holding t={}", msg.t, cur.t),
+            );
         }
         if msg.t != cur.t.saturating_add(1) {
             sink.reject(
@@ -237,9 +243,12 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
+    /// (t, obs, action[0], reward, next_obs, terminated)
+    type Joined = (u64, Vec<f64>, f64, f64, Vec<f64>, bool);
+
     #[derive(Default)]
     struct Rec {
-        out: Vec<(u64, Vec<f64>, f64, f64, Vec<f64>, bool)>,
+        out: Vec<Joined>,
         rejects: Vec<&'static str>,
     }
 
@@ -279,10 +288,7 @@ mod tests {
     }
 
     fn act(t: u64, a: f64) -> ActionMsg {
-        ActionMsg {
-            t,
-            action: vec![a],
-        }
+        ActionMsg { t, action: vec![a] }
     }
 
     enum M {
@@ -419,7 +425,10 @@ mod tests {
             M::A(act(4, 1.0)),
             M::S(start(7, 0.0)),
         ]);
-        assert_eq!(r.rejects, vec![reason::ORPHAN_ACTION, reason::ORPHAN_ACTION]);
+        assert_eq!(
+            r.rejects,
+            vec![reason::ORPHAN_ACTION, reason::ORPHAN_ACTION]
+        );
     }
 
     proptest! {

@@ -226,11 +226,16 @@ impl Daemon {
             std::thread::Builder::new()
                 .name("envdrift-alarms".into())
                 .spawn(move || {
-                    alarm_writer(alarm_rx, log, |a| {
-                        bus::publish_alarm(&session, &prefix, a);
-                        store.push(a.clone());
-                        let _ = live.send(Arc::new(a.clone()));
-                    }, &metrics)
+                    alarm_writer(
+                        alarm_rx,
+                        log,
+                        |a| {
+                            bus::publish_alarm(&session, &prefix, a);
+                            store.push(a.clone());
+                            let _ = live.send(Arc::new(a.clone()));
+                        },
+                        &metrics,
+                    )
                 })
                 .map_err(|e| DaemonError::Internal(e.to_string()))?
         };

@@ -20,7 +20,12 @@ impl RateLog {
 
     /// Logs unless this reason was logged less than an interval ago; says how many were
     /// silenced since the last line. Returns whether it logged.
-    pub fn warn(&mut self, reason: &'static str, agent: &str, detail: &dyn std::fmt::Display) -> bool {
+    pub fn warn(
+        &mut self,
+        reason: &'static str,
+        agent: &str,
+        detail: &dyn std::fmt::Display,
+    ) -> bool {
         let now = Instant::now();
         match self.seen.get_mut(reason) {
             Some((last, silenced)) if now.duration_since(*last) < self.interval => {

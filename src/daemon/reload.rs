@@ -53,16 +53,27 @@ impl ReloadReport {
                 None => format!("{}: {}", m.monitor, m.result),
             })
             .collect();
-        let mut s = format!("reload {}: {}", if self.ok { "ok" } else { "partial" }, parts.join(", "));
+        let mut s = format!(
+            "reload {}: {}",
+            if self.ok { "ok" } else { "partial" },
+            parts.join(", ")
+        );
         if !self.needs_restart.is_empty() {
-            s.push_str(&format!("; needs restart: {}", self.needs_restart.join(", ")));
+            s.push_str(&format!(
+                "; needs restart: {}",
+                self.needs_restart.join(", ")
+            ));
         }
         s
     }
 }
 
 /// The new monitor set and the report. Blocking (reads model files).
-pub fn plan(old_config: &Config, old: &[Arc<MonitorDef>], new: &Config) -> (Vec<Arc<MonitorDef>>, ReloadReport) {
+pub fn plan(
+    old_config: &Config,
+    old: &[Arc<MonitorDef>],
+    new: &Config,
+) -> (Vec<Arc<MonitorDef>>, ReloadReport) {
     let mut out = Vec::new();
     let mut reports = Vec::new();
     for (i, cfg) in new.monitors.iter().enumerate() {

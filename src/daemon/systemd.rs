@@ -12,7 +12,10 @@ pub fn ready() {
 }
 
 pub fn stopping() {
-    notify(&[NotifyState::Stopping, NotifyState::Status("draining queues")]);
+    notify(&[
+        NotifyState::Stopping,
+        NotifyState::Status("draining queues"),
+    ]);
 }
 
 pub fn reloading() {
@@ -53,8 +56,9 @@ impl Watchdog {
 
     /// How long the processing loop may wait for input before it must come back here.
     pub fn tick(&self) -> Duration {
-        self.every
-            .map_or(Duration::from_millis(200), |d| d.min(Duration::from_millis(200)))
+        self.every.map_or(Duration::from_millis(200), |d| {
+            d.min(Duration::from_millis(200))
+        })
     }
 
     /// Call from the processing loop; cheap when no ping is due.

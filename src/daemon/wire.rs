@@ -203,7 +203,10 @@ pub fn decode_binary_steps(bytes: &[u8], scratch: &mut Vec<f64>, sink: &mut impl
     let bad = |m: String| (reason::MALFORMED_BINARY, m);
     let header = || -> Result<(usize, usize, usize), (&'static str, String)> {
         if bytes.len() < HEADER_LEN {
-            return Err(bad(format!("{} bytes, shorter than the header", bytes.len())));
+            return Err(bad(format!(
+                "{} bytes, shorter than the header",
+                bytes.len()
+            )));
         }
         if &bytes[..4] != BINARY_MAGIC {
             return Err(bad("bad magic (expected EDS1)".into()));
@@ -245,7 +248,10 @@ pub fn decode_binary_steps(bytes: &[u8], scratch: &mut Vec<f64>, sink: &mut impl
         let flags = u64::from_le_bytes(le(bytes, at + 8));
         let reward = f64::from_le_bytes(le(bytes, at + 16));
         if flags & !3 != 0 {
-            sink.reject(reason::MALFORMED_BINARY, &format!("step {i}: unknown flag bits"));
+            sink.reject(
+                reason::MALFORMED_BINARY,
+                &format!("step {i}: unknown flag bits"),
+            );
             continue;
         }
         for (j, x) in scratch.iter_mut().enumerate() {
@@ -321,12 +327,27 @@ mod tests {
 
     #[test]
     fn keys() {
-        assert_eq!(parse_key("envdrift/a-1/state", "envdrift"), Ok(("a-1", Topic::State)));
+        assert_eq!(
+            parse_key("envdrift/a-1/state", "envdrift"),
+            Ok(("a-1", Topic::State))
+        );
         assert_eq!(parse_key("x/y/a/step", "x/y"), Ok(("a", Topic::Step)));
-        assert_eq!(parse_key("envdrift/a/b/state", "envdrift"), Err(reason::UNKNOWN_KEY));
-        assert_eq!(parse_key("envdrift/a/foo", "envdrift"), Err(reason::UNKNOWN_KEY));
-        assert_eq!(parse_key("envdriftx/a/state", "envdrift"), Err(reason::UNKNOWN_KEY));
-        assert_eq!(parse_key("envdrift/a b/state", "envdrift"), Err(reason::INVALID_AGENT));
+        assert_eq!(
+            parse_key("envdrift/a/b/state", "envdrift"),
+            Err(reason::UNKNOWN_KEY)
+        );
+        assert_eq!(
+            parse_key("envdrift/a/foo", "envdrift"),
+            Err(reason::UNKNOWN_KEY)
+        );
+        assert_eq!(
+            parse_key("envdriftx/a/state", "envdrift"),
+            Err(reason::UNKNOWN_KEY)
+        );
+        assert_eq!(
+            parse_key("envdrift/a b/state", "envdrift"),
+            Err(reason::INVALID_AGENT)
+        );
     }
 
     #[test]
@@ -338,12 +359,24 @@ mod tests {
         let r = |b: &[u8]| decode_state(b).unwrap_err().0;
         assert_eq!(r(br#"{"t":0,"obs":[1]}"#), reason::MALFORMED_JSON);
         assert_eq!(r(br#"{"t":0,"obs":[NaN],"reward":0}"#), reason::NON_FINITE);
-        assert_eq!(r(br#"{"t":0,"obs":[1],"reward":Infinity}"#), reason::NON_FINITE);
-        assert_eq!(r(br#"{"t":-1,"obs":[1],"reward":0}"#), reason::MALFORMED_JSON);
+        assert_eq!(
+            r(br#"{"t":0,"obs":[1],"reward":Infinity}"#),
+            reason::NON_FINITE
+        );
+        assert_eq!(
+            r(br#"{"t":-1,"obs":[1],"reward":0}"#),
+            reason::MALFORMED_JSON
+        );
         assert_eq!(r(br#"{"t":0,"obs":[],"reward":0}"#), reason::MALFORMED_JSON);
-        assert_eq!(r(br#"{"t":0,"obs":[1],"reward":0,"rew":1}"#), reason::MALFORMED_JSON);
+        assert_eq!(
+            r(br#"{"t":0,"obs":[1],"reward":0,"rew":1}"#),
+            reason::MALFORMED_JSON
+        );
         assert_eq!(r(b"\xff\xfe"), reason::MALFORMED_JSON);
-        assert_eq!(r(br#"{"t":0,"obs":[1e999],"reward":0}"#), reason::MALFORMED_JSON);
+        assert_eq!(
+            r(br#"{"t":0,"obs":[1e999],"reward":0}"#),
+            reason::MALFORMED_JSON
+        );
         let a = decode_action(br#"{"t":3,"action":[0.5]}"#).unwrap();
         assert_eq!(a.action, vec![0.5]);
         assert_eq!(

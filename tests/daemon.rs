@@ -1,0 +1,564 @@
+//! The daemon end to end on loopback: in process (`Daemon::start`) and as the binary
+//! (`envdrift serve`), with Zenoh on explicit `tcp/127.0.0.1` endpoints and multicast scouting
+//! off, HTTP on 127.0.0.1. Waits are bounded and generous; nothing asserts a duration.
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use envdrift::daemon::wire::encode_binary_steps;
+use envdrift::daemon::{Config, Daemon};
+use envdrift::data::Transition;
+use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
+use serde_json::{Value, json};
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+
+const WAIT: Duration = Duration::from_secs(60);
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A minimal HTTP/1.1 client (one request per connection), enough for loopback tests.
+fn http(method: &str, addr: SocketAddr, path: &str, token: Option<&str>) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(WAIT)).unwrap();
+    let auth = token.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Content-Length: 0\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    let text = String::from_utf8_lossy(&raw).into_owned();
+    let (head, body) = text.split_once("\r\n\r\n").unwrap();
+    let status: u16 = head.split(' ').nth(1).unwrap().parse().unwrap();
+    let body = if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        dechunk(body)
+    } else {
+        body.to_string()
+    };
+    (status, body)
+}
+
+fn dechunk(mut body: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, rest)) = body.split_once("\r\n") {
+        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
+        if n == 0 {
+            break;
+        }
+        out.push_str(&rest[..n]);
+        body = &rest[n + 2..];
+    }
+    out
+}
+
+fn get_json(addr: SocketAddr, path: &str) -> Value {
+    let (status, body) = http("GET", addr, path, None);
+    assert_eq!(status, 200, "{path}: {body}");
+    serde_json::from_str(&body).unwrap()
+}
+
+/// The value of the first sample line of `/metrics` starting with `series`.
+fn metric(addr: SocketAddr, series: &str) -> Option<f64> {
+    let (_, text) = http("GET", addr, "/metrics", None);
+    text.lines()
+        .find(|l| l.starts_with(series))
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|v| v.parse().ok())
+}
+
+fn wait_until(what: &str, mut f: impl FnMut() -> bool) {
+    let deadline = Instant::now() + WAIT;
+    while !f() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn config_text(zport: u16, dir: &Path, extra_monitor: &str, token: Option<&str>) -> String {
+    let token = token.map_or(String::new(), |t| format!("token = \"{t}\"\n"));
+    format!(
+        r#"
+[zenoh]
+mode = "peer"
+listen = ["tcp/127.0.0.1:{zport}"]
+
+[http]
+listen = "127.0.0.1:0"
+{token}
+[alarms]
+log = "{}"
+
+[limits]
+max_agents = 4
+
+[[monitor]]
+name = "reward"
+agents = ["walker-*"]
+avg_reward = {{ window = 10, mu = 0.0, sigma = 1.0 }}
+detector = {{ kind = "page-hinkley" }}
+{extra_monitor}
+"#,
+        dir.join("alarms.jsonl").display()
+    )
+}
+
+fn parse(text: &str, path: Option<&Path>) -> Config {
+    Config::from_toml(text, path, Vec::<(String, String)>::new()).unwrap()
+}
+
+async fn client(zport: u16) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"peer\"").unwrap();
+    c.insert_json5("listen/endpoints", "[]").unwrap();
+    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{zport}\"]"))
+        .unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
+struct Agent {
+    state: zenoh::pubsub::Publisher<'static>,
+    action: zenoh::pubsub::Publisher<'static>,
+    step: zenoh::pubsub::Publisher<'static>,
+    t: u64,
+}
+
+impl Agent {
+    async fn new(session: &zenoh::Session, name: &str) -> Self {
+        let p = |topic: &str| {
+            session
+                .declare_publisher(format!("envdrift/{name}/{topic}"))
+                .congestion_control(CongestionControl::Block)
+                .encoding(Encoding::APPLICATION_JSON)
+        };
+        let a = Agent {
+            state: p("state").await.unwrap(),
+            action: p("action").await.unwrap(),
+            step: p("step").await.unwrap(),
+            t: 0,
+        };
+        for p in [&a.state, &a.action, &a.step] {
+            let deadline = Instant::now() + WAIT;
+            while !p.matching_status().await.unwrap().matching() {
+                assert!(Instant::now() < deadline, "the daemon never subscribed");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+        a
+    }
+
+    fn put_state(&self, v: Value) {
+        self.state.put(v.to_string()).wait().unwrap();
+    }
+
+    fn put_action(&self, v: Value) {
+        self.action.put(v.to_string()).wait().unwrap();
+    }
+
+    fn start(&mut self) {
+        self.t = 0;
+        self.put_state(json!({"t": 0, "obs": [0.0, 0.0], "episode_start": true}));
+    }
+
+    /// One gymnasium step: the action in state t, then state t+1 with its reward.
+    fn step(&mut self, reward: f64) {
+        self.put_action(json!({"t": self.t, "action": [0.1]}));
+        self.t += 1;
+        let x = self.t as f64 * 0.01;
+        self.put_state(json!({"t": self.t, "obs": [x, -x], "reward": reward}));
+    }
+}
+
+/// Deterministic rewards around 0 with spread about 1.
+fn noise(i: u64) -> f64 {
+    ((i.wrapping_mul(2654435761) % 1000) as f64 / 1000.0 - 0.5) * 3.4
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let zport = free_port();
+    let config = parse(&config_text(zport, dir.path(), "", None), None);
+    let daemon = Daemon::start(config.clone()).await.unwrap();
+    let addr = daemon.http_addr();
+    assert_eq!(http("GET", addr, "/livez", None).0, 200);
+    assert_eq!(http("GET", addr, "/readyz", None).0, 200);
+
+    let session = client(zport).await;
+    let alarms = session
+        .declare_subscriber("envdrift/*/alarm")
+        .await
+        .unwrap();
+    let mut agent = Agent::new(&session, "walker-1").await;
+
+    // Bad input of every kind, interleaved with a healthy stream.
+    agent.start();
+    for i in 0..100 {
+        agent.step(noise(i));
+    }
+    agent.state.put("{not json").wait().unwrap();
+    agent
+        .state
+        .put(r#"{"t": 101, "obs": [NaN, 0], "reward": 0}"#)
+        .wait()
+        .unwrap();
+    agent.put_state(json!({"t": 101, "obs": [1.0, 2.0, 3.0], "reward": 0.0}));
+    agent.put_state(json!({"t": 100, "obs": [1.0, 2.0], "reward": 0.0}));
+    agent.put_state(json!({"t": 50, "obs": [1.0, 2.0], "reward": 0.0}));
+    agent.put_action(json!({"t": 3, "action": [0.0]}));
+    agent.put_action(json!({"t": "x", "action": [0.0]}));
+    session.put("envdrift/bad name/state", "{}").wait().unwrap();
+    session
+        .put(
+            "envdrift/stranger/state",
+            r#"{"t":0,"obs":[1],"episode_start":true}"#,
+        )
+        .wait()
+        .unwrap();
+    for i in 100..300 {
+        agent.step(noise(i));
+    }
+    // The environment drifts: rewards drop by 3 standard deviations.
+    for i in 300..500 {
+        agent.step(noise(i) - 3.0);
+    }
+
+    let sample = tokio::time::timeout(WAIT, alarms.recv_async())
+        .await
+        .expect("no alarm on Zenoh")
+        .unwrap();
+    assert_eq!(sample.key_expr().as_str(), "envdrift/walker-1/alarm");
+    let alarm: Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+    assert_eq!(alarm["agent"], "walker-1");
+    assert_eq!(alarm["monitor"], "reward");
+    assert_eq!(alarm["detector"], "page-hinkley");
+    assert_eq!(alarm["kind"], "avg-reward-10");
+    assert_eq!(alarm["seq"], 0);
+    assert!(alarm["t"].as_u64().unwrap() >= 300, "{alarm}");
+    assert!(alarm["score"].as_f64().unwrap() < 0.0, "{alarm}");
+    assert!(alarm["time"].as_str().unwrap().ends_with('Z'), "{alarm}");
+
+    let page = get_json(addr, "/alarms?agent=walker-1");
+    assert_eq!(page["alarms"][0], alarm, "{page}");
+    assert_eq!(get_json(addr, "/alarms?agent=nobody")["alarms"], json!([]));
+    assert_eq!(http("GET", addr, "/alarms?since=yesterday", None).0, 400);
+    let series =
+        r#"envdrift_alarms_total{agent="walker-1",monitor="reward",detector="page-hinkley"}"#;
+    wait_until("the alarm metric", || {
+        metric(addr, series).is_some_and(|v| v >= 1.0)
+    });
+    // Every healthy step was scored despite the garbage around it.
+    let steps = r#"envdrift_steps_total{agent="walker-1",monitor="reward"}"#;
+    wait_until("all steps scored", || metric(addr, steps) == Some(500.0));
+    for (reason, n) in [
+        ("malformed_json", 2.0),
+        ("non_finite", 1.0),
+        ("wrong_dimension", 1.0),
+        ("duplicate_t", 1.0),
+        ("out_of_order_t", 2.0),
+        ("invalid_agent", 1.0),
+        ("no_monitor", 1.0),
+    ] {
+        let s = format!("envdrift_rejected_messages_total{{reason=\"{reason}\"}}");
+        assert_eq!(metric(addr, &s), Some(n), "{s}");
+    }
+    let agents = get_json(addr, "/agents");
+    let m = &agents["agents"][0]["monitors"][0];
+    assert_eq!(agents["agents"][0]["agent"], "walker-1");
+    assert_eq!(m["steps"], 500);
+    assert!(m["alarms"].as_u64().unwrap() >= 1);
+    assert!(metric(addr, "envdrift_active_agents") == Some(1.0));
+
+    // A second agent publishes binary batches of whole steps.
+    let fast = session
+        .declare_publisher("envdrift/walker-2/step")
+        .congestion_control(CongestionControl::Block)
+        .encoding(Encoding::from(
+            envdrift::daemon::wire::BINARY_STEPS_ENCODING,
+        ))
+        .await
+        .unwrap();
+    let batch: Vec<Transition> = (0..64)
+        .map(|i| Transition {
+            obs: vec![0.0, 1.0],
+            action: vec![0.5],
+            reward: noise(i),
+            next_obs: vec![0.1, 1.0],
+            terminated: false,
+            truncated: false,
+            agent: None,
+            t: Some(i),
+        })
+        .collect();
+    fast.put(encode_binary_steps(&batch).unwrap())
+        .wait()
+        .unwrap();
+    fast.put(vec![1u8, 2, 3]).wait().unwrap();
+    let steps2 = r#"envdrift_steps_total{agent="walker-2",monitor="reward"}"#;
+    wait_until("binary steps scored", || metric(addr, steps2) == Some(64.0));
+    wait_until("malformed binary counted", || {
+        metric(
+            addr,
+            r#"envdrift_rejected_messages_total{reason="malformed_binary"}"#,
+        ) == Some(1.0)
+    });
+
+    let alarms_before: Value = get_json(addr, "/alarms");
+    session.close().await.unwrap();
+    daemon.shutdown().await.unwrap();
+
+    // A restart serves the same alarms from the log and numbers new ones after them.
+    let daemon = Daemon::start(config).await.unwrap();
+    let addr = daemon.http_addr();
+    let alarms_after = get_json(addr, "/alarms");
+    assert_eq!(alarms_after["alarms"], alarms_before["alarms"]);
+    assert!(!alarms_after["alarms"].as_array().unwrap().is_empty());
+    let log = std::fs::read_to_string(dir.path().join("alarms.jsonl")).unwrap();
+    assert_eq!(
+        log.lines().count(),
+        alarms_before["alarms"].as_array().unwrap().len()
+    );
+    daemon.shutdown().await.unwrap();
+}
+
+fn reward_model(mu: f64) -> ModelSnapshot {
+    ModelSnapshot {
+        kind: MonitorKind::AvgReward { window: 5 },
+        obs_dim: 2,
+        action_dim: 1,
+        gp: None,
+        label_transform: None,
+        reference: ReferenceStats {
+            mu,
+            sigma: 1.0,
+            n: 0,
+            sample: Vec::new(),
+        },
+        meta: TrainingMeta::default(),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reload_swaps_a_model_and_keeps_the_old_one_when_the_new_one_is_bad() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m.envdrift");
+    reward_model(0.0).save(&model).unwrap();
+    let token = "s3cret-token";
+    let extra = format!(
+        "[[monitor]]\nname = \"file\"\nagents = [\"*\"]\nmodel = \"{}\"\ndetector = {{ kind = \"adwin\" }}\n",
+        model.display()
+    );
+    let path = dir.path().join("envdrift.toml");
+    let zport = free_port();
+    std::fs::write(&path, config_text(zport, dir.path(), &extra, Some(token))).unwrap();
+    let config = Config::load(&path).unwrap();
+    let daemon = Daemon::start(config).await.unwrap();
+    let addr = daemon.http_addr();
+    let first_id = envdrift::monitor::LoadedModel::load(&model)
+        .unwrap()
+        .id
+        .clone();
+    let model_info = |id: &str| {
+        format!("envdrift_model_info{{monitor=\"file\",model_id=\"{id}\",kind=\"avg-reward-5\"}}")
+    };
+    assert_eq!(metric(addr, &model_info(&first_id)), Some(1.0));
+
+    // State-changing endpoints want the token.
+    assert_eq!(http("POST", addr, "/reload", None).0, 401);
+    assert_eq!(http("POST", addr, "/reload", Some("wrong-token")).0, 401);
+    assert_eq!(
+        http("POST", addr, "/agents/nobody/reset", Some(token)).0,
+        404
+    );
+
+    // A retrained model replaces the old one.
+    reward_model(1.0).save(&model).unwrap();
+    let (status, body) = http("POST", addr, "/reload", Some(token));
+    assert_eq!(status, 200, "{body}");
+    let report: Value = serde_json::from_str(&body).unwrap();
+    let file = report["monitors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["monitor"] == "file")
+        .unwrap()
+        .clone();
+    assert_eq!(file["result"], "reloaded", "{report}");
+    let second_id = file["model_id"].as_str().unwrap().to_string();
+    assert_ne!(second_id, first_id);
+    assert_eq!(file["previous_model_id"], first_id.as_str());
+    let reward = report["monitors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["monitor"] == "reward")
+        .unwrap()
+        .clone();
+    assert_eq!(reward["result"], "unchanged");
+    assert_eq!(metric(addr, &model_info(&second_id)), Some(1.0));
+    assert_eq!(metric(addr, &model_info(&first_id)), None);
+
+    // A damaged model file is refused; the monitor keeps serving the model it has.
+    std::fs::write(&model, b"ENVDRIFT but not really").unwrap();
+    let report = daemon.control().reload().await;
+    assert!(!report.ok);
+    let file = report
+        .monitors
+        .iter()
+        .find(|m| m.monitor == "file")
+        .unwrap();
+    assert_eq!(file.result, "failed");
+    assert!(file.error.as_deref().unwrap().contains("model"), "{file:?}");
+    assert_eq!(file.model_id.as_deref(), Some(second_id.as_str()));
+    assert_eq!(metric(addr, &model_info(&second_id)), Some(1.0));
+    assert_eq!(
+        metric(addr, r#"envdrift_reloads_total{result="partial"}"#),
+        Some(1.0)
+    );
+    // A broken configuration changes nothing.
+    std::fs::write(&path, "[[monitor]]\nname = 3\n").unwrap();
+    let (status, body) = http("POST", addr, "/reload", Some(token));
+    assert_eq!(status, 422, "{body}");
+    assert!(body.contains("name"), "{body}");
+
+    // Agents on the swapped monitor keep being scored.
+    let session = client(zport).await;
+    let mut agent = Agent::new(&session, "walker-9").await;
+    agent.start();
+    for i in 0..20 {
+        agent.step(noise(i));
+    }
+    let s = r#"envdrift_steps_total{agent="walker-9",monitor="file"}"#;
+    wait_until("steps on the reloaded model", || {
+        metric(addr, s) == Some(20.0)
+    });
+    let agents = get_json(addr, "/agents");
+    let file = agents["agents"][0]["monitors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["monitor"] == "file")
+        .unwrap()
+        .clone();
+    assert_eq!(file["model_id"], second_id.as_str());
+    let (status, _) = http("POST", addr, "/agents/walker-9/reset", Some(token));
+    assert_eq!(status, 200);
+    session.close().await.unwrap();
+    daemon.shutdown().await.unwrap();
+}
+
+struct Child {
+    child: std::process::Child,
+}
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn sigterm(pid: u32) {
+    let ok = std::process::Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_binary_notifies_systemd_alarms_and_stops_gracefully_on_sigterm() {
+    let dir = tempfile::tempdir().unwrap();
+    let zport = free_port();
+    let hport = free_port();
+    let text = config_text(zport, dir.path(), "", None).replace(
+        "listen = \"127.0.0.1:0\"",
+        &format!("listen = \"127.0.0.1:{hport}\""),
+    );
+    let path: PathBuf = dir.path().join("envdrift.toml");
+    std::fs::write(&path, text).unwrap();
+    let notify_path = dir.path().join("notify.sock");
+    let notify = std::os::unix::net::UnixDatagram::bind(&notify_path).unwrap();
+    notify.set_read_timeout(Some(WAIT)).unwrap();
+
+    let check = std::process::Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .args(["serve", "--check", "--config"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "{check:?}");
+
+    let mut child = Child {
+        child: std::process::Command::new(env!("CARGO_BIN_EXE_envdrift"))
+            .args(["serve", "--config"])
+            .arg(&path)
+            .env("NOTIFY_SOCKET", &notify_path)
+            .env("ENVDRIFT_LOG", "info")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(dir.path().join("daemon.log")).unwrap())
+            .spawn()
+            .unwrap(),
+    };
+    let mut buf = [0u8; 4096];
+    let n = notify.recv(&mut buf).expect("no READY=1 from the daemon");
+    let msg = String::from_utf8_lossy(&buf[..n]).into_owned();
+    assert!(msg.contains("READY=1"), "{msg}");
+    let addr: SocketAddr = format!("127.0.0.1:{hport}").parse().unwrap();
+    assert_eq!(http("GET", addr, "/readyz", None).0, 200);
+
+    let session = client(zport).await;
+    let alarms = session
+        .declare_subscriber("envdrift/*/alarm")
+        .await
+        .unwrap();
+    let mut agent = Agent::new(&session, "walker-1").await;
+    agent.start();
+    for i in 0..200 {
+        agent.step(noise(i));
+    }
+    for i in 200..400 {
+        agent.step(noise(i) - 3.0);
+    }
+    let sample = tokio::time::timeout(WAIT, alarms.recv_async())
+        .await
+        .expect("no alarm on Zenoh from the binary")
+        .unwrap();
+    let alarm: Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+    assert_eq!(alarm["agent"], "walker-1");
+    session.close().await.unwrap();
+
+    sigterm(child.child.id());
+    let deadline = Instant::now() + WAIT;
+    let status = loop {
+        if let Some(s) = child.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the daemon ignored SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let log = std::fs::read_to_string(dir.path().join("daemon.log")).unwrap();
+    assert!(status.success(), "exit {status:?}\n{log}");
+    let n = notify.recv(&mut buf).expect("no STOPPING=1");
+    assert!(String::from_utf8_lossy(&buf[..n]).contains("STOPPING=1"));
+    let logged = std::fs::read_to_string(dir.path().join("alarms.jsonl")).unwrap();
+    let first: Value = serde_json::from_str(logged.lines().next().unwrap()).unwrap();
+    assert_eq!(first, alarm);
+}
