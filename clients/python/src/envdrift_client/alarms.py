@@ -78,9 +78,9 @@ class AlarmSubscription:
         if self._closed:
             return
         self._closed = True
-        self._subscriber.undeclare()
+        self._subscriber.undeclare()  # type: ignore[no-untyped-call]
         if self._owns_session:
-            self._session.close()
+            self._session.close()  # type: ignore[no-untyped-call]
 
     def __enter__(self) -> "AlarmSubscription":
         return self

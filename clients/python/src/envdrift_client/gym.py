@@ -6,7 +6,7 @@ Requires the ``gym`` extra (``pip install envdrift-client[gym]``).
 from __future__ import annotations
 
 import logging
-from typing import Any, List, Optional, Sequence, SupportsFloat, Tuple
+from typing import Any, Dict, List, Optional, Sequence, SupportsFloat, Tuple
 
 import gymnasium
 import numpy as np
@@ -24,10 +24,11 @@ _MESSAGES = ("state-action", "step")
 _ON_ERROR = ("warn", "raise")
 
 
-def _flat(space: spaces.Space, x: Any) -> List[float]:
+def _flat(space: "spaces.Space[Any]", x: Any) -> List[float]:
     # spaces.flatten gives Box values raveled and Discrete values one-hot: a fixed-length
     # float vector for any space, which is what the GP models regress on.
-    return np.asarray(spaces.flatten(space, x), dtype=np.float64).tolist()
+    out: List[float] = np.asarray(spaces.flatten(space, x), dtype=np.float64).tolist()
+    return out
 
 
 class EnvdriftMonitor(gymnasium.Wrapper):
@@ -54,7 +55,7 @@ class EnvdriftMonitor(gymnasium.Wrapper):
 
     def __init__(
         self,
-        env: gymnasium.Env,
+        env: "gymnasium.Env[Any, Any]",
         agent: str,
         *,
         publisher: Optional[Publisher] = None,
@@ -76,7 +77,7 @@ class EnvdriftMonitor(gymnasium.Wrapper):
             raise ValidationError("batch > 1 needs messages='step'")
         self._messages = messages
         self._batch_size = batch
-        self._pending: List[dict] = []
+        self._pending: List[Dict[str, Any]] = []
         self._on_error = on_error
         obs_dim = spaces.flatdim(env.observation_space)
         action_dim = spaces.flatdim(env.action_space)
@@ -119,7 +120,7 @@ class EnvdriftMonitor(gymnasium.Wrapper):
                 )
             return None
 
-    def reset(self, **kwargs: Any) -> Tuple[Any, dict]:
+    def reset(self, **kwargs: Any) -> Tuple[Any, Dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
         if self._started:
             self.t += 1
@@ -130,7 +131,7 @@ class EnvdriftMonitor(gymnasium.Wrapper):
             self._guard("state", self.publisher.state, self.t, flat, episode_start=True)
         return obs, info
 
-    def step(self, action: Any) -> Tuple[Any, SupportsFloat, bool, bool, dict]:
+    def step(self, action: Any) -> Tuple[Any, SupportsFloat, bool, bool, Dict[str, Any]]:
         if not self._started:
             raise gymnasium.error.ResetNeeded("call reset() before step()")
         flat_action = self._guard("action", _flat, self.action_space, action)

@@ -15,7 +15,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from numbers import Integral, Real
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Union, cast
 
 from .errors import (
     AlarmDecodeError,
@@ -134,8 +134,9 @@ def as_vector(value: VectorLike, name: str, dim: Optional[int] = None) -> List[f
     are refused rather than flattened: which axis order is meant is the caller's decision.
     """
     tv = type(value)
+    items: Sequence[Any]
     if tv is list or tv is tuple:  # the common case, without the ABC checks below
-        items: Sequence[Any] = value
+        items = cast(Sequence[Any], value)
     elif hasattr(value, "ndim") and hasattr(value, "tolist"):
         ndim = value.ndim
         if ndim == 0:
@@ -144,7 +145,8 @@ def as_vector(value: VectorLike, name: str, dim: Optional[int] = None) -> List[f
             items = value.tolist()
         else:
             raise DimensionError(
-                f"{name} must be 1-D, got an array of shape {tuple(value.shape)}; flatten it first"
+                f"{name} must be 1-D, got an array of shape {tuple(getattr(value, 'shape', ()))}; "
+                "flatten it first"
             )
     elif isinstance(value, (str, bytes, Mapping)):
         raise ValidationError(f"{name} must be a sequence of numbers, got {type(value).__name__}")

@@ -247,7 +247,7 @@ class Publisher:
             pub.undeclare()
         self._publishers.clear()
         if self._owns_session:
-            self._session.close()
+            self._session.close()  # type: ignore[no-untyped-call]
 
     def __enter__(self) -> "Publisher":
         return self
