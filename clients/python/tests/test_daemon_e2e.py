@@ -47,6 +47,12 @@ def daemon_binary() -> Path:
         if os.environ.get("CI") == "true":
             pytest.fail(msg)
         pytest.skip(msg)
+    usage = subprocess.run(
+        [str(path), "serve", "--help"], capture_output=True, text=True, timeout=30
+    )
+    if "--config" not in usage.stdout:
+        # The crate skeleton's placeholder `serve` (no options, "not built yet").
+        pytest.skip(f"{path} has no `serve --config` yet: the daemon is not in this build")
     return path
 
 
@@ -67,9 +73,6 @@ def wait_ready(d: Daemon, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if d.proc.poll() is not None:
-            if "`serve` is not built yet" in d.log.read_text():
-                # The crate skeleton's placeholder: this build has no daemon to test yet.
-                pytest.skip("this envdrift build says `serve` is not built yet")
             pytest.fail(f"daemon exited with {d.proc.returncode}:\n{d.log.read_text()[-4000:]}")
         try:
             with urllib.request.urlopen(f"{d.http}/readyz", timeout=2) as r:
