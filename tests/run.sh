@@ -6,3 +6,12 @@ cd "$(dirname "$0")/.."
 
 cargo test --all-targets
 cargo test --doc
+
+# Python: the client (unit, loopback and end-to-end against the daemon binary) and the checks
+# of deploy/. .ci/run makes the venv; a fresh checkout gets one here.
+if [ ! -x .venv/bin/python ]; then
+    python3 -m venv .venv && .venv/bin/pip install -q -e 'clients/python[test]'
+fi
+cargo build --bin envdrift
+ENVDRIFT_BIN="${ENVDRIFT_BIN:-$PWD/target/debug/envdrift}" PATH="$PWD/.venv/bin:$PATH" \
+    .venv/bin/python -m pytest clients/python/tests deploy/tests
