@@ -30,12 +30,16 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from envdrift_client import Alarm, EnvdriftMonitor, alarm_stream
+import zenoh
+
+from envdrift_client import Alarm, EnvdriftMonitor, Publisher, alarm_stream
 
 from conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[3]
 AGENT = "e2e-walker"
+LUCKY = "e2e-lucky"
+TOKEN = "e2e-secret"
 DRIFT_AT = 600
 STEPS = 1200
 
@@ -101,6 +105,7 @@ prefix = "envdrift"
 
 [http]
 listen = "127.0.0.1:{hport}"
+token = "{TOKEN}"
 
 [alarms]
 log = "{tmp_path / 'alarms.jsonl'}"
@@ -110,9 +115,16 @@ max_agents = 8
 
 [[monitor]]
 name = "avg-reward-20"
-agents = ["e2e-*"]
+agents = ["{AGENT}"]
 avg_reward = {{ window = 20, mu = 0.0, sigma = 1.0 }}
 detector = {{ kind = "page-hinkley", threshold = 50.0 }}
+
+# Two-sided, on an agent whose rewards RISE: ADWIN fires and the sign filter suppresses it.
+[[monitor]]
+name = "avg-reward-adwin"
+agents = ["{LUCKY}"]
+avg_reward = {{ window = 20, mu = 0.0, sigma = 1.0 }}
+detector = {{ kind = "adwin" }}
 """
     )
     log = tmp_path / "daemon.log"
@@ -139,12 +151,15 @@ detector = {{ kind = "page-hinkley", threshold = 50.0 }}
                 os.kill(proc.pid, signal.SIGKILL)
                 proc.wait(timeout=10)
                 pytest.fail(f"daemon ignored SIGTERM:\n{log.read_text()[-4000:]}")
+            if proc.returncode != 0:  # SIGTERM is a graceful stop: exit 0
+                pytest.fail(f"daemon exited {proc.returncode} on SIGTERM:\n{log.read_text()[-4000:]}")
 
 
-class DriftingWalk(gymnasium.Env):
-    """A 2-D random walk whose step reward is N(0, 0.3) until ``drift_at``, then N(-3, 0.3)."""
+class DriftingWalk(gymnasium.Env):  # type: ignore[type-arg]
+    """A 2-D random walk whose step reward is N(0, 0.3) until ``drift_at``, then N(shift, 0.3)."""
 
-    def __init__(self, drift_at: int, seed: int = 7) -> None:
+    def __init__(self, drift_at: int, shift: float = -3.0, seed: int = 7) -> None:
+        self.shift = shift
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.drift_at, self.total, self.rng = drift_at, 0, random.Random(seed)
@@ -158,21 +173,30 @@ class DriftingWalk(gymnasium.Env):
         self.n += 1
         self.total += 1
         self.pos = self.pos + np.array([float(action[0]), self.rng.gauss(0.0, 0.1)])
-        mean = 0.0 if self.total <= self.drift_at else -3.0
+        mean = 0.0 if self.total <= self.drift_at else self.shift
         return self.pos.copy(), self.rng.gauss(mean, 0.3), False, self.n >= 200, {}
+
+
+def run_agent(daemon: Daemon, agent: str, shift: float) -> None:
+    """One wrapped environment, STEPS steps, the rewards shifting by ``shift`` at DRIFT_AT."""
+    env = EnvdriftMonitor(DriftingWalk(DRIFT_AT, shift), agent=agent, connect=[daemon.zenoh],
+                          on_error="raise")
+    try:
+        assert env.publisher.wait_for_subscriber(timeout=30), "daemon never subscribed"
+        env.reset(seed=0)
+        for i in range(STEPS):
+            _, _, terminated, truncated, _ = env.step(
+                np.array([0.1 * ((i % 7) - 3)], dtype=np.float32)
+            )
+            if terminated or truncated:
+                env.reset()
+    finally:
+        env.close()
 
 
 def test_drifting_agent_raises_an_alarm_over_zenoh_and_http(daemon: Daemon) -> None:
     with alarm_stream(agent=AGENT, connect=[daemon.zenoh]) as alarms:
-        env = EnvdriftMonitor(DriftingWalk(DRIFT_AT), agent=AGENT, connect=[daemon.zenoh],
-                              on_error="raise")
-        assert env.publisher.wait_for_subscriber(timeout=30), "daemon never subscribed"
-        env.reset(seed=0)
-        for i in range(STEPS):
-            _, _, terminated, truncated, _ = env.step(np.array([0.1 * ((i % 7) - 3)], dtype=np.float32))
-            if terminated or truncated:
-                env.reset()
-        env.close()
+        run_agent(daemon, AGENT, -3.0)
         alarm = alarms.get(timeout=30)
         assert alarm is not None, f"no alarm over Zenoh:\n{daemon.log.read_text()[-4000:]}"
 
@@ -197,9 +221,40 @@ def test_drifting_agent_raises_an_alarm_over_zenoh_and_http(daemon: Daemon) -> N
     assert steps and float(steps.group(1)) > DRIFT_AT, metrics
 
 
+def wait_for(pred: Any, what: str, timeout: float = 30.0) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.1)
+    pytest.fail(f"timed out waiting for {what}")
+
+
 def test_deploy_files_use_metrics_the_daemon_exports(daemon: Daemon) -> None:
-    """Every metric in deploy/ (dashboard, alert rules) is a family in the live /metrics."""
-    text = http_get(f"{daemon.http}/metrics")
+    """Every metric in deploy/ (dashboard, alert rules) is a family in the live /metrics.
+
+    prometheus-client prints a labelled family only once it has a series, so first make every
+    kind of event happen: a drift alarm, a suppressed detection, a rejected message, a reload.
+    """
+    run_agent(daemon, AGENT, -3.0)
+    run_agent(daemon, LUCKY, +3.0)
+    with Publisher("e2e-bad", connect=[daemon.zenoh]) as bad:
+        assert bad.wait_for_subscriber(("state",), timeout=30)
+        bad.session.put("envdrift/e2e-walker/state", b"{not json", encoding=zenoh.Encoding.APPLICATION_JSON)
+    req = urllib.request.Request(f"{daemon.http}/reload", method="POST",
+                                 headers={"Authorization": f"Bearer {TOKEN}"})
+    with urllib.request.urlopen(req, timeout=30) as r:
+        assert r.status == 200
+    wanted = ("envdrift_alarms_total", "envdrift_suppressed_detections_total",
+              "envdrift_rejected_messages_total", "envdrift_reloads_total")
+
+    def metrics_with_every_family() -> Optional[str]:
+        t = http_get(f"{daemon.http}/metrics")
+        return t if all(f in t for f in wanted) else None
+
+    text = wait_for(metrics_with_every_family, f"{', '.join(wanted)} in /metrics")
+    assert re.search(r'^envdrift_rejected_messages_total\{reason="malformed_json"\} [1-9]', text, re.M), text
     families = dict(re.findall(r"^# TYPE (\S+) (\S+)$", text, re.M))
     suffix_type = {"_total": "counter", "_bucket": "histogram", "_sum": "histogram",
                    "_count": "histogram"}
