@@ -36,6 +36,11 @@ struct KsCase {
     pvalue: f64,
 }
 
+#[derive(Deserialize)]
+struct KsExtra {
+    ks_2samp: Vec<KsCase>,
+}
+
 fn reference() -> Reference {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -101,8 +106,23 @@ fn adwin_reproduces_every_river_case() {
 fn ks_2samp_matches_scipy_on_every_case() {
     let r = reference();
     assert_eq!(r.ks_2samp.len(), 60);
+    check_ks(&r.ks_2samp);
+}
+
+#[test]
+fn ks_2samp_matches_scipy_on_larger_and_edge_cases() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/reference/ks-extra.json"
+    );
+    let extra: KsExtra = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    assert_eq!(extra.ks_2samp.len(), 10);
+    check_ks(&extra.ks_2samp);
+}
+
+fn check_ks(cases: &[KsCase]) {
     let rel = |x: f64, y: f64| (x - y).abs() / y.abs().max(f64::MIN_POSITIVE);
-    for (i, c) in r.ks_2samp.iter().enumerate() {
+    for (i, c) in cases.iter().enumerate() {
         let got = ks_2samp(&c.a, &c.b).unwrap();
         assert!(got.exact, "case {i}");
         assert!(

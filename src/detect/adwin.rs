@@ -232,6 +232,10 @@ impl Adwin {
             let mut u0 = 0.0_f64;
             let mut u1 = self.total;
             let mut cut = false;
+            // Constant during one scan; hoisted, with the same operations as river's
+            // per-cut evaluation, so the bits are the same.
+            let delta_prime = (2.0 * self.width.ln() / self.params.delta).ln();
+            let window_variance = self.variance / self.width;
             'rows: for idx in (0..self.n_rows).rev() {
                 let Some(row) = self.rows.get(idx) else {
                     continue;
@@ -250,7 +254,7 @@ impl Adwin {
                     let delta_mean = (u0 / n0) - (u1 / n1);
                     if n1 >= self.min_window_length
                         && n0 >= self.min_window_length
-                        && self.evaluate_cut(n0, n1, delta_mean)
+                        && self.evaluate_cut(n0, n1, delta_mean, delta_prime, window_variance)
                     {
                         reduce_width = true;
                         change = true;
@@ -268,11 +272,19 @@ impl Adwin {
         change
     }
 
-    fn evaluate_cut(&self, n0: f64, n1: f64, delta_mean: f64) -> bool {
-        let delta_prime = (2.0 * self.width.ln() / self.params.delta).ln();
+    /// The cut test; `delta_prime = ln(2 ln(W) / delta)` and `window_variance = variance / W`
+    /// come from the caller.
+    fn evaluate_cut(
+        &self,
+        n0: f64,
+        n1: f64,
+        delta_mean: f64,
+        delta_prime: f64,
+        window_variance: f64,
+    ) -> bool {
         let m_recip =
             1.0 / (n0 - self.min_window_length + 1.0) + 1.0 / (n1 - self.min_window_length + 1.0);
-        let epsilon = (2.0 * m_recip * (self.variance / self.width) * delta_prime).sqrt()
+        let epsilon = (2.0 * m_recip * window_variance * delta_prime).sqrt()
             + 2.0 / 3.0 * delta_prime * m_recip;
         delta_mean.abs() > epsilon
     }
