@@ -24,12 +24,13 @@ use tokio_stream::wrappers::BroadcastStream;
 use super::Control;
 use super::agents::AgentsView;
 use super::alarms::{self, Alarm, AlarmStore};
-use super::metrics;
+use super::metrics::Metrics;
 
 #[derive(Clone)]
 pub struct AppState {
     pub ready: Arc<AtomicBool>,
     pub registry: Arc<Registry>,
+    pub metrics: Metrics,
     pub view: Arc<AgentsView>,
     pub store: Arc<AlarmStore>,
     pub live: broadcast::Sender<Arc<Alarm>>,
@@ -78,7 +79,7 @@ async fn metrics_text(State(s): State<AppState>) -> Response {
             header::CONTENT_TYPE,
             "application/openmetrics-text; version=1.0.0; charset=utf-8",
         )],
-        metrics::encode(&s.registry),
+        s.metrics.encode(&s.registry),
     )
         .into_response()
 }

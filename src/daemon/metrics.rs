@@ -3,7 +3,7 @@
 
 use std::sync::atomic::AtomicU64;
 
-use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::encoding::{EncodeLabelSet, EncodeMetric};
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
@@ -45,6 +45,59 @@ pub struct ReloadResult {
     pub result: String,
 }
 
+/// Family names and help texts.
+const HELP: &[(&str, &str)] = &[
+    (
+        "envdrift_steps",
+        "Transitions scored, per agent and monitor",
+    ),
+    (
+        "envdrift_alarms",
+        "Alarms raised, per agent, monitor and detector",
+    ),
+    (
+        "envdrift_suppressed_detections",
+        "Detections dropped by the sign filter, per agent and monitor",
+    ),
+    (
+        "envdrift_score",
+        "Last normalised score the detector saw, per agent and monitor",
+    ),
+    (
+        "envdrift_rejected_messages",
+        "Messages or transitions rejected, by reason",
+    ),
+    (
+        "envdrift_dropped_messages",
+        "Messages dropped because a bounded queue was full, by queue",
+    ),
+    (
+        "envdrift_step_duration_seconds",
+        "Processing time of one transition across the agent's monitors",
+    ),
+    ("envdrift_active_agents", "Agents being watched"),
+    (
+        "envdrift_model_info",
+        "The model each monitor serves (value 1)",
+    ),
+    (
+        "envdrift_up",
+        "1 while the daemon is ready (models loaded, Zenoh open), 0 while starting or stopping",
+    ),
+    (
+        "envdrift_reloads",
+        "Configuration reloads, by result (ok, partial, failed)",
+    ),
+    (
+        "envdrift_alarm_log_errors",
+        "Alarms that could not be written or synced to the alarm log",
+    ),
+];
+
+fn help(name: &str) -> &'static str {
+    HELP.iter().find(|(n, _)| *n == name).map_or("", |(_, h)| h)
+}
+
 pub type FloatGauge = Gauge<f64, AtomicU64>;
 
 /// Every metric the daemon exports. Cloning shares the underlying series.
@@ -80,66 +133,51 @@ impl Metrics {
     pub fn new() -> (Self, Registry) {
         let m = Self::default();
         let mut r = Registry::default();
-        r.register(
-            "envdrift_steps",
-            "Transitions scored, per agent and monitor",
-            m.steps.clone(),
-        );
-        r.register(
-            "envdrift_alarms",
-            "Alarms raised, per agent, monitor and detector",
-            m.alarms.clone(),
-        );
+        r.register("envdrift_steps", help("envdrift_steps"), m.steps.clone());
+        r.register("envdrift_alarms", help("envdrift_alarms"), m.alarms.clone());
         r.register(
             "envdrift_suppressed_detections",
-            "Detections dropped by the sign filter, per agent and monitor",
+            help("envdrift_suppressed_detections"),
             m.suppressed.clone(),
         );
-        r.register(
-            "envdrift_score",
-            "Last normalised score the detector saw, per agent and monitor",
-            m.score.clone(),
-        );
+        r.register("envdrift_score", help("envdrift_score"), m.score.clone());
         r.register(
             "envdrift_rejected_messages",
-            "Messages or transitions rejected, by reason",
+            help("envdrift_rejected_messages"),
             m.rejected.clone(),
         );
         r.register(
             "envdrift_dropped_messages",
-            "Messages dropped because a bounded queue was full, by queue",
+            help("envdrift_dropped_messages"),
             m.dropped.clone(),
         );
         r.register(
             "envdrift_step_duration_seconds",
-            "Processing time of one transition across the agent's monitors",
+            help("envdrift_step_duration_seconds"),
             m.step_duration.0.clone(),
         );
         r.register(
             "envdrift_active_agents",
-            "Agents being watched",
+            help("envdrift_active_agents"),
             m.active_agents.clone(),
         );
         r.register(
             "envdrift_model_info",
-            "The model each monitor serves (value 1)",
+            help("envdrift_model_info"),
             m.model_info.clone(),
         );
-        r.register(
-            "envdrift_up",
-            "1 while the daemon is ready (models loaded, Zenoh open), 0 while starting or stopping",
-            m.up.clone(),
-        );
+        r.register("envdrift_up", help("envdrift_up"), m.up.clone());
         r.register(
             "envdrift_reloads",
-            "Configuration reloads, by result (ok, partial, failed)",
+            help("envdrift_reloads"),
             m.reloads.clone(),
         );
         r.register(
             "envdrift_alarm_log_errors",
-            "Alarms that could not be written or synced to the alarm log",
+            help("envdrift_alarm_log_errors"),
             m.alarm_log_errors.clone(),
         );
+        m.zero_series();
         (m, r)
     }
 
@@ -160,12 +198,80 @@ impl Metrics {
     }
 }
 
-/// Prometheus text exposition (OpenMetrics) of a registry.
-pub fn encode(registry: &Registry) -> String {
-    let mut out = String::new();
-    // Writing into a String cannot fail.
-    let _ = prometheus_client::encoding::text::encode(&mut out, registry);
-    out
+/// Every rejection reason the daemon can count, so each series exists (at 0) from the start
+/// and `rate()` in alert rules works before the first bad message.
+const REASONS: &[&str] = &[
+    "malformed_json",
+    "malformed_binary",
+    "non_finite",
+    "non_finite_score",
+    "wrong_dimension",
+    "duplicate_t",
+    "out_of_order_t",
+    "gap",
+    "missing_action",
+    "orphan_action",
+    "invalid_agent",
+    "unknown_key",
+    "unknown_agent_limit",
+    "no_monitor",
+    "detector",
+];
+
+impl Metrics {
+    fn zero_series(&self) {
+        for r in REASONS {
+            let _ = self.rejected.get_or_create(&Reason {
+                reason: (*r).to_string(),
+            });
+        }
+        let _ = self.dropped.get_or_create(&Queue {
+            queue: "ingest".to_string(),
+        });
+    }
+
+    /// Families without any series yet; the encoder leaves them out, we describe them anyway
+    /// so dashboards and alert rules can tell "no agent yet" from "no such metric".
+    fn empty_families(&self) -> Vec<(&'static str, &'static str)> {
+        let mut out = Vec::new();
+        for (name, kind, empty) in [
+            ("envdrift_steps", "counter", self.steps.is_empty()),
+            ("envdrift_alarms", "counter", self.alarms.is_empty()),
+            (
+                "envdrift_suppressed_detections",
+                "counter",
+                self.suppressed.is_empty(),
+            ),
+            ("envdrift_score", "gauge", self.score.is_empty()),
+            ("envdrift_model_info", "gauge", self.model_info.is_empty()),
+            ("envdrift_reloads", "counter", self.reloads.is_empty()),
+        ] {
+            if empty {
+                out.push((name, kind));
+            }
+        }
+        out
+    }
+
+    /// Prometheus text exposition (OpenMetrics) of the registry made with these metrics.
+    pub fn encode(&self, registry: &Registry) -> String {
+        let mut out = String::new();
+        // Writing into a String cannot fail.
+        let _ = prometheus_client::encoding::text::encode(&mut out, registry);
+        let empty = self.empty_families();
+        if !empty.is_empty() {
+            let at = out.rfind("# EOF").unwrap_or(out.len());
+            let mut extra = String::new();
+            for (name, kind) in empty {
+                extra.push_str(&format!(
+                    "# HELP {name} {}.\n# TYPE {name} {kind}\n",
+                    help(name)
+                ));
+            }
+            out.insert_str(at, &extra);
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -183,13 +289,15 @@ mod tests {
         m.score.get_or_create(&l).set(1.5);
         m.reject("malformed_json");
         m.step_duration.0.observe(1e-6);
-        let text = encode(&r);
+        assert!(m.encode(&r).contains("# TYPE envdrift_alarms counter\n"));
+        let text = m.encode(&r);
         for name in [
             "envdrift_steps_total{agent=\"a\",monitor=\"m\"} 1",
             "envdrift_score{agent=\"a\",monitor=\"m\"} 1.5",
             "envdrift_rejected_messages_total{reason=\"malformed_json\"} 1",
             "envdrift_step_duration_seconds_count 1",
             "envdrift_up 0",
+            "envdrift_rejected_messages_total{reason=\"gap\"} 0",
         ] {
             assert!(text.contains(name), "{name} missing in\n{text}");
         }

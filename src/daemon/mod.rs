@@ -278,6 +278,7 @@ impl Daemon {
         let app = http::router(http::AppState {
             ready: Arc::clone(&ready),
             registry: Arc::new(registry),
+            metrics: metrics.clone(),
             view,
             store,
             live,
