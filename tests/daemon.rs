@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use envdrift::daemon::wire::encode_binary_steps;
 use envdrift::daemon::{Config, Daemon};
 use envdrift::data::Transition;
+use envdrift::gp::{GpModel, SeArd, SparseGp, Standardizer};
 use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
 use serde_json::{Value, json};
 use zenoh::Wait;
@@ -63,6 +64,39 @@ fn dechunk(mut body: &str) -> String {
         body = &rest[n + 2..];
     }
     out
+}
+
+/// Opens a server-sent-event stream, returns once the response head is in, and reads in a
+/// thread until the first event is complete.
+fn sse_client(addr: SocketAddr, path: &str) -> std::thread::JoinHandle<String> {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(WAIT)).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nAccept: text/event-stream\r\n\r\n"
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    let mut buf = [0u8; 4096];
+    while !String::from_utf8_lossy(&raw).contains("\r\n\r\n") {
+        let n = s.read(&mut buf).unwrap();
+        assert!(n > 0, "stream closed before its head");
+        raw.extend_from_slice(&buf[..n]);
+    }
+    assert!(String::from_utf8_lossy(&raw).starts_with("HTTP/1.1 200"));
+    std::thread::spawn(move || {
+        loop {
+            let text = String::from_utf8_lossy(&raw).into_owned();
+            if let Some(i) = text.find("event: alarm")
+                && text[i..].contains("\n\n")
+            {
+                return text[i..].to_string();
+            }
+            let n = s.read(&mut buf).unwrap();
+            assert!(n > 0, "stream closed before an alarm");
+            raw.extend_from_slice(&buf[..n]);
+        }
+    })
 }
 
 fn get_json(addr: SocketAddr, path: &str) -> Value {
@@ -233,6 +267,7 @@ async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counte
     for i in 100..300 {
         agent.step(noise(i));
     }
+    let sse = sse_client(addr, "/alarms/stream?agent=walker-1");
     // The environment drifts: rewards drop by 3 standard deviations.
     for i in 300..500 {
         agent.step(noise(i) - 3.0);
@@ -252,6 +287,14 @@ async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counte
     assert!(alarm["t"].as_u64().unwrap() >= 300, "{alarm}");
     assert!(alarm["score"].as_f64().unwrap() < 0.0, "{alarm}");
     assert!(alarm["time"].as_str().unwrap().ends_with('Z'), "{alarm}");
+
+    let streamed = sse.join().unwrap();
+    let data = streamed
+        .lines()
+        .find_map(|l| l.strip_prefix("data: "))
+        .expect("no data line in the stream");
+    assert!(streamed.contains("event: alarm\nid: 0\n"), "{streamed}");
+    assert_eq!(serde_json::from_str::<Value>(data).unwrap(), alarm);
 
     let page = get_json(addr, "/alarms?agent=walker-1");
     assert_eq!(page["alarms"][0], alarm, "{page}");
@@ -336,6 +379,41 @@ async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counte
     daemon.shutdown().await.unwrap();
 }
 
+/// A small GPAction model for agents with 2-D observations and 1-D actions: input
+/// `(S_t, S_{t+1} - S_t)` (4-D), 3 inducing points.
+fn gp_action_model() -> ModelSnapshot {
+    let gp = SparseGp::new(
+        SeArd::new(1.0, vec![1.0, 1.0, 0.5, 0.5]).unwrap(),
+        0.1,
+        0.01,
+        None,
+        vec![
+            0.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.01, -0.01, 2.0, -2.0, 0.01, -0.01,
+        ],
+        vec![0.1, 0.0, -0.1],
+        vec![0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.1],
+    )
+    .unwrap();
+    ModelSnapshot {
+        kind: MonitorKind::GpAction,
+        obs_dim: 2,
+        action_dim: 1,
+        gp: Some(
+            GpModel::new(
+                Standardizer {
+                    mean: vec![0.0; 4],
+                    std: vec![1.0; 4],
+                },
+                vec![gp],
+            )
+            .unwrap(),
+        ),
+        label_transform: None,
+        reference: ReferenceStats::from_scores(&[0.01, 0.02, 0.04, 0.03]).unwrap(),
+        meta: TrainingMeta::default(),
+    }
+}
+
 fn reward_model(mu: f64) -> ModelSnapshot {
     ModelSnapshot {
         kind: MonitorKind::AvgReward { window: 5 },
@@ -359,8 +437,12 @@ async fn reload_swaps_a_model_and_keeps_the_old_one_when_the_new_one_is_bad() {
     let model = dir.path().join("m.envdrift");
     reward_model(0.0).save(&model).unwrap();
     let token = "s3cret-token";
+    gp_action_model()
+        .save(&dir.path().join("gp.envdrift"))
+        .unwrap();
     let extra = format!(
-        "[[monitor]]\nname = \"file\"\nagents = [\"*\"]\nmodel = \"{}\"\ndetector = {{ kind = \"adwin\" }}\n",
+        "[[monitor]]\nname = \"file\"\nagents = [\"*\"]\nmodel = \"{}\"\ndetector = {{ kind = \"adwin\" }}\n\
+         [[monitor]]\nname = \"gp\"\nagents = [\"walker-*\"]\nmodel = \"gp.envdrift\"\ndetector = {{ kind = \"page-hinkley\" }}\n",
         model.display()
     );
     let path = dir.path().join("envdrift.toml");
@@ -561,4 +643,112 @@ async fn the_binary_notifies_systemd_alarms_and_stops_gracefully_on_sigterm() {
     let logged = std::fs::read_to_string(dir.path().join("alarms.jsonl")).unwrap();
     let first: Value = serde_json::from_str(logged.lines().next().unwrap()).unwrap();
     assert_eq!(first, alarm);
+}
+
+/// Counts heap bytes allocated minus freed, per thread, so one test can weigh what it builds.
+struct Counting;
+
+thread_local! {
+    static NET_HEAP: std::cell::Cell<isize> = const { std::cell::Cell::new(0) };
+}
+
+// SAFETY: defers to the system allocator; only adds bookkeeping in a const thread-local.
+unsafe impl std::alloc::GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        // SAFETY: same contract as the caller's.
+        let p = unsafe { std::alloc::System.alloc(layout) };
+        if !p.is_null() {
+            let _ = NET_HEAP.try_with(|n| n.set(n.get() + layout.size() as isize));
+        }
+        p
+    }
+    unsafe fn dealloc(&self, p: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { std::alloc::System.dealloc(p, layout) };
+        let _ = NET_HEAP.try_with(|n| n.set(n.get() - layout.size() as isize));
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+fn net_heap() -> isize {
+    NET_HEAP.with(|n| n.get())
+}
+
+/// Issue 5's budget: under 16 KiB per agent beyond the shared models, with a GPAction and an
+/// AveStepRew-100 monitor per agent, after every buffer has reached its working size.
+#[test]
+fn an_agent_costs_less_than_16_kib_beyond_the_shared_models() {
+    use envdrift::daemon::agents::{AgentsView, Engine};
+    use envdrift::daemon::metrics::Metrics;
+    use envdrift::daemon::monitors;
+    use std::sync::Arc;
+
+    let dir = tempfile::tempdir().unwrap();
+    gp_action_model()
+        .save(&dir.path().join("gp.envdrift"))
+        .unwrap();
+    let text = r#"
+[[monitor]]
+name = "gp-action"
+model = "gp.envdrift"
+detector = { kind = "adwin" }
+[[monitor]]
+name = "avg-reward-100"
+avg_reward = { window = 100, mu = 0.0, sigma = 1.0 }
+detector = { kind = "page-hinkley" }
+"#;
+    let config = parse(text, Some(&dir.path().join("envdrift.toml")));
+    let defs = monitors::load_all(&config.monitors).unwrap();
+    let (alarm_tx, alarm_rx) = std::sync::mpsc::sync_channel(1024);
+    let drain = std::thread::spawn(move || alarm_rx.iter().count());
+    let (metrics, _registry) = Metrics::new();
+    let view = Arc::new(AgentsView::default());
+    let agents = 1000;
+    let mut engine = Engine::new(
+        "envdrift".into(),
+        defs,
+        agents,
+        metrics,
+        Arc::clone(&view),
+        alarm_tx,
+    );
+    let feed = |engine: &mut Engine, a: usize, t: u64| {
+        let x = (t as f64 * 0.37 + a as f64).sin();
+        let state = if t == 0 {
+            format!(r#"{{"t":0,"obs":[{x},0.5],"episode_start":true}}"#)
+        } else {
+            format!(r#"{{"t":{t},"obs":[{x},0.5],"reward":{}}}"#, x * 0.1)
+        };
+        engine.handle(
+            &format!("envdrift/agent-{a}/state"),
+            false,
+            state.as_bytes(),
+        );
+        let action = format!(r#"{{"t":{t},"action":[{}]}}"#, x * 0.2);
+        engine.handle(
+            &format!("envdrift/agent-{a}/action"),
+            false,
+            action.as_bytes(),
+        );
+    };
+    // Warm up one agent so lazily built shared state (hash tables, log filters) is not
+    // charged to the agents measured.
+    for t in 0..150 {
+        feed(&mut engine, 0, t);
+    }
+    let before = net_heap();
+    for a in 1..agents {
+        for t in 0..150 {
+            feed(&mut engine, a, t);
+        }
+    }
+    let per_agent = (net_heap() - before) as f64 / (agents - 1) as f64;
+    println!("heap per agent (GPAction + AveStepRew-100): {per_agent:.0} bytes");
+    assert_eq!(engine.agents(), agents);
+    assert_eq!(view.len(), agents);
+    assert!(per_agent < 16.0 * 1024.0, "{per_agent} bytes per agent");
+    drop(engine);
+    drain.join().unwrap();
 }
