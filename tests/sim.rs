@@ -4,11 +4,36 @@
 //! `docs/simulation.md`): fixed initial states, recorded action sequences, and what gymnasium
 //! returned. Here the Rust ports replay the actions and must agree to 1e-9.
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use envdrift::sim::{Env, EnvKind, EnvParams, SimEnv, rng_from_seed};
+use envdrift::sim::{Env, EnvKind, EnvParams, Rollout, SimEnv, rng_from_seed};
+use proptest::prelude::*;
 use serde::Deserialize;
+
+/// Counts allocations per thread, so a test can check that stepping allocates nothing while
+/// other tests run beside it.
+struct CountingAlloc;
+
+thread_local! {
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 const TOL: f64 = 1e-9;
 
@@ -278,5 +303,59 @@ fn cli_rejects_bad_input() {
         assert!(!o.status.success(), "{args:?} succeeded");
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn rollout_steps_allocate_nothing() {
+    for kind in [EnvKind::Pendulum, EnvKind::MountainCar] {
+        let mut r = Rollout::new(&EnvParams::defaults(kind), 9)
+            .unwrap()
+            .with_drift(5_000, &EnvParams::paper_drift(kind))
+            .unwrap();
+        let before = ALLOCS.with(Cell::get);
+        let mut sum = 0.0;
+        for _ in 0..10_000 {
+            sum += r.step().unwrap().transition.reward;
+        }
+        let allocs = ALLOCS.with(Cell::get) - before;
+        assert!(sum.is_finite());
+        assert_eq!(allocs, 0, "{kind}: {allocs} allocations in 10,000 steps");
+        // the counter does count: an owned transition allocates
+        let t = r.step().unwrap().to_transition();
+        assert!(ALLOCS.with(Cell::get) > before + allocs, "{t:?}");
+    }
+}
+
+proptest! {
+    /// Whatever the (finite) actions, states stay within gymnasium's observation bounds.
+    #[test]
+    fn states_stay_in_bounds(
+        seed in any::<u64>(),
+        actions in proptest::collection::vec(-1e6f64..1e6, 1..300),
+    ) {
+        let mut rng = rng_from_seed(seed);
+        for kind in [EnvKind::Pendulum, EnvKind::MountainCar] {
+            let mut env = EnvParams::defaults(kind).build().unwrap();
+            env.reset(&mut rng);
+            for &a in &actions {
+                let s = env.step(&[a], &mut rng).unwrap();
+                prop_assert!(s.reward.is_finite());
+                let o = env.obs();
+                match kind {
+                    EnvKind::Pendulum => {
+                        prop_assert!(o[0].abs() <= 1.0 && o[1].abs() <= 1.0 && o[2].abs() <= 8.0);
+                        prop_assert!(s.reward <= 0.0 && s.reward >= -16.2736044);
+                    }
+                    EnvKind::MountainCar => {
+                        prop_assert!((-1.2_f32 as f64..=0.6_f32 as f64).contains(&o[0]));
+                        prop_assert!(o[1].abs() <= 0.07_f32 as f64);
+                    }
+                }
+                if s.terminated || s.truncated {
+                    env.reset(&mut rng);
+                }
+            }
+        }
     }
 }

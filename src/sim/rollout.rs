@@ -62,6 +62,21 @@ impl SimStep<'_> {
 /// the drift equal those of an undrifted run with the same seed.
 ///
 /// [`Rollout::step`] allocates nothing; loadgen runs many of these side by side.
+///
+/// ```
+/// use envdrift::sim::{EnvKind, EnvParams, Rollout};
+///
+/// let kind = EnvKind::Pendulum;
+/// // a production run: the training env, then gravity 10.5 from step 3000
+/// let mut run = Rollout::new(&EnvParams::defaults(kind), 7)?
+///     .with_drift(3000, &EnvParams::paper_drift(kind))?;
+/// for _ in 0..6000 {
+///     let step = run.step()?;
+///     assert_eq!(step.drifted, step.t >= 3000);
+///     assert_eq!(step.transition.obs.len(), 3);
+/// }
+/// # Ok::<(), envdrift::sim::SimError>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct Rollout {
     env: SimEnv,
