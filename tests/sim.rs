@@ -308,6 +308,10 @@ fn cli_rejects_bad_input() {
 
 #[test]
 fn rollout_steps_allocate_nothing() {
+    // loadgen's budget is 16 KiB per agent; a simulated agent is a small fixed-size value
+    let size = std::mem::size_of::<Rollout>();
+    eprintln!("size_of::<Rollout>() = {size} bytes");
+    assert!(size <= 1024, "{size}");
     for kind in [EnvKind::Pendulum, EnvKind::MountainCar] {
         let mut r = Rollout::new(&EnvParams::defaults(kind), 9)
             .unwrap()

@@ -99,6 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     "{ended} of {e} episodes ended within {EPISODES_STEP_CAP} steps; is there no time limit?"
                 )
             }
+            (None, None) => bail!("give --steps or --episodes"),
             _ => {}
         }
         let step = rollout.step()?;
