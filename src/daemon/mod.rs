@@ -177,6 +177,7 @@ fn set_model_info(metrics: &Metrics, old: &[Arc<MonitorDef>], new: &[Arc<Monitor
 /// process; call `shutdown` to drain queues and flush the alarm log.
 pub struct Daemon {
     http_addr: SocketAddr,
+    view: Arc<AgentsView>,
     control: Arc<Control>,
     ready: Arc<AtomicBool>,
     metrics: Metrics,
@@ -279,7 +280,7 @@ impl Daemon {
             ready: Arc::clone(&ready),
             registry: Arc::new(registry),
             metrics: metrics.clone(),
-            view,
+            view: Arc::clone(&view),
             store,
             live,
             token,
@@ -305,6 +306,7 @@ impl Daemon {
         tracing::info!("ready");
         Ok(Self {
             http_addr,
+            view,
             control,
             ready,
             metrics,
@@ -325,6 +327,11 @@ impl Daemon {
 
     pub fn control(&self) -> Arc<Control> {
         Arc::clone(&self.control)
+    }
+
+    /// What `/agents` shows: per agent and monitor, steps, alarms and the last score.
+    pub fn agents(&self) -> Vec<agents::AgentJson> {
+        self.view.json()
     }
 
     /// Graceful stop: readiness fails first, intake stops, queued messages are processed,
