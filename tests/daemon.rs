@@ -2,6 +2,8 @@
 //! (`envdrift serve`), with Zenoh on explicit `tcp/127.0.0.1` endpoints and multicast scouting
 //! off, HTTP on 127.0.0.1. Waits are bounded and generous; nothing asserts a duration.
 
+#![cfg(feature = "daemon")]
+
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
