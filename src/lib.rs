@@ -43,4 +43,6 @@ pub mod sim;
 pub mod train;
 
 #[cfg(feature = "daemon")]
+pub mod agent;
+#[cfg(feature = "daemon")]
 pub mod daemon;

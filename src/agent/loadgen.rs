@@ -1,0 +1,316 @@
+//! Load for a daemon: N simulated agents (each a [`Rollout`] with its own seed, optionally
+//! drifting at step K), paced to an aggregate rate or as fast as the sender goes, for a fixed
+//! time. Reports what it put, and, when asked, the alarms that came back and the time from
+//! the publication of the step an alarm names to the alarm's arrival.
+//!
+//! One task publishes for all agents, round-robin, so the offered load is what one sender
+//! process produces; the daemon's own counters (`envdrift_steps_total`) say what it processed.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use super::{AgentError, AgentPublisher, PublishMode, SendStats, zerr};
+use crate::sim::{EnvParams, Rollout};
+
+/// Put times kept per agent to match alarms against; an alarm for an older step counts as
+/// unmatched (alarms normally arrive within milliseconds).
+const PUT_HISTORY: usize = 1024;
+
+#[derive(Debug, Clone)]
+pub struct LoadgenConfig {
+    pub agents: usize,
+    /// Aggregate steps per second over all agents; 0 = as fast as possible.
+    pub rate: f64,
+    pub duration: Duration,
+    /// Each agent's environment; agents are named `<name_prefix>-<i>`.
+    pub train: EnvParams,
+    /// Switch every agent to `drifted` at this step.
+    pub drift_at: Option<u64>,
+    pub drifted: EnvParams,
+    pub mode: PublishMode,
+    /// The daemon's `[bus] prefix`.
+    pub prefix: String,
+    pub name_prefix: String,
+    /// Agent `i` runs with seed `seed + i`.
+    pub seed: u64,
+    /// Subscribe to `<prefix>/*/alarm` and measure latency.
+    pub watch_alarms: bool,
+    /// After the last put, how long to wait for late alarms.
+    pub linger: Duration,
+    /// How long to wait for the daemon's subscribers to match.
+    pub match_timeout: Duration,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Latency {
+    pub count: usize,
+    pub p50_ms: Option<f64>,
+    pub p90_ms: Option<f64>,
+    pub p99_ms: Option<f64>,
+    pub max_ms: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LoadgenReport {
+    pub agents: usize,
+    pub mode: String,
+    pub target_rate: f64,
+    pub steps: u64,
+    pub messages: u64,
+    pub bytes: u64,
+    /// From the first put to the last flush.
+    pub seconds: f64,
+    pub steps_per_second: f64,
+    pub messages_per_second: f64,
+    /// Agents whose run reached the drift step.
+    pub drifted_agents: usize,
+    /// Alarms for our agents (only when watching).
+    pub alarms: u64,
+    /// Alarms for a step before the drift (or any alarm when there is no drift).
+    pub false_alarms: u64,
+    /// Agents with at least one alarm at or after the drift step.
+    pub agents_detected: usize,
+    /// Alarms whose step was matched to its publication: publish-to-alarm latency.
+    pub latency: Latency,
+}
+
+struct Sim {
+    rollout: Rollout,
+    publisher: AgentPublisher,
+    /// (last t in the message, when it was put), oldest first.
+    puts: VecDeque<(u64, Instant)>,
+    detected: bool,
+}
+
+struct Received {
+    agent: String,
+    t: Option<u64>,
+    at: Instant,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    // Nearest rank.
+    let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted.get(rank - 1).copied()
+}
+
+fn latency(mut ms: Vec<f64>) -> Latency {
+    ms.sort_by(f64::total_cmp);
+    Latency {
+        count: ms.len(),
+        p50_ms: percentile(&ms, 0.50),
+        p90_ms: percentile(&ms, 0.90),
+        p99_ms: percentile(&ms, 0.99),
+        max_ms: ms.last().copied(),
+    }
+}
+
+fn mode_name(m: PublishMode) -> String {
+    match m {
+        PublishMode::StateAction => "state-action".into(),
+        PublishMode::StepJson => "step".into(),
+        PublishMode::Binary { batch } => format!("binary (batch {batch})"),
+    }
+}
+
+struct Tally<'a> {
+    index: &'a HashMap<String, usize>,
+    drift_at: Option<u64>,
+    alarms: u64,
+    false_alarms: u64,
+    latencies: Vec<f64>,
+}
+
+impl Tally<'_> {
+    fn take(&mut self, rx: &mpsc::Receiver<Received>, sims: &mut [Sim]) {
+        while let Ok(r) = rx.try_recv() {
+            let Some(sim) = self.index.get(&r.agent).and_then(|&i| sims.get_mut(i)) else {
+                continue;
+            };
+            self.alarms += 1;
+            match (r.t, self.drift_at) {
+                (Some(t), Some(k)) if t >= k => sim.detected = true,
+                _ => self.false_alarms += 1,
+            }
+            let Some(t) = r.t else { continue };
+            if let Some(&(_, put)) = sim.puts.iter().find(|(last, _)| *last >= t) {
+                let d = r.at.saturating_duration_since(put);
+                self.latencies.push(d.as_secs_f64() * 1e3);
+            }
+        }
+    }
+}
+
+/// Runs the load against the daemon reachable through `session`.
+pub async fn run(
+    session: &zenoh::Session,
+    cfg: &LoadgenConfig,
+) -> Result<LoadgenReport, AgentError> {
+    if cfg.agents == 0 || !cfg.rate.is_finite() || cfg.rate < 0.0 {
+        return Err(AgentError::Step {
+            t: None,
+            what: format!(
+                "need at least one agent and a rate >= 0 (got {} agents, rate {})",
+                cfg.agents, cfg.rate
+            ),
+        });
+    }
+    let (tx, rx) = mpsc::channel::<Received>();
+    let _alarm_sub = if cfg.watch_alarms {
+        let key = format!("{}/*/alarm", cfg.prefix);
+        Some(
+            session
+                .declare_subscriber(&key)
+                .callback(move |sample| {
+                    let at = Instant::now();
+                    let v: serde_json::Value =
+                        match serde_json::from_slice(&sample.payload().to_bytes()) {
+                            Ok(v) => v,
+                            Err(_) => return,
+                        };
+                    let Some(agent) = v.get("agent").and_then(|a| a.as_str()) else {
+                        return;
+                    };
+                    let _ = tx.send(Received {
+                        agent: agent.to_string(),
+                        t: v.get("t").and_then(|t| t.as_u64()),
+                        at,
+                    });
+                })
+                .await
+                .map_err(zerr)?,
+        )
+    } else {
+        None
+    };
+
+    let mut sims = Vec::with_capacity(cfg.agents);
+    let mut index = HashMap::with_capacity(cfg.agents);
+    for i in 0..cfg.agents {
+        let name = format!("{}-{i}", cfg.name_prefix);
+        let mut rollout = Rollout::new(&cfg.train, cfg.seed.wrapping_add(i as u64))?;
+        if let Some(k) = cfg.drift_at {
+            rollout = rollout.with_drift(k, &cfg.drifted)?;
+        }
+        let publisher = AgentPublisher::new(session, &cfg.prefix, &name, cfg.mode).await?;
+        index.insert(name, i);
+        sims.push(Sim {
+            rollout,
+            publisher,
+            puts: VecDeque::new(),
+            detected: false,
+        });
+    }
+    for s in &sims {
+        s.publisher.wait_matched(cfg.match_timeout).await?;
+    }
+    let mut tally = Tally {
+        index: &index,
+        drift_at: cfg.drift_at,
+        alarms: 0,
+        false_alarms: 0,
+        latencies: Vec::new(),
+    };
+
+    let start = Instant::now();
+    let end = start + cfg.duration;
+    let mut generated: u64 = 0;
+    'run: loop {
+        for sim in sims.iter_mut() {
+            let now = Instant::now();
+            if now >= end {
+                break 'run;
+            }
+            if cfg.rate > 0.0 {
+                let due = start + Duration::from_secs_f64(generated as f64 / cfg.rate);
+                if due > now + Duration::from_millis(1) {
+                    tokio::time::sleep_until(due.into()).await;
+                }
+            }
+            let step = sim.rollout.step()?;
+            let (t, tr) = (step.t, step.transition);
+            let before = sim.publisher.stats().messages;
+            sim.publisher.send_ref(Some(t), &tr).await?;
+            generated += 1;
+            if cfg.watch_alarms && sim.publisher.stats().messages != before {
+                if sim.puts.len() >= PUT_HISTORY {
+                    sim.puts.pop_front();
+                }
+                sim.puts.push_back((t, Instant::now()));
+            }
+        }
+        if cfg.watch_alarms {
+            tally.take(&rx, &mut sims);
+        }
+    }
+    for sim in sims.iter_mut() {
+        let t = sim.rollout.t().saturating_sub(1);
+        let buffered = sim.publisher.buffered();
+        sim.publisher.flush().await?;
+        if cfg.watch_alarms && buffered > 0 {
+            sim.puts.push_back((t, Instant::now()));
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    if cfg.watch_alarms {
+        let linger_end = Instant::now() + cfg.linger;
+        while Instant::now() < linger_end {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            tally.take(&rx, &mut sims);
+        }
+    }
+
+    let mut total = SendStats::default();
+    for s in &sims {
+        total += s.publisher.stats();
+    }
+    let drifted_agents = match cfg.drift_at {
+        Some(k) => sims.iter().filter(|s| s.rollout.t() > k).count(),
+        None => 0,
+    };
+    let per_s = |n: u64| {
+        if seconds > 0.0 {
+            n as f64 / seconds
+        } else {
+            0.0
+        }
+    };
+    Ok(LoadgenReport {
+        agents: cfg.agents,
+        mode: mode_name(cfg.mode),
+        target_rate: cfg.rate,
+        steps: total.steps,
+        messages: total.messages,
+        bytes: total.bytes,
+        seconds,
+        steps_per_second: per_s(total.steps),
+        messages_per_second: per_s(total.messages),
+        drifted_agents,
+        alarms: tally.alarms,
+        false_alarms: tally.false_alarms,
+        agents_detected: sims.iter().filter(|s| s.detected).count(),
+        latency: latency(tally.latencies),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_rank_percentiles() {
+        let l = latency((1..=100).map(f64::from).rev().collect());
+        assert_eq!(l.count, 100);
+        assert_eq!(l.p50_ms, Some(50.0));
+        assert_eq!(l.p99_ms, Some(99.0));
+        assert_eq!(l.max_ms, Some(100.0));
+        assert_eq!(latency(vec![]).p50_ms, None);
+        assert_eq!(latency(vec![3.0]).p99_ms, Some(3.0));
+    }
+}
