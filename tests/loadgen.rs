@@ -2,6 +2,7 @@
 //! `tcp/127.0.0.1` port, multicast scouting off; HTTP on 127.0.0.1:0): every step sent is
 //! processed, in each publishing mode, and a drifting run raises alarms that come back with a
 //! measured latency. Nothing asserts a duration.
+#![cfg(feature = "daemon")]
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
