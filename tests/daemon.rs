@@ -559,9 +559,9 @@ impl Drop for Child {
     }
 }
 
-fn sigterm(pid: u32) {
+fn signal(name: &str, pid: u32) {
     let ok = std::process::Command::new("kill")
-        .args(["-TERM", &pid.to_string()])
+        .args([&format!("-{name}"), &pid.to_string()])
         .status()
         .unwrap()
         .success();
@@ -629,7 +629,13 @@ async fn the_binary_notifies_systemd_alarms_and_stops_gracefully_on_sigterm() {
     assert_eq!(alarm["agent"], "walker-1");
     session.close().await.unwrap();
 
-    sigterm(child.child.id());
+    // SIGHUP re-reads the (unchanged) configuration and models.
+    signal("HUP", child.child.id());
+    wait_until("the SIGHUP reload", || {
+        metric(addr, r#"envdrift_reloads_total{result="ok"}"#) == Some(1.0)
+    });
+
+    signal("TERM", child.child.id());
     let deadline = Instant::now() + WAIT;
     let status = loop {
         if let Some(s) = child.child.try_wait().unwrap() {
@@ -640,8 +646,18 @@ async fn the_binary_notifies_systemd_alarms_and_stops_gracefully_on_sigterm() {
     };
     let log = std::fs::read_to_string(dir.path().join("daemon.log")).unwrap();
     assert!(status.success(), "exit {status:?}\n{log}");
-    let n = notify.recv(&mut buf).expect("no STOPPING=1");
-    assert!(String::from_utf8_lossy(&buf[..n]).contains("STOPPING=1"));
+    let mut said = Vec::new();
+    while let Ok(n) = notify.recv(&mut buf) {
+        said.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+        if said.last().is_some_and(|m| m.contains("STOPPING=1")) {
+            break;
+        }
+    }
+    assert!(said.iter().any(|m| m.contains("RELOADING=1")), "{said:?}");
+    assert!(
+        said.last().is_some_and(|m| m.contains("STOPPING=1")),
+        "{said:?}"
+    );
     let logged = std::fs::read_to_string(dir.path().join("alarms.jsonl")).unwrap();
     let first: Value = serde_json::from_str(logged.lines().next().unwrap()).unwrap();
     assert_eq!(first, alarm);
