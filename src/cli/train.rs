@@ -1,9 +1,233 @@
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
-/// (being built)
+use anyhow::Context;
+use envdrift::data::{Transition, read_transitions};
+use envdrift::model::{LabelTransform, MonitorKind};
+use envdrift::train::dataset::sha256_hex;
+use envdrift::train::{FitOptions, LbfgsOptions, Progress, TrainConfig, train};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+
+/// Fit a GPAction or GPState model from a transition file (the paper's offline stage).
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Transitions of the training environment (JSON Lines); the last 20% are held out.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// `action` (GPAction, the paper's method) or `state` (GPState, the baseline).
+    #[arg(long, value_parser = ["action", "state"])]
+    pub monitor: String,
+    /// Where to write the model snapshot.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A separate run of the training environment for the reference statistics (default: the
+    /// held-out 20%).
+    #[arg(long)]
+    pub reference: Option<PathBuf>,
+    /// Inducing points per output.
+    #[arg(long, default_value_t = 100)]
+    pub inducing: usize,
+    /// Seed of the k-means++ initialisation; the rest of the fit is deterministic.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// L-BFGS iteration cap per output.
+    #[arg(long, default_value_t = 1000)]
+    pub max_iters: usize,
+    /// Relative decrease of the objective below which L-BFGS stops.
+    #[arg(long, default_value_t = 1e-9)]
+    pub tol: f64,
+    /// Worker threads (outputs are fitted in parallel); default: the available cores.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Clean recorded actions before use: `lunar-lander` (the paper's LunarLander transform).
+    #[arg(long, value_parser = ["lunar-lander"])]
+    pub label_transform: Option<String>,
+    /// Print a JSON summary instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`train` is not built yet")
+fn read_file(path: &Path) -> anyhow::Result<(Vec<Transition>, Vec<u8>)> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let rows = read_transitions(&bytes[..]).with_context(|| format!("{}", path.display()))?;
+    Ok((rows, bytes))
+}
+
+/// One bar over all outputs' iteration budgets; an output that converges early fills its share.
+struct Bar {
+    bar: ProgressBar,
+    max_iters: u64,
+}
+
+impl Progress for Bar {
+    fn iteration(&self, output: usize, iteration: usize, objective: f64) {
+        self.bar.inc(1);
+        if iteration % 10 == 0 {
+            self.bar
+                .set_message(format!("output {output}: -bound/row {objective:.5}"));
+        }
+    }
+
+    fn output_done(&self, _output: usize, iterations: usize) {
+        self.bar
+            .inc(self.max_iters.saturating_sub(iterations as u64));
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let kind = match args.monitor.as_str() {
+        "action" => MonitorKind::GpAction,
+        _ => MonitorKind::GpState,
+    };
+    if !(args.tol.is_finite() && args.tol >= 0.0) {
+        anyhow::bail!("--tol must be a non-negative number, got {}", args.tol);
+    }
+    let label_transform = args
+        .label_transform
+        .as_deref()
+        .map(|_| LabelTransform::LunarLander);
+    let (rows, bytes) = read_file(&args.data)?;
+    let reference = match &args.reference {
+        Some(p) => Some(read_file(p)?.0),
+        None => None,
+    };
+    let threads = args.threads.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let cfg = TrainConfig {
+        kind,
+        fit: FitOptions {
+            inducing: args.inducing,
+            seed: args.seed,
+            lbfgs: LbfgsOptions {
+                max_iters: args.max_iters,
+                ftol: args.tol,
+                ..Default::default()
+            },
+            threads: threads.max(1),
+        },
+        label_transform,
+    };
+    let outputs = kind
+        .gp_dims(
+            rows.first().map_or(0, |r| r.obs.len()),
+            rows.first().map_or(0, |r| r.action.len()),
+        )
+        .map_or(1, |(_, p)| p);
+    let show = !args.quiet && std::io::stderr().is_terminal();
+    let bar = if show {
+        let b = ProgressBar::new((outputs * args.max_iters) as u64);
+        if let Ok(style) =
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {percent}% {msg}")
+        {
+            b.set_style(style.progress_chars("=> "));
+        }
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let progress = Bar {
+        bar,
+        max_iters: args.max_iters as u64,
+    };
+    let started = Instant::now();
+    let mut outcome = train(
+        &rows,
+        &sha256_hex(&bytes),
+        reference.as_deref(),
+        &cfg,
+        &progress,
+    )
+    .with_context(|| format!("training on {}", args.data.display()))?;
+    progress.bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+    outcome.snapshot.meta.created_unix = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    outcome
+        .snapshot
+        .save(&args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let id = outcome.snapshot.id()?;
+    let r = &outcome.report;
+    let reference = &outcome.snapshot.reference;
+    if args.json {
+        let outputs: Vec<_> = r
+            .outputs
+            .iter()
+            .enumerate()
+            .map(|(j, o)| {
+                json!({
+                    "output": j,
+                    "heldout_mse": r.heldout_mse.get(j),
+                    "heldout_nlpd": r.heldout_nlpd.get(j),
+                    "noise": o.noise,
+                    "outputscale": o.outputscale,
+                    "lengthscales": o.lengthscales,
+                    "iterations": o.iterations,
+                    "evaluations": o.evaluations,
+                    "stop": o.stop.name(),
+                    "bound_per_row": o.bound_per_row,
+                })
+            })
+            .collect();
+        let summary = json!({
+            "model": args.out.display().to_string(),
+            "model_id": id,
+            "monitor": kind.name(),
+            "rows": r.rows,
+            "train_rows": r.train_rows,
+            "heldout_rows": r.heldout_rows,
+            "inducing": cfg.fit.inducing,
+            "seed": cfg.fit.seed,
+            "threads": cfg.fit.threads,
+            "seconds": seconds,
+            "outputs": outputs,
+            "reference": {
+                "source": r.reference_source.name(),
+                "n": reference.n,
+                "mu": reference.mu,
+                "sigma": reference.sigma,
+            },
+        });
+        println!("{summary}");
+    } else {
+        println!(
+            "trained {} on {} rows ({} fitted, {} held out), {} inducing points, seed {}, in {:.1} s",
+            kind.name(),
+            r.rows,
+            r.train_rows,
+            r.heldout_rows,
+            cfg.fit.inducing,
+            cfg.fit.seed,
+            seconds
+        );
+        for (j, o) in r.outputs.iter().enumerate() {
+            println!(
+                "  output {j}: held-out MSE {:.6}, NLPD {:.4}; noise {:.3e}, {} iterations ({})",
+                r.heldout_mse.get(j).copied().unwrap_or(f64::NAN),
+                r.heldout_nlpd.get(j).copied().unwrap_or(f64::NAN),
+                o.noise,
+                o.iterations,
+                o.stop.name()
+            );
+        }
+        println!(
+            "  reference ({}): n {}, mu {:.6}, sigma {:.6}",
+            r.reference_source.name(),
+            reference.n,
+            reference.mu,
+            reference.sigma
+        );
+        println!("wrote {} (model {id})", args.out.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }

@@ -27,6 +27,17 @@ pub struct KernelGrads {
     pub d_inducing: Vec<f64>,
 }
 
+/// faer's AVX-512 kernels can leave the upper halves of the vector registers dirty; the scalar
+/// (SSE) code that follows, glibc's `exp` above all, then runs several times slower (measured:
+/// 5x on a whole fit). A tiny faer reduction, compiled with AVX and so ending in `vzeroupper`,
+/// clears that state without `unsafe`.
+fn clear_upper_simd_state() {
+    std::hint::black_box(Mat::<f64>::zeros(8, 8).sum());
+}
+
+/// Squared scaled distances beyond this give `exp(-r/2) < 1e-304`: taken as exactly 0.
+const UNDERFLOW: f64 = 1400.0;
+
 /// `k(Z, Z) + rel_jitter * s * I` (`m x m`) for row-major `z`.
 pub fn kmm(kernel: &SeArd, z: &[f64], rel_jitter: f64) -> Mat<f64> {
     let mut k = kernel.cross(z, z);
@@ -51,13 +62,20 @@ pub fn kmn(kernel: &SeArd, z: &[f64], x: &[f64]) -> Mat<f64> {
     let (m, n) = (zs.len() / d, xs.len() / d);
     let s = kernel.outputscale;
     let mut k = Mat::<f64>::zeros(m, n);
+    clear_upper_simd_state();
     for (j, xj) in xs.chunks_exact(d).enumerate() {
         let col = k.col_mut(j).try_as_col_major_mut();
         let Some(col) = col else { continue };
         let col = col.as_slice_mut();
         for (c, zi) in col.iter_mut().zip(zs.chunks_exact(d)) {
             let r: f64 = zi.iter().zip(xj).map(|(a, b)| (a - b) * (a - b)).sum();
-            *c = s * (-0.5 * r).exp();
+            // exp underflows past ~-708 and glibc's underflow path is ~50x slower than the
+            // normal one; such a value is 0 against any outputscale anyway.
+            *c = if r < UNDERFLOW {
+                s * (-0.5 * r).exp()
+            } else {
+                0.0
+            };
         }
     }
     k
@@ -72,9 +90,9 @@ pub fn se_ard_grads(
     z: &[f64],
     x: MatRef<'_, f64>,
     kmm_matrix: MatRef<'_, f64>,
-    kmn_matrix: MatRef<'_, f64>,
+    kmn_matrix: &Mat<f64>,
     d_kmm: MatRef<'_, f64>,
-    d_kmn: MatRef<'_, f64>,
+    d_kmn: &Mat<f64>,
     d_knn_diag: f64,
 ) -> KernelGrads {
     let d = kernel.dim();
@@ -85,11 +103,29 @@ pub fn se_ard_grads(
     let mut d_s = d_knn_diag * n as f64 * kernel.outputscale;
 
     // Kmn: W = dL/dKmn .* Kmn; sums over j via rowsum(W) and W X.
-    let w = Mat::from_fn(m, n, |i, j| d_kmn[(i, j)] * kmn_matrix[(i, j)]);
+    // One pass down the columns (contiguous in faer's column-major layout).
+    let mut w = Mat::<f64>::zeros(m, n);
+    let mut row_sum = vec![0.0; m];
+    let mut col_sum = vec![0.0; n];
+    for (j, cs) in col_sum.iter_mut().enumerate() {
+        let (gc, kc) = (d_kmn.col_as_slice(j), kmn_matrix.col_as_slice(j));
+        let mut acc = 0.0;
+        for (((wi, rs), g), k) in w
+            .col_as_slice_mut(j)
+            .iter_mut()
+            .zip(row_sum.iter_mut())
+            .zip(gc)
+            .zip(kc)
+        {
+            let v = g * k;
+            *wi = v;
+            *rs += v;
+            acc += v;
+        }
+        *cs = acc;
+    }
     let mut wx = Mat::<f64>::zeros(m, d);
     matmul(wx.as_mut(), Accum::Replace, w.as_ref(), x, 1.0, Par::Seq);
-    let row_sum: Vec<f64> = (0..m).map(|i| w.row(i).sum()).collect();
-    let col_sum: Vec<f64> = (0..n).map(|j| w.col(j).sum()).collect();
     d_s += row_sum.iter().sum::<f64>();
     for k in 0..d {
         let mut acc = 0.0;
@@ -104,6 +140,7 @@ pub fn se_ard_grads(
     }
 
     // Kmm: both arguments are Z; entry (a, b) moves with z_a and z_b.
+    clear_upper_simd_state();
     for a in 0..m {
         for b in 0..m {
             let wab = d_kmm[(a, b)] * kmm_matrix[(a, b)];
@@ -193,9 +230,9 @@ mod tests {
             &c.z,
             xm.as_ref(),
             kmm_m.as_ref(),
-            kmn_m.as_ref(),
+            &kmn_m,
             c.g_mm.as_ref(),
-            c.g_mn.as_ref(),
+            &c.g_mn,
             c.g_diag,
         )
     }

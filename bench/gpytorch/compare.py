@@ -1,0 +1,182 @@
+"""Peer comparison: envdrift's `train` against the paper's own GPyTorch model on the same split
+of the same file. Run by hand (never in CI); see README.md beside this file.
+
+    python compare.py --envdrift ../../target/release/envdrift --data pendulum-train.jsonl \
+        --prod pendulum-prod.jsonl --monitor action --epochs 100 --out results/pendulum-action.json
+
+GPyTorch side, as the paper's notebooks: ApproximateGP with an IndependentMultitaskVariationalStrategy
+over a batched VariationalStrategy (learned inducing locations), CholeskyVariationalDistribution,
+ScaleKernel(RBFKernel(ARD)), ConstantMean, one GP and one noise per output, 100 inducing points at
+k-means centres of the standardised inputs, Adam lr 0.05, minibatch 800, VariationalELBO, float32,
+torch.set_num_threads(2). Epochs are capped (the paper: up to 3000) and stated in the output.
+"""
+import argparse
+import csv
+import json
+import os
+import subprocess
+import tempfile
+import time
+
+import numpy as np
+
+
+def load(path, monitor, lunar):
+    obs, act, nxt = [], [], []
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            r = json.loads(line)
+            obs.append(r["obs"])
+            act.append(r["action"])
+            nxt.append(r["next_obs"])
+    obs, act, nxt = (np.asarray(v, dtype=np.float64) for v in (obs, act, nxt))
+    if lunar:  # the paper's LunarLander label cleaning, as envdrift's LabelTransform
+        act = act.copy()
+        a0 = act[:, 0]
+        a0[a0 < 0] = -1e-5
+        a1 = act[:, 1]
+        a1[(a1 > -0.5) & (a1 < 0.5)] = 0.0
+    if monitor == "action":
+        return np.concatenate([obs, nxt - obs], axis=1), act
+    return np.concatenate([obs, act], axis=1), nxt - obs
+
+
+def gpytorch_fit(x_train, y_train, epochs, seed, inducing):
+    import gpytorch
+    import torch
+    from sklearn.cluster import KMeans
+
+    torch.set_num_threads(2)
+    torch.manual_seed(seed)
+    mean = x_train.mean(0)
+    std = x_train.std(0, ddof=1)
+    xs = (x_train - mean) / std
+    p = y_train.shape[1]
+    t0 = time.perf_counter()
+    centres = KMeans(n_clusters=inducing, random_state=seed, n_init=1).fit(xs).cluster_centers_
+    t_kmeans = time.perf_counter() - t0
+    X = torch.tensor(xs, dtype=torch.float32)
+    Y = torch.tensor(y_train, dtype=torch.float32)
+    Z = torch.tensor(centres, dtype=torch.float32).unsqueeze(0).repeat(p, 1, 1)
+    d = X.shape[1]
+
+    class Model(gpytorch.models.ApproximateGP):
+        def __init__(self):
+            q = gpytorch.variational.CholeskyVariationalDistribution(
+                inducing, batch_shape=torch.Size([p]))
+            strategy = gpytorch.variational.IndependentMultitaskVariationalStrategy(
+                gpytorch.variational.VariationalStrategy(
+                    self, Z, q, learn_inducing_locations=True),
+                num_tasks=p)
+            super().__init__(strategy)
+            self.mean_module = gpytorch.means.ConstantMean(batch_shape=torch.Size([p]))
+            self.covar_module = gpytorch.kernels.ScaleKernel(
+                gpytorch.kernels.RBFKernel(ard_num_dims=d, batch_shape=torch.Size([p])),
+                batch_shape=torch.Size([p]))
+
+        def forward(self, x):
+            return gpytorch.distributions.MultivariateNormal(
+                self.mean_module(x), self.covar_module(x))
+
+    model = Model()
+    likelihood = gpytorch.likelihoods.MultitaskGaussianLikelihood(
+        num_tasks=p, has_global_noise=False)
+    model.train()
+    likelihood.train()
+    opt = torch.optim.Adam(
+        [{"params": model.parameters()}, {"params": likelihood.parameters()}], lr=0.05)
+    mll = gpytorch.mlls.VariationalELBO(likelihood, model, num_data=X.shape[0])
+    loader = torch.utils.data.DataLoader(
+        torch.utils.data.TensorDataset(X, Y), batch_size=800, shuffle=True,
+        generator=torch.Generator().manual_seed(seed))
+    t0 = time.perf_counter()
+    for _ in range(epochs):
+        for xb, yb in loader:
+            opt.zero_grad()
+            loss = -mll(model(xb), yb)
+            loss.backward()
+            opt.step()
+    t_train = time.perf_counter() - t0
+    model.eval()
+    likelihood.eval()
+
+    def predict(x):
+        with torch.no_grad():
+            xt = torch.tensor((x - mean) / std, dtype=torch.float32)
+            out = []
+            for i in range(0, xt.shape[0], 4000):
+                out.append(model(xt[i:i + 4000]).mean.numpy())
+            return np.concatenate(out).astype(np.float64).reshape(-1, p)
+
+    noise = likelihood.task_noises.detach().numpy().tolist()
+    return predict, {"kmeans_s": t_kmeans, "train_s": t_train, "noise": noise}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--envdrift", required=True, help="path to a release envdrift binary")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--prod", required=True, help="production file for the score correlation")
+    ap.add_argument("--monitor", choices=["action", "state"], required=True)
+    ap.add_argument("--label-transform", choices=["lunar-lander"])
+    ap.add_argument("--epochs", type=int, default=100)
+    ap.add_argument("--inducing", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    lunar = args.label_transform == "lunar-lander"
+    x, y = load(args.data, args.monitor, lunar)
+    n = x.shape[0]
+    n_train = n - n // 5
+    xtr, ytr, xte, yte = x[:n_train], y[:n_train], x[n_train:], y[n_train:]
+
+    with tempfile.TemporaryDirectory() as tmp:
+        model_path = os.path.join(tmp, "m.envdrift")
+        cmd = [args.envdrift, "train", "--data", args.data, "--monitor", args.monitor,
+               "--out", model_path, "--inducing", str(args.inducing), "--seed", str(args.seed),
+               "--threads", str(args.threads), "--json", "--quiet"]
+        if lunar:
+            cmd += ["--label-transform", "lunar-lander"]
+        t0 = time.perf_counter()
+        ours = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+        ours_wall = time.perf_counter() - t0
+        scores_path = os.path.join(tmp, "scores.csv")
+        subprocess.run([args.envdrift, "replay", "--model", model_path, "--data", args.prod,
+                        "--detector", "page-hinkley", "--scores", scores_path],
+                       check=True, capture_output=True)
+        with open(scores_path) as f:
+            ours_scores = np.array([float(r["raw"]) for r in csv.DictReader(f)])
+
+    predict, info = gpytorch_fit(xtr, ytr, args.epochs, args.seed, args.inducing)
+    their_mse = ((predict(xte) - yte) ** 2).mean(0).tolist()
+    xp, yp = load(args.prod, args.monitor, lunar)
+    their_scores = ((predict(xp) - yp) ** 2).mean(1)
+    corr = float(np.corrcoef(ours_scores, their_scores)[0, 1])
+    spearman = float(np.corrcoef(np.argsort(np.argsort(ours_scores)),
+                                 np.argsort(np.argsort(their_scores)))[0, 1])
+    result = {
+        "data": os.path.basename(args.data), "monitor": args.monitor, "rows": n,
+        "train_rows": n_train, "inducing": args.inducing,
+        "envdrift": {"wall_s": ours_wall, "train_s": ours["seconds"],
+                     "heldout_mse": [o["heldout_mse"] for o in ours["outputs"]],
+                     "iterations": [o["iterations"] for o in ours["outputs"]],
+                     "noise": [o["noise"] for o in ours["outputs"]]},
+        "gpytorch": {"epochs": args.epochs, "kmeans_s": info["kmeans_s"],
+                     "train_s": info["train_s"],
+                     "train_s_per_epoch": info["train_s"] / max(args.epochs, 1),
+                     "heldout_mse": their_mse, "noise": info["noise"]},
+        "prod_score_pearson": corr, "prod_score_spearman": spearman,
+        "prod_steps": int(len(ours_scores)),
+    }
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(result, f, indent=2)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,190 @@
+//! One output's objective over one flat parameter vector: the negative collapsed bound per row,
+//! with its analytic gradient assembled from [`super::bound`] and [`super::kernel_grad`].
+//!
+//! Layout of `theta` (all positive quantities in log space):
+//!
+//! ```text
+//! [ log l_1 .. log l_d | log s | log(noise - floor) | c | Z (m x d, row-major) ]
+//! ```
+//!
+//! The noise is `floor + exp(theta)`: a tiny floor (relative to the target variance) keeps the
+//! noise off zero when an output is an almost exact function of the inputs, as GPyTorch's
+//! `GreaterThan(1e-4)` noise constraint does.
+
+use faer::Mat;
+
+use super::bound::collapsed_bound;
+use super::kernel_grad::{kmm, kmn, se_ard_grads};
+use crate::gp::{GpError, SeArd};
+
+/// The model parameters of one output in natural units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Params {
+    pub kernel: SeArd,
+    pub mean: f64,
+    pub noise: f64,
+    /// `m x d`, row-major, standardised input space.
+    pub inducing: Vec<f64>,
+}
+
+/// The fixed data of one output's fit.
+#[derive(Debug)]
+pub struct OutputProblem<'a> {
+    /// Standardised inputs, `n x d` row-major.
+    pub x_rows: &'a [f64],
+    /// The same, column-major, for the gradient's matrix product.
+    pub x_mat: &'a Mat<f64>,
+    pub y: &'a [f64],
+    pub d: usize,
+    pub m: usize,
+    pub noise_floor: f64,
+    /// Jitter on `Kmm`, relative to the outputscale.
+    pub rel_jitter: f64,
+}
+
+impl OutputProblem<'_> {
+    pub fn n(&self) -> usize {
+        self.y.len()
+    }
+
+    pub fn num_params(&self) -> usize {
+        self.d + 3 + self.m * self.d
+    }
+
+    pub fn pack(&self, p: &Params) -> Vec<f64> {
+        let mut theta = Vec::with_capacity(self.num_params());
+        theta.extend(p.kernel.lengthscales.iter().map(|l| l.ln()));
+        theta.push(p.kernel.outputscale.ln());
+        theta.push((p.noise - self.noise_floor).max(f64::MIN_POSITIVE).ln());
+        theta.push(p.mean);
+        theta.extend_from_slice(&p.inducing);
+        theta
+    }
+
+    pub fn unpack(&self, theta: &[f64]) -> Result<Params, GpError> {
+        if theta.len() != self.num_params() {
+            return Err(GpError::Dimension {
+                what: "parameter vector",
+                expected: self.num_params(),
+                got: theta.len(),
+            });
+        }
+        let d = self.d;
+        let kernel = SeArd::new(theta[d].exp(), theta[..d].iter().map(|t| t.exp()).collect())?;
+        let noise = self.noise_floor + theta[d + 1].exp();
+        if !(noise.is_finite() && noise > 0.0) {
+            return Err(GpError::NotPositive {
+                what: "noise",
+                value: noise,
+            });
+        }
+        let mean = theta[d + 2];
+        let inducing = theta[d + 3..].to_vec();
+        if !mean.is_finite() || inducing.iter().any(|v| !v.is_finite()) {
+            return Err(GpError::NonFinite { what: "parameters" });
+        }
+        Ok(Params {
+            kernel,
+            mean,
+            noise,
+            inducing,
+        })
+    }
+
+    /// `-L(theta) / n` and its gradient (written into `grad`). Dividing by `n` keeps the
+    /// optimiser's tolerances independent of the data size.
+    pub fn eval(&self, theta: &[f64], grad: &mut [f64]) -> Result<f64, GpError> {
+        let p = self.unpack(theta)?;
+        let (d, n) = (self.d, self.n());
+        let kmm_m = kmm(&p.kernel, &p.inducing, self.rel_jitter);
+        let kmn_m = kmn(&p.kernel, &p.inducing, self.x_rows);
+        let kdiag = vec![p.kernel.outputscale; n];
+        let b = collapsed_bound(
+            kmm_m.as_ref(),
+            kmn_m.as_ref(),
+            &kdiag,
+            self.y,
+            p.mean,
+            p.noise,
+        )?;
+        let k = se_ard_grads(
+            &p.kernel,
+            &p.inducing,
+            self.x_mat.as_ref(),
+            kmm_m.as_ref(),
+            &kmn_m,
+            b.d_kmm.as_ref(),
+            &b.d_kmn,
+            b.d_knn_diag,
+        );
+        let scale = -1.0 / n as f64;
+        if grad.len() != theta.len() {
+            return Err(GpError::Dimension {
+                what: "gradient buffer",
+                expected: theta.len(),
+                got: grad.len(),
+            });
+        }
+        for (g, v) in grad[..d].iter_mut().zip(&k.d_log_lengthscales) {
+            *g = scale * v;
+        }
+        grad[d] = scale * k.d_log_outputscale;
+        grad[d + 1] = scale * b.d_noise * (p.noise - self.noise_floor);
+        grad[d + 2] = scale * b.d_mean;
+        for (g, v) in grad[d + 3..].iter_mut().zip(&k.d_inducing) {
+            *g = scale * v;
+        }
+        Ok(scale * b.value)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn end_to_end_gradient_matches_central_differences() {
+        let (n, d, m) = (9, 2, 4);
+        let x_rows: Vec<f64> = (0..n * d)
+            .map(|i| ((i * 31 % 17) as f64 / 8.0) - 1.0)
+            .collect();
+        let x_mat = Mat::from_fn(n, d, |i, k| x_rows[i * d + k]);
+        let y: Vec<f64> = (0..n)
+            .map(|i| (x_rows[i * d] * 2.0).sin() + 0.2 * x_rows[i * d + 1])
+            .collect();
+        let prob = OutputProblem {
+            x_rows: &x_rows,
+            x_mat: &x_mat,
+            y: &y,
+            d,
+            m,
+            noise_floor: 1e-4,
+            rel_jitter: 1e-4,
+        };
+        let p = Params {
+            kernel: SeArd::new(0.9, vec![0.7, 1.6]).unwrap(),
+            mean: 0.1,
+            noise: 0.05,
+            inducing: vec![-0.8, 0.1, 0.3, -0.6, 0.9, 0.7, -0.2, 0.4],
+        };
+        let theta = prob.pack(&p);
+        assert_eq!(prob.unpack(&theta).unwrap().inducing, p.inducing);
+        let mut g = vec![0.0; theta.len()];
+        prob.eval(&theta, &mut g).unwrap();
+        let mut scratch = vec![0.0; theta.len()];
+        let h = 1e-6;
+        for i in 0..theta.len() {
+            let mut t = theta.clone();
+            t[i] += h;
+            let fp = prob.eval(&t, &mut scratch).unwrap();
+            t[i] -= 2.0 * h;
+            let fm = prob.eval(&t, &mut scratch).unwrap();
+            let fd = (fp - fm) / (2.0 * h);
+            assert!(
+                (g[i] - fd).abs() <= 1e-6 * (1.0 + fd.abs()),
+                "parameter {i}: analytic {} vs central difference {fd}",
+                g[i]
+            );
+        }
+    }
+}

@@ -1,0 +1,196 @@
+//! From a transition file to a model snapshot that serves `replay` and the daemon directly: GP
+//! data, the in-order 80/20 split, the fit, held-out MSE and NLPD, and reference statistics from
+//! the scores of a reference run (or of the held-out rows).
+
+use std::sync::Arc;
+
+use super::TrainError;
+use super::dataset::{GpData, gp_data, input_names, train_rows};
+use super::fit::{FitOptions, OutputReport, Progress, fit_gp};
+use crate::data::Transition;
+use crate::gp::GpModel;
+use crate::model::{LabelTransform, ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
+use crate::monitor::{LoadedModel, score_all};
+
+/// What to train.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainConfig {
+    /// GPAction or GPState.
+    pub kind: MonitorKind,
+    pub fit: FitOptions,
+    pub label_transform: Option<LabelTransform>,
+}
+
+/// Where the reference statistics came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReferenceSource {
+    /// A separate run of the training environment (the paper's way).
+    File,
+    /// The held-out last 20% of the training file.
+    Heldout,
+}
+
+impl ReferenceSource {
+    pub fn name(&self) -> &'static str {
+        match self {
+            ReferenceSource::File => "reference-file",
+            ReferenceSource::Heldout => "heldout",
+        }
+    }
+}
+
+/// What happened, for the CLI's summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainReport {
+    pub rows: usize,
+    pub train_rows: usize,
+    pub heldout_rows: usize,
+    pub outputs: Vec<OutputReport>,
+    pub heldout_mse: Vec<f64>,
+    pub heldout_nlpd: Vec<f64>,
+    pub reference_source: ReferenceSource,
+}
+
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    pub snapshot: ModelSnapshot,
+    pub report: TrainReport,
+}
+
+/// Held-out mean squared error and mean negative log predictive density (latent variance plus
+/// noise) per output.
+pub fn heldout_metrics(model: &GpModel, data: &GpData) -> (Vec<f64>, Vec<f64>) {
+    let (d, p) = (data.input_dim, data.output_dim);
+    let n = data.rows().max(1) as f64;
+    let mut scratch = vec![0.0; d];
+    let mut mse = vec![0.0; p];
+    let mut nlpd = vec![0.0; p];
+    for (x, y) in data
+        .inputs
+        .chunks_exact(d)
+        .zip(data.targets.chunks_exact(p))
+    {
+        model.standardizer.apply_into(x, &mut scratch);
+        for (j, gp) in model.outputs.iter().enumerate() {
+            let e = y[j] - gp.predict_mean(&scratch);
+            let v = gp.predict_var(&scratch) + gp.noise;
+            mse[j] += e * e / n;
+            nlpd[j] += (0.5 * (2.0 * std::f64::consts::PI * v).ln() + 0.5 * e * e / v) / n;
+        }
+    }
+    (mse, nlpd)
+}
+
+/// Trains a GPAction or GPState model. `data_sha256` is recorded in the snapshot (the hash of
+/// the file `data` was read from). The snapshot's `created_unix` is left 0 for the caller to
+/// set, so everything else is a pure function of the data and the configuration.
+pub fn train(
+    data: &[Transition],
+    data_sha256: &str,
+    reference: Option<&[Transition]>,
+    cfg: &TrainConfig,
+    progress: &dyn Progress,
+) -> Result<TrainOutcome, TrainError> {
+    let all = gp_data(cfg.kind, data, cfg.label_transform, None)?;
+    let rows = all.rows();
+    let n_train = train_rows(rows);
+    let heldout_rows = rows - n_train;
+    if heldout_rows < 2 {
+        return Err(TrainError::TooFewRows {
+            rows,
+            needed: 10,
+            what: "rows in the training file (the last 20% are held out and need at least 2)",
+        });
+    }
+    let train_part = all.slice(0..n_train);
+    let heldout = all.slice(n_train..rows);
+    let names = input_names(cfg.kind, all.obs_dim, all.action_dim);
+    let (model, outputs) = fit_gp(
+        &train_part.inputs,
+        &train_part.targets,
+        all.input_dim,
+        all.output_dim,
+        &names,
+        &cfg.fit,
+        progress,
+    )?;
+    let (heldout_mse, heldout_nlpd) = heldout_metrics(&model, &heldout);
+
+    let mut notes = vec![
+        ("optimizer".to_string(), "lbfgs".to_string()),
+        ("objective".into(), "collapsed-vfe".into()),
+        ("inducing".into(), cfg.fit.inducing.to_string()),
+        ("max_iters".into(), cfg.fit.lbfgs.max_iters.to_string()),
+        ("ftol".into(), format!("{:e}", cfg.fit.lbfgs.ftol)),
+        ("gtol".into(), format!("{:e}", cfg.fit.lbfgs.gtol)),
+    ];
+    for (j, r) in outputs.iter().enumerate() {
+        notes.push((
+            format!("output{j}"),
+            format!(
+                "iterations={} evaluations={} stop={} bound_per_row={:.6} rel_jitter={:e}",
+                r.iterations,
+                r.evaluations,
+                r.stop.name(),
+                r.bound_per_row,
+                r.rel_jitter
+            ),
+        ));
+    }
+    let reference_source = match reference {
+        Some(_) => ReferenceSource::File,
+        None => ReferenceSource::Heldout,
+    };
+    notes.push(("reference".into(), reference_source.name().into()));
+    let mut snapshot = ModelSnapshot {
+        kind: cfg.kind,
+        obs_dim: all.obs_dim,
+        action_dim: all.action_dim,
+        gp: Some(model),
+        label_transform: cfg.label_transform,
+        // Provisional: replaced below by the statistics of the model's own reference scores.
+        reference: ReferenceStats {
+            mu: 0.0,
+            sigma: 1.0,
+            n: 0,
+            sample: Vec::new(),
+        },
+        meta: TrainingMeta {
+            data_sha256: data_sha256.to_string(),
+            rows: rows as u64,
+            train_rows: n_train as u64,
+            seed: cfg.fit.seed,
+            created_unix: 0,
+            created_by: format!("envdrift {}", env!("CARGO_PKG_VERSION")),
+            heldout_mse: heldout_mse.clone(),
+            heldout_nlpd: heldout_nlpd.clone(),
+            notes,
+        },
+    };
+    let loaded = LoadedModel::new(snapshot.clone()).map_err(TrainError::Snapshot)?;
+    let ref_rows = reference.unwrap_or(&data[n_train..]);
+    snapshot.reference = reference_stats(&loaded, ref_rows)?;
+    Ok(TrainOutcome {
+        snapshot,
+        report: TrainReport {
+            rows,
+            train_rows: n_train,
+            heldout_rows,
+            outputs,
+            heldout_mse,
+            heldout_nlpd,
+            reference_source,
+        },
+    })
+}
+
+/// Reference statistics of a model's scores on `rows`, scored by the same monitor code that
+/// serves production.
+pub fn reference_stats(
+    model: &Arc<LoadedModel>,
+    rows: &[Transition],
+) -> Result<ReferenceStats, TrainError> {
+    let scores = score_all(model, rows.iter().map(|t| t.as_ref()))
+        .map_err(|(row, e)| TrainError::Reference(format!("row {row}: {e}")))?;
+    ReferenceStats::from_scores(&scores).map_err(TrainError::Reference)
+}
