@@ -77,22 +77,18 @@ fn gp_state_recovers_the_noise_and_beats_a_constant_predictor() {
     let all = gp_data(MonitorKind::GpState, &data, None, None).unwrap();
     let held = all.slice(train_rows(300)..300);
     // The state change's noise: x' = x + 0.3 v' + e2 carries 0.3 e1 from v' as well.
-    let true_var = [
-        NOISE_SD * NOISE_SD * (1.0 + 0.09),
-        NOISE_SD * NOISE_SD,
-    ];
-    for j in 0..2 {
+    let true_var = [NOISE_SD * NOISE_SD * (1.0 + 0.09), NOISE_SD * NOISE_SD];
+    for (j, &true_var) in true_var.iter().enumerate() {
         let noise_sd = r.outputs[j].noise.sqrt();
-        let true_sd = true_var[j].sqrt();
+        let true_sd = true_var.sqrt();
         assert!(
             (noise_sd - true_sd).abs() < 0.3 * true_sd,
             "output {j}: learned noise sd {noise_sd}, true {true_sd}"
         );
         assert!(
-            r.heldout_mse[j] < 1.6 * true_var[j],
-            "output {j}: held-out MSE {} vs noise variance {}",
-            r.heldout_mse[j],
-            true_var[j]
+            r.heldout_mse[j] < 1.6 * true_var,
+            "output {j}: held-out MSE {} vs noise variance {true_var}",
+            r.heldout_mse[j]
         );
         // A constant predictor's held-out MSE is at least the held-out target variance.
         let constant = variance(&held.target_column(j));

@@ -68,7 +68,7 @@ struct Bar {
 impl Progress for Bar {
     fn iteration(&self, output: usize, iteration: usize, objective: f64) {
         self.bar.inc(1);
-        if iteration % 10 == 0 {
+        if iteration.is_multiple_of(10) {
             self.bar
                 .set_message(format!("output {output}: -bound/row {objective:.5}"));
         }
@@ -212,7 +212,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
         for (j, o) in r.outputs.iter().enumerate() {
             println!(
-                "  output {j}: held-out MSE {:.6}, NLPD {:.4}; noise {:.3e}, {} iterations ({})",
+                "  output {j}: held-out MSE {:.4e}, NLPD {:.4}; noise {:.3e}, {} iterations ({})",
                 r.heldout_mse.get(j).copied().unwrap_or(f64::NAN),
                 r.heldout_nlpd.get(j).copied().unwrap_or(f64::NAN),
                 o.noise,
@@ -221,7 +221,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             );
         }
         println!(
-            "  reference ({}): n {}, mu {:.6}, sigma {:.6}",
+            "  reference ({}): n {}, mu {:.4e}, sigma {:.4e}",
             r.reference_source.name(),
             reference.n,
             reference.mu,

@@ -73,6 +73,8 @@ pub struct OutputReport {
     pub rel_jitter: f64,
 }
 
+type OutputResult = Result<(SparseGp, OutputReport), GpError>;
+
 /// Fits one output on standardised inputs (`x_rows`, `n x d` row-major) from inducing inputs
 /// `z0`.
 pub fn fit_output(
@@ -208,8 +210,7 @@ pub fn fit_gp(
         .collect();
 
     let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<(SparseGp, OutputReport), GpError>>>> =
-        Mutex::new(vec![None; p]);
+    let results: Mutex<Vec<Option<OutputResult>>> = Mutex::new(vec![None; p]);
     let work = || {
         loop {
             let j = next.fetch_add(1, Ordering::Relaxed);

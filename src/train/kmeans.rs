@@ -27,7 +27,7 @@ fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
 
 /// `k` centres (row-major `k x d`) of row-major `x` (`n x d`), fully determined by `seed`.
 pub fn kmeans(x: &[f64], d: usize, k: usize, seed: u64) -> Result<Vec<f64>, KMeansError> {
-    let n = if d == 0 { 0 } else { x.len() / d };
+    let n = x.len().checked_div(d).unwrap_or(0);
     if n < k || k == 0 {
         return Err(KMeansError::TooFewRows { rows: n, k });
     }
@@ -40,7 +40,8 @@ pub fn kmeans(x: &[f64], d: usize, k: usize, seed: u64) -> Result<Vec<f64>, KMea
     let mut dist: Vec<f64> = rows.iter().map(|r| sq_dist(r, rows[first])).collect();
     for chosen in 1..k {
         let total: f64 = dist.iter().sum();
-        if !(total > 0.0) {
+        // NaN-safe: a NaN total is no better than zero.
+        if total.is_nan() || total <= 0.0 {
             return Err(KMeansError::TooFewDistinct {
                 distinct: chosen,
                 k,

@@ -194,7 +194,7 @@ where
     while line.evals - start < max {
         let (a, b) = (lo.alpha.min(hi.alpha), lo.alpha.max(hi.alpha));
         let width = b - a;
-        if !(width > 1e-16 * b.max(1e-300)) {
+        if width.is_nan() || width <= 1e-16 * b.max(1e-300) {
             break;
         }
         let guess = cubic(&lo, &hi);
@@ -277,7 +277,7 @@ where
                 .for_each(|(p, s)| *p += (a - b) * s);
         }
         let mut df0 = dot(&g, &p);
-        if !(df0 < 0.0) {
+        if df0.is_nan() || df0 >= 0.0 {
             // Not a descent direction: forget the curvature and go downhill.
             s_hist.clear();
             y_hist.clear();
