@@ -6,21 +6,20 @@ groups:
   - name: envdrift-drift
     rules:
       # The point of the daemon: an agent's environment drifted. Fires on a new alarm and stays
-      # for 30 minutes so that a person sees it; the alarm itself is in GET /alarms. The daemon
-      # creates an agent's alarm series at 0 when the agent appears; the second arm catches an
-      # alarm raised before the first scrape saw that 0 (the series appears already at 1, which
-      # increase() reads as no increase) on a target that was already being scraped.
+      # for 30 minutes so that a person sees it; the alarm itself is in GET /alarms. The second
+      # arm catches an alarm series that is new to Prometheus already above 0 (raised before a
+      # scrape saw its 0, which increase() alone reads as no increase); so a Prometheus that
+      # starts watching a daemon with alarms since its start reports them once too.
       - alert: EnvdriftDriftAlarm
         expr: >-
           (increase(envdrift_alarms_total[30m]) > 0)
-          or ((envdrift_alarms_total > 0 unless envdrift_alarms_total offset 30m)
-              and on (job, instance) (up offset 30m == 1))
+          or (envdrift_alarms_total > 0 unless envdrift_alarms_total offset 30m)
         labels:
           severity: critical
         annotations:
           summary: "Drift alarm for agent {{ $labels.agent }} ({{ $labels.monitor }}, {{ $labels.detector }})"
           description: >-
-            envdrift raised {{ $value | humanize }} drift alarm(s) in the last 30 minutes for
+            envdrift reports {{ $value | humanize }} new drift alarm(s) for
             agent {{ $labels.agent }}, monitor {{ $labels.monitor }}, detector
             {{ $labels.detector }}: the environment no longer behaves as in training.
             Details: GET /alarms?agent={{ $labels.agent }} on the daemon.

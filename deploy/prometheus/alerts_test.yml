@@ -5,8 +5,9 @@ rule_files:
 evaluation_interval: 1m
 
 tests:
-  # The drift alarm: a counter that goes up (a), an agent's first alarm caught before its 0 was
-  # scraped (b appears at 1 at 40m), and old alarms with nothing new (c): no alert.
+  # The drift alarm: a counter that goes up (a), an agent's first alarm raised before a scrape
+  # saw its 0 (b appears at 1 at 40m), and old alarms with nothing new (c): reported during the
+  # first 30 minutes only.
   - interval: 1m
     input_series:
       - series: 'up{job="envdrift",instance="i"}'
@@ -18,6 +19,13 @@ tests:
       - series: 'envdrift_alarms_total{job="envdrift",instance="i",agent="c",monitor="m",detector="adwin"}'
         values: '3x120'
     alert_rule_test:
+      - eval_time: 10m
+        alertname: EnvdriftDriftAlarm
+        exp_alerts:
+          - exp_labels: {severity: critical, job: envdrift, instance: i, agent: c, monitor: m, detector: adwin}
+            exp_annotations:
+              summary: "Drift alarm for agent c (m, adwin)"
+              description: "envdrift reports 3 new drift alarm(s) for agent c, monitor m, detector adwin: the environment no longer behaves as in training. Details: GET /alarms?agent=c on the daemon."
       - eval_time: 35m
         alertname: EnvdriftDriftAlarm
         exp_alerts: []
@@ -27,18 +35,18 @@ tests:
           - exp_labels: {severity: critical, job: envdrift, instance: i, agent: b, monitor: m, detector: adwin}
             exp_annotations:
               summary: "Drift alarm for agent b (m, adwin)"
-              description: "envdrift raised 1 drift alarm(s) in the last 30 minutes for agent b, monitor m, detector adwin: the environment no longer behaves as in training. Details: GET /alarms?agent=b on the daemon."
+              description: "envdrift reports 1 new drift alarm(s) for agent b, monitor m, detector adwin: the environment no longer behaves as in training. Details: GET /alarms?agent=b on the daemon."
       - eval_time: 55m
         alertname: EnvdriftDriftAlarm
         exp_alerts:
           - exp_labels: {severity: critical, job: envdrift, instance: i, agent: a, monitor: m, detector: page-hinkley}
             exp_annotations:
               summary: "Drift alarm for agent a (m, page-hinkley)"
-              description: "envdrift raised 1 drift alarm(s) in the last 30 minutes for agent a, monitor m, detector page-hinkley: the environment no longer behaves as in training. Details: GET /alarms?agent=a on the daemon."
+              description: "envdrift reports 1 new drift alarm(s) for agent a, monitor m, detector page-hinkley: the environment no longer behaves as in training. Details: GET /alarms?agent=a on the daemon."
           - exp_labels: {severity: critical, job: envdrift, instance: i, agent: b, monitor: m, detector: adwin}
             exp_annotations:
               summary: "Drift alarm for agent b (m, adwin)"
-              description: "envdrift raised 1 drift alarm(s) in the last 30 minutes for agent b, monitor m, detector adwin: the environment no longer behaves as in training. Details: GET /alarms?agent=b on the daemon."
+              description: "envdrift reports 1 new drift alarm(s) for agent b, monitor m, detector adwin: the environment no longer behaves as in training. Details: GET /alarms?agent=b on the daemon."
       - eval_time: 100m
         alertname: EnvdriftDriftAlarm
         exp_alerts: []

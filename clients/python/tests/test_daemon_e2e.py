@@ -21,6 +21,7 @@ import signal
 import subprocess
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 from typing import Any, Iterator, List, NamedTuple, Optional
@@ -275,3 +276,88 @@ def test_deploy_files_use_metrics_the_daemon_exports(daemon: Daemon) -> None:
             assert families[family] in ("gauge", "unknown", "info", "stateset"), (
                 f"{name} is a {families[family]}: query it with its suffix"
             )
+
+
+def prometheus_binary() -> str:
+    import shutil
+
+    path = os.environ.get("PROMETHEUS") or shutil.which("prometheus")
+    if not path:
+        msg = "prometheus is not installed (.ci/run takes it from Debian's prometheus package)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return path
+
+
+def prom_query(base: str, expr: str) -> List[dict]:
+    url = f"{base}/api/v1/query?" + urllib.parse.urlencode({"query": expr})
+    body = http_get(url)
+    assert body["status"] == "success", (expr, body)
+    return list(body["data"]["result"])
+
+
+def test_prometheus_scrapes_the_daemon_and_fires_the_drift_alert(
+    daemon: Daemon, tmp_path: Path
+) -> None:
+    """deploy/prometheus against the live daemon: scraped, the drift alert fires, and every
+    dashboard query runs; the core panels' queries return data."""
+    prometheus = prometheus_binary()
+    deploy = ROOT / "deploy"
+    conf = (deploy / "prometheus" / "prometheus.yml").read_text()
+    conf = conf.replace("127.0.0.1:9464", daemon.http.removeprefix("http://"))
+    conf = re.sub(r"(scrape_interval|evaluation_interval): \d+s", r"\1: 1s", conf)
+    conf = conf.replace("scrape_timeout: 4s", "scrape_timeout: 1s")
+    (tmp_path / "prometheus.yml").write_text(conf)
+    (tmp_path / "alerts.yml").write_text((deploy / "prometheus" / "alerts.yml").read_text())
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    log = tmp_path / "prometheus.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            [prometheus, f"--config.file={tmp_path / 'prometheus.yml'}",
+             f"--storage.tsdb.path={tmp_path / 'tsdb'}", f"--web.listen-address=127.0.0.1:{port}"],
+            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        )
+    try:
+        def scraped() -> bool:
+            if proc.poll() is not None:
+                pytest.fail(f"prometheus exited {proc.returncode}:\n{log.read_text()[-3000:]}")
+            try:
+                return bool(prom_query(base, 'up{job="envdrift"} == 1'))
+            except (urllib.error.URLError, ConnectionError):
+                return False
+
+        wait_for(scraped, "prometheus to scrape the daemon", timeout=60)
+        run_agent(daemon, AGENT, -3.0)
+
+        def drift_alert_firing() -> Optional[dict]:
+            alerts = http_get(f"{base}/api/v1/alerts")["data"]["alerts"]
+            return next((a for a in alerts if a["labels"]["alertname"] == "EnvdriftDriftAlarm"
+                         and a["state"] == "firing"), None)
+
+        alert = wait_for(drift_alert_firing, "EnvdriftDriftAlarm to fire", timeout=60)
+        assert alert["labels"]["agent"] == AGENT and alert["labels"]["monitor"] == "avg-reward-20"
+        time.sleep(3)  # a few more scrapes, so that rate() has two samples in its window
+
+        dash = json.loads((deploy / "grafana" / "envdrift-dashboard.json").read_text())
+        results = {}
+        for p in dash["panels"]:
+            for t in p.get("targets", []):
+                expr = t["expr"].replace("$__rate_interval", "10s")
+                expr = re.sub(r"\$\w+", ".*", expr)
+                results.setdefault(p["title"], []).append(prom_query(base, expr))
+        must_have_data = ["Ready", "Active agents", "Steps / s", "Alarms (24 h)",
+                          "Normalised score per agent and monitor",
+                          "Alarms per agent, monitor and detector", "Steps / s per agent",
+                          "Step processing time", "Models"]
+        for title in must_have_data:
+            assert any(results[title]), f"dashboard panel {title!r} shows nothing: {results[title]}"
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGTERM)  # our child, by its PID
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=10)
