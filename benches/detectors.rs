@@ -1,13 +1,13 @@
 //! Update throughput of each drift detector, and of the two-sample KS test KSWIN runs on
-//! every update. Each detector runs in steady state over 10,000 N(0, 1) values (with
-//! river's defaults, detections are rare there, as on a healthy agent).
+//! every update, over N(0, 1) values (with river's defaults detections are rare there, as on
+//! a healthy agent).
 //!
 //! `cargo bench --no-default-features --bench detectors`; results in `docs/performance.md`.
 
 use std::hint::black_box;
 use std::sync::Arc;
 
-use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BatchSize, BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use envdrift::detect::ks::{KsWorkspace, ks_2samp_sorted};
 use envdrift::detect::{DetectorContext, DetectorSpec, DriftDirection};
 use rand::SeedableRng;
@@ -20,29 +20,62 @@ fn normals(seed: u64, n: usize) -> Vec<f64> {
     (0..n).map(|_| StandardNormal.sample(&mut rng)).collect()
 }
 
-fn detectors(c: &mut Criterion) {
-    let xs = normals(1, N);
-    let ctx = DetectorContext {
+fn context() -> DetectorContext {
+    DetectorContext {
         direction: Some(DriftDirection::Up),
         reference: Some(Arc::from(normals(2, 4000))),
         seed: 3,
-    };
+    }
+}
+
+/// Each detector built fresh and fed 10,000 values (the build, which for Prob CUSUM includes
+/// drawing its 200-value seed, is outside the timing).
+fn detectors(c: &mut Criterion) {
+    let xs = normals(1, N);
+    let ctx = context();
     let mut group = c.benchmark_group("detector_update");
     group.throughput(Throughput::Elements(N as u64));
     for name in ["page-hinkley", "adwin", "kswin", "prob-cusum"] {
-        let mut d = DetectorSpec::default_for(name)
-            .and_then(|s| s.build(&ctx))
-            .expect("defaults build");
+        let spec = DetectorSpec::default_for(name).expect("known detector");
         group.bench_function(BenchmarkId::from_parameter(name), |b| {
-            b.iter(|| {
-                let mut fired = 0u32;
-                for &x in &xs {
-                    fired += u32::from(d.update(black_box(x)).unwrap_or(false));
-                }
-                black_box(fired)
-            })
+            b.iter_batched_ref(
+                || spec.build(&ctx).expect("defaults build"),
+                |d| {
+                    let mut fired = 0u32;
+                    for &x in &xs {
+                        fired += u32::from(d.update(black_box(x)).unwrap_or(false));
+                    }
+                    black_box(fired)
+                },
+                BatchSize::SmallInput,
+            )
         });
     }
+    group.finish();
+}
+
+/// ADWIN's cost grows with log W: a detector that has watched a stationary stream for
+/// 1,000,000 values (no drift), then 10,000 more.
+fn adwin_long_window(c: &mut Criterion) {
+    let warm = normals(6, 1_000_000);
+    let xs = normals(1, N);
+    let mut d = DetectorSpec::default_for("adwin")
+        .and_then(|s| s.build(&context()))
+        .expect("defaults build");
+    for &x in &warm {
+        let _ = d.update(x);
+    }
+    let mut group = c.benchmark_group("adwin_after_1m_values");
+    group.throughput(Throughput::Elements(N as u64));
+    group.bench_function("adwin", |b| {
+        b.iter(|| {
+            let mut fired = 0u32;
+            for &x in &xs {
+                fired += u32::from(d.update(black_box(x)).unwrap_or(false));
+            }
+            black_box(fired)
+        })
+    });
     group.finish();
 }
 
@@ -62,5 +95,5 @@ fn ks_test(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, detectors, ks_test);
+criterion_group!(benches, detectors, adwin_long_window, ks_test);
 criterion_main!(benches);
