@@ -3,7 +3,8 @@ detection indices cannot match; the distributions of the outcomes should).
 
 20 stationary N(0,1) streams and 20 streams with a one-sigma mean shift at step 3,000, 6,000
 values each (numpy seeds 100+s and 200+s); both detectors with defaults and seed s. Prints
-false alarms on the stationary streams, alarms before the shift, and detection delays.
+false alarms on the stationary streams, alarms before the shift, detection delays, and
+river's KSWIN update rate.
 
     python -m venv .venv && .venv/bin/pip install river==0.26.1 numpy
     cargo build --release
@@ -12,6 +13,7 @@ false alarms on the stationary streams, alarms before the shift, and detection d
 import statistics
 import subprocess
 import sys
+import time
 
 import numpy as np
 from river import drift
@@ -46,8 +48,12 @@ def envdrift_kswin(binary, xs, seed):
 def main():
     binary = sys.argv[1] if len(sys.argv) > 1 else "target/release/envdrift"
     results = {"river": {"stationary": [], "shift": []}, "envdrift": {"stationary": [], "shift": []}}
+    river_s, updates = 0.0, 0
     for kind, seed, xs in streams():
+        t0 = time.perf_counter()
         results["river"][kind].append(river_kswin(xs, seed))
+        river_s += time.perf_counter() - t0
+        updates += len(xs)
         results["envdrift"][kind].append(envdrift_kswin(binary, xs, seed))
     for name, r in results.items():
         false_alarms = sum(len(d) for d in r["stationary"])
@@ -59,6 +65,7 @@ def main():
             f"({false_alarms / 120000:.3%}); shift runs: {before} alarms before step 3000, "
             f"caught {len(caught)}/20, delay median {statistics.median(caught)}, max {max(caught)}"
         )
+    print(f"river KSWIN: {updates / river_s:.0f} updates/s ({updates} updates)")
 
 
 if __name__ == "__main__":

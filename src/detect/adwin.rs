@@ -434,4 +434,26 @@ mod tests {
             assert!(matches!(Adwin::new(&p), Err(DetectorError::Invalid { .. })));
         }
     }
+
+    proptest::proptest! {
+        #[test]
+        fn buckets_always_cover_the_window(
+            xs in proptest::collection::vec(-100.0f64..100.0, 1..3000),
+            clock in 1u64..40,
+            max_buckets in 1usize..7,
+        ) {
+            let p = AdwinParams { clock, max_buckets, delta: 0.05, ..Default::default() };
+            let mut d = Adwin::new(&p).unwrap();
+            for x in xs {
+                d.update(x).unwrap();
+                let covered: f64 = d.rows.iter().take(d.n_rows).enumerate()
+                    .map(|(i, r)| r.len as f64 * pow2(i)).sum();
+                proptest::prop_assert_eq!(covered, d.width());
+                proptest::prop_assert!(d.rows.iter().take(d.n_rows).all(|r| r.len <= max_buckets));
+                let total: f64 = d.rows.iter().take(d.n_rows)
+                    .flat_map(|r| r.totals.iter().take(r.len)).sum();
+                proptest::prop_assert!((total - d.total).abs() <= 1e-6 * (1.0 + d.total.abs()));
+            }
+        }
+    }
 }

@@ -354,4 +354,26 @@ mod tests {
         // Known value: P(K > 1) = 0.26999967167735456.
         assert!((kolmogorov_sf(1.0) - 0.269_999_671_677_354_6).abs() < 1e-13);
     }
+
+    proptest::proptest! {
+        #[test]
+        fn statistic_and_p_value_are_in_range_and_symmetric(
+            a in proptest::collection::vec(-5.0f64..5.0, 1..60),
+            b in proptest::collection::vec(-5.0f64..5.0, 1..60),
+            round in proptest::bool::ANY,
+        ) {
+            // Rounding to one decimal makes ties common.
+            let r1 = |v: &Vec<f64>| -> Vec<f64> {
+                v.iter().map(|x| if round { (x * 10.0).round() / 10.0 } else { *x }).collect()
+            };
+            let (a, b) = (r1(&a), r1(&b));
+            let x = ks_2samp(&a, &b).unwrap();
+            let y = ks_2samp(&b, &a).unwrap();
+            proptest::prop_assert!((0.0..=1.0).contains(&x.statistic));
+            proptest::prop_assert!((0.0..=1.0).contains(&x.pvalue));
+            proptest::prop_assert!(x.exact);
+            proptest::prop_assert_eq!(x.statistic, y.statistic);
+            proptest::prop_assert_eq!(x.pvalue, y.pvalue);
+        }
+    }
 }
