@@ -103,8 +103,14 @@ impl Adwin {
         if params.clock == 0 {
             return Err(invalid("clock", "must be at least 1".into()));
         }
-        if params.max_buckets == 0 {
-            return Err(invalid("max_buckets", "must be at least 1".into()));
+        // With one bucket per row a merge empties its row, and a later deletion reaches an
+        // empty row (river's code then fails on an index underflow). Two or more keep every
+        // row below the last non-empty.
+        if params.max_buckets < 2 {
+            return Err(invalid(
+                "max_buckets",
+                format!("must be at least 2, got {}", params.max_buckets),
+            ));
         }
         if params.max_buckets > 1 << 16 {
             return Err(invalid(
@@ -430,6 +436,10 @@ mod tests {
                 max_buckets: 0,
                 ..Default::default()
             },
+            AdwinParams {
+                max_buckets: 1,
+                ..Default::default()
+            },
         ] {
             assert!(matches!(Adwin::new(&p), Err(DetectorError::Invalid { .. })));
         }
@@ -440,7 +450,7 @@ mod tests {
         fn buckets_always_cover_the_window(
             xs in proptest::collection::vec(-100.0f64..100.0, 1..3000),
             clock in 1u64..40,
-            max_buckets in 1usize..7,
+            max_buckets in 2usize..7,
         ) {
             let p = AdwinParams { clock, max_buckets, delta: 0.05, ..Default::default() };
             let mut d = Adwin::new(&p).unwrap();
