@@ -1,0 +1,60 @@
+//! `envdrift demo` end to end through the binary, scaled down so a debug build runs it
+//! quickly: it simulates, trains, serves on loopback, drives an agent over Zenoh and reports.
+
+#![cfg(feature = "daemon")]
+
+use std::process::Command;
+
+#[test]
+fn demo_catches_the_drift_and_reports_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .args([
+            "demo",
+            "--train-steps",
+            "600",
+            "--reference-steps",
+            "600",
+            "--inducing",
+            "15",
+            "--steps",
+            "1600",
+            "--drift-at",
+            "800",
+            "--rate",
+            "0",
+            "--dir",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    assert!(stderr.contains("daemon ready: Zenoh tcp/127.0.0.1:"), "{stderr}");
+    let field = |name: &str| {
+        stdout
+            .lines()
+            .find_map(|l| l.trim_start().strip_prefix(name))
+            .map(|v| v.trim().to_string())
+            .unwrap_or_else(|| panic!("no `{name}` in:\n{stdout}"))
+    };
+    assert!(field("steps published").starts_with("1600 "), "{stdout}");
+    let first: u64 = field("first alarm after it").trim_start_matches("step ").parse().unwrap();
+    assert!(first >= 800, "{stdout}");
+    let delay: u64 = field("delay").trim_end_matches(" steps").parse().unwrap();
+    assert_eq!(delay, first - 800);
+    // What the demo leaves behind is a real model, config and alarm log.
+    for f in ["gp-action.envdrift", "envdrift.toml", "alarms.jsonl"] {
+        assert!(dir.path().join(f).is_file(), "{f} missing");
+    }
+    let log = std::fs::read_to_string(dir.path().join("alarms.jsonl")).unwrap();
+    assert!(log.lines().count() as u64 >= 1);
+    let inspect = Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .arg("inspect")
+        .arg(dir.path().join("gp-action.envdrift"))
+        .output()
+        .unwrap();
+    assert!(inspect.status.success());
+    assert!(String::from_utf8_lossy(&inspect.stdout).contains("gp-action"));
+}
