@@ -31,7 +31,10 @@ fn demo_catches_the_drift_and_reports_it() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
-    assert!(stderr.contains("daemon ready: Zenoh tcp/127.0.0.1:"), "{stderr}");
+    assert!(
+        stderr.contains("daemon ready: Zenoh tcp/127.0.0.1:"),
+        "{stderr}"
+    );
     let field = |name: &str| {
         stdout
             .lines()
@@ -40,7 +43,10 @@ fn demo_catches_the_drift_and_reports_it() {
             .unwrap_or_else(|| panic!("no `{name}` in:\n{stdout}"))
     };
     assert!(field("steps published").starts_with("1600 "), "{stdout}");
-    let first: u64 = field("first alarm after it").trim_start_matches("step ").parse().unwrap();
+    let first: u64 = field("first alarm after it")
+        .trim_start_matches("step ")
+        .parse()
+        .unwrap();
     assert!(first >= 800, "{stdout}");
     let delay: u64 = field("delay").trim_end_matches(" steps").parse().unwrap();
     assert_eq!(delay, first - 800);
