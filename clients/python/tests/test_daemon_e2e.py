@@ -116,7 +116,7 @@ max_agents = 8
 
 [[monitor]]
 name = "avg-reward-20"
-agents = ["{AGENT}"]
+agents = ["{AGENT}", "e2e-step-*"]
 avg_reward = {{ window = 20, mu = 0.0, sigma = 1.0 }}
 detector = {{ kind = "page-hinkley", threshold = 50.0 }}
 
@@ -178,12 +178,15 @@ class DriftingWalk(gymnasium.Env):  # type: ignore[type-arg]
         return self.pos.copy(), self.rng.gauss(mean, 0.3), False, self.n >= 200, {}
 
 
-def run_agent(daemon: Daemon, agent: str, shift: float) -> None:
+def run_agent(
+    daemon: Daemon, agent: str, shift: float, messages: str = "state-action", batch: int = 1
+) -> None:
     """One wrapped environment, STEPS steps, the rewards shifting by ``shift`` at DRIFT_AT."""
     env = EnvdriftMonitor(DriftingWalk(DRIFT_AT, shift), agent=agent, connect=[daemon.zenoh],
-                          on_error="raise")
+                          on_error="raise", messages=messages, batch=batch)
     try:
-        assert env.publisher.wait_for_subscriber(timeout=30), "daemon never subscribed"
+        topics = ("state", "action") if messages == "state-action" else ("step",)
+        assert env.publisher.wait_for_subscriber(topics, timeout=30), "daemon never subscribed"
         env.reset(seed=0)
         for i in range(STEPS):
             _, _, terminated, truncated, _ = env.step(
@@ -220,6 +223,19 @@ def test_drifting_agent_raises_an_alarm_over_zenoh_and_http(daemon: Daemon) -> N
     assert m and float(m.group(1)) >= 1, metrics
     steps = re.search(rf'^envdrift_steps_total\{{[^}}]*agent="{AGENT}"[^}}]*\}} (\S+)', metrics, re.M)
     assert steps and float(steps.group(1)) > DRIFT_AT, metrics
+
+
+@pytest.mark.parametrize("messages, batch", [("step", 1), ("step", 64)])
+def test_step_messages_and_binary_batches_raise_the_alarm(
+    daemon: Daemon, messages: str, batch: int
+) -> None:
+    agent = f"e2e-step-{batch}"
+    with alarm_stream(agent=agent, connect=[daemon.zenoh]) as alarms:
+        run_agent(daemon, agent, -3.0, messages=messages, batch=batch)
+        alarm = alarms.get(timeout=30)
+        assert alarm is not None, f"no alarm over Zenoh:\n{daemon.log.read_text()[-4000:]}"
+    assert alarm.agent == agent and alarm.monitor == "avg-reward-20"
+    assert alarm.t is not None and alarm.t >= DRIFT_AT and alarm.score < 0
 
 
 def wait_for(pred: Any, what: str, timeout: float = 30.0) -> Any:
