@@ -436,4 +436,63 @@ mod tests {
         let back: DetectorSpec = serde_json::from_str(&json).unwrap();
         assert_eq!(back, s);
     }
+
+    proptest::proptest! {
+        /// Any valid parameter set on any finite stream, including huge values that overflow
+        /// internal sums: no panic, and a non-finite value is rejected without effect.
+        #[test]
+        fn no_panic_on_any_valid_parameters_and_stream(
+            kind in 0usize..4,
+            small in 0u64..4,
+            window in 2usize..40,
+            frac in 0.01f64..0.99,
+            xs in proptest::collection::vec(
+                proptest::prop_oneof![-10.0f64..10.0, -1e300f64..1e300, proptest::strategy::Just(0.0)],
+                0..400,
+            ),
+        ) {
+            let kv = |pairs: &[(&str, String)]| -> Vec<(String, String)> {
+                pairs.iter().map(|(k, v)| (k.to_string(), v.clone())).collect()
+            };
+            let (name, params) = match kind {
+                0 => ("page-hinkley", kv(&[
+                    ("min_instances", small.to_string()),
+                    ("delta", frac.to_string()),
+                    ("threshold", (frac * 10.0).to_string()),
+                    ("alpha", frac.to_string()),
+                ])),
+                1 => ("adwin", kv(&[
+                    ("delta", frac.to_string()),
+                    ("clock", (small + 1).to_string()),
+                    ("max_buckets", (small + 2).to_string()),
+                    ("min_window_length", small.to_string()),
+                    ("grace_period", small.to_string()),
+                ])),
+                2 => ("kswin", kv(&[
+                    ("alpha", frac.to_string()),
+                    ("window_size", window.to_string()),
+                    ("stat_size", (window / 2).max(1).to_string()),
+                ])),
+                _ => ("prob-cusum", kv(&[
+                    ("p_limit", frac.to_string()),
+                    ("seed_size", small.to_string()),
+                    ("alternative", ["greater", "less", "two-sided", "auto"][small as usize].to_string()),
+                ])),
+            };
+            let ctx = DetectorContext {
+                direction: None,
+                reference: Some(vec![0.5, -1.0, 2.0, 0.0].into()),
+                seed: small,
+            };
+            let mut d = DetectorSpec::parse(name, &params).unwrap().build(&ctx).unwrap();
+            for &x in &xs {
+                d.update(x).unwrap();
+            }
+            proptest::prop_assert!(d.update(f64::NAN).is_err());
+            d.reset();
+            for &x in &xs {
+                d.update(x).unwrap();
+            }
+        }
+    }
 }
