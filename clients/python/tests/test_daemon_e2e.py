@@ -13,6 +13,7 @@ root, which ``bash tests/run.sh`` builds). Without it the test skips, except und
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -24,7 +25,7 @@ import urllib.error
 import urllib.parse
 import urllib.request
 from pathlib import Path
-from typing import Any, Iterator, List, NamedTuple, Optional
+from typing import Any, Iterator, List, NamedTuple, Optional, Sequence
 
 import gymnasium
 import numpy as np
@@ -74,6 +75,14 @@ def http_get(url: str, timeout: float = 5.0) -> Any:
         return json.loads(body) if r.headers.get_content_type() == "application/json" else body.decode()
 
 
+def daemon_pid(proc: subprocess.Popen, wrapped: bool) -> int:
+    if not wrapped:
+        return proc.pid
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    assert len(children) == 1, f"expected one child of the wrapper, got {children}"
+    return int(children[0])
+
+
 def wait_ready(d: Daemon, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -91,6 +100,18 @@ def wait_ready(d: Daemon, timeout: float = 120.0) -> None:
 
 @pytest.fixture
 def daemon(tmp_path: Path) -> Iterator[Daemon]:
+    with started_daemon(tmp_path) as d:
+        yield d
+
+
+@contextlib.contextmanager
+def started_daemon(
+    tmp_path: Path, wrapper: Sequence[str] = (), extra_env: Optional[dict] = None
+) -> Iterator[Daemon]:
+    """The daemon on free loopback ports, ready; SIGTERM by PID (exit 0 required) at the end.
+
+    ``wrapper`` runs it under another program (strace), which must exec it as its child.
+    """
     binary = daemon_binary()
     zport, hport = free_port(), free_port()
     config = tmp_path / "envdrift.toml"
@@ -131,9 +152,10 @@ detector = {{ kind = "adwin" }}
     log = tmp_path / "daemon.log"
     env = {k: v for k, v in os.environ.items() if not k.startswith("ENVDRIFT_")}
     env.setdefault("RUST_LOG", "info")
+    env.update(extra_env or {})
     with open(log, "wb") as out:
         proc = subprocess.Popen(
-            [str(binary), "serve", "--config", str(config)],
+            [*wrapper, str(binary), "serve", "--config", str(config)],
             stdout=out,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -145,7 +167,8 @@ detector = {{ kind = "adwin" }}
         yield d
     finally:
         if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGTERM)  # our child, by its PID
+            # Our child, by its PID; under a wrapper, the wrapper's own child (the daemon).
+            os.kill(daemon_pid(proc, bool(wrapper)), signal.SIGTERM)
             try:
                 proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
@@ -377,3 +400,89 @@ def test_prometheus_scrapes_the_daemon_and_fires_the_drift_alert(
             except subprocess.TimeoutExpired:
                 os.kill(proc.pid, signal.SIGKILL)
                 proc.wait(timeout=10)
+
+
+def unit_syscall_filter() -> "set[str]":
+    """The syscalls deploy/envdrift.service allows: @system-service minus ~@privileged
+    @resources, expanded recursively by systemd-analyze."""
+    import shutil
+
+    exe = shutil.which("systemd-analyze")
+    if not exe:
+        if os.environ.get("CI") == "true":
+            pytest.fail("systemd-analyze is missing")
+        pytest.skip("systemd-analyze is not installed")
+    unit = (ROOT / "deploy" / "envdrift.service").read_text()
+    assert "SystemCallFilter=@system-service\n" in unit
+    assert "SystemCallFilter=~@privileged @resources\n" in unit
+
+    def expand(group: str, seen: "set[str]") -> "set[str]":
+        out = subprocess.run([exe, "syscall-filter", group], capture_output=True, text=True,
+                             check=True, timeout=60).stdout
+        names: "set[str]" = set()
+        for line in out.splitlines()[1:]:
+            item = line.strip()
+            if not item or item.startswith("#"):
+                continue
+            if item.startswith("@"):
+                if item not in seen:
+                    seen.add(item)
+                    names |= expand(item, seen)
+            else:
+                names.add(item)
+        return names
+
+    return expand("@system-service", set()) - expand("@privileged", set()) - expand(
+        "@resources", set()
+    )
+
+
+NO_IFADDRS = """
+#include <errno.h>
+#include <ifaddrs.h>
+int getifaddrs(struct ifaddrs **ifap) { (void)ifap; errno = EAFNOSUPPORT; return -1; }
+"""
+
+
+def test_daemon_stays_inside_the_units_sandbox(tmp_path: Path) -> None:
+    """Under strace: start, ingest (JSON and a binary batch), alarm, HTTP, SIGHUP reload,
+    SIGTERM. Every syscall the daemon makes must pass the unit's SystemCallFilter, it must
+    open only AF_INET/AF_INET6/AF_UNIX sockets (RestrictAddressFamilies) and never map memory
+    writable and executable at once (MemoryDenyWriteExecute).
+
+    Zenoh lists network interfaces with getifaddrs(), which opens an AF_NETLINK socket; under
+    the unit that fails with EAFNOSUPPORT. The daemon runs here with a getifaddrs() that fails
+    that way (LD_PRELOAD), and must still do all of the above."""
+    import shutil
+
+    strace, cc = shutil.which("strace"), shutil.which("cc")
+    if not strace or not cc:
+        if os.environ.get("CI") == "true":
+            pytest.fail("strace or cc is missing (.ci/run installs strace; cc comes with Rust)")
+        pytest.skip("strace or cc is not installed")
+    allowed = unit_syscall_filter()
+    shim_c, shim = tmp_path / "noifaddrs.c", tmp_path / "noifaddrs.so"
+    shim_c.write_text(NO_IFADDRS)
+    subprocess.run([cc, "-shared", "-fPIC", "-o", str(shim), str(shim_c)], check=True, timeout=120)
+    trace = tmp_path / "strace.out"
+    with started_daemon(tmp_path, [strace, "-f", "-qq", "-o", str(trace)],
+                        {"LD_PRELOAD": str(shim)}) as d:
+        with alarm_stream(agent=AGENT, connect=[d.zenoh]) as alarms:
+            run_agent(d, AGENT, -3.0)
+            assert alarms.get(timeout=30) is not None
+        run_agent(d, "e2e-step-64", -3.0, messages="step", batch=64)
+        for path in ("/metrics", "/agents", f"/alarms?agent={AGENT}"):
+            http_get(d.http + path)
+        os.kill(daemon_pid(d.proc, True), signal.SIGHUP)
+        time.sleep(1)
+    text = trace.read_text()
+    used = set(re.findall(r"^\d+ +([a-z_0-9]+)\(", text, re.M))
+    used |= set(re.findall(r"<\.\.\. ([a-z_0-9]+) resumed", text))
+    assert len(used) > 20, text[:2000]
+    assert not used - allowed, f"syscalls outside SystemCallFilter: {sorted(used - allowed)}"
+    families = set(re.findall(r"^\d+ +socket\((AF_[A-Z0-9]+)", text, re.M))
+    assert families and families <= {"AF_INET", "AF_INET6", "AF_UNIX"}, families
+    wx = [l for l in text.splitlines()
+          if re.search(r"(mmap|mprotect)\(.*PROT_WRITE\|PROT_EXEC|PROT_EXEC\|PROT_WRITE", l)
+          or re.search(r"(mmap|mprotect)\(.*PROT_READ\|PROT_WRITE\|PROT_EXEC", l)]
+    assert not wx, wx[:5]
