@@ -206,6 +206,17 @@ impl Daemon {
             tracing::info!(monitor = %m.name, kind = %m.kind_name(), model_id = %m.model.id, source = %m.source, detector = m.detector.name(), "monitor loaded");
         }
 
+        // Bind before any thread or session exists, so a taken port fails cleanly.
+        let listener = tokio::net::TcpListener::bind(config.http.listen)
+            .await
+            .map_err(|source| DaemonError::Http {
+                addr: config.http.listen,
+                source,
+            })?;
+        let http_addr = listener.local_addr().map_err(|source| DaemonError::Http {
+            addr: config.http.listen,
+            source,
+        })?;
         let (log, loaded) = AlarmLog::open(&config.alarms.log, config.alarms.memory)?;
         tracing::info!(path = %config.alarms.log.display(), alarms = loaded.total, unreadable_lines = loaded.bad_lines, "alarm log opened");
         let store = Arc::new(AlarmStore::new(loaded.recent, config.alarms.memory));
@@ -266,16 +277,6 @@ impl Daemon {
         });
         let ready = Arc::new(AtomicBool::new(false));
         let (stop_tx, stop_rx) = watch::channel(false);
-        let listener = tokio::net::TcpListener::bind(config.http.listen)
-            .await
-            .map_err(|source| DaemonError::Http {
-                addr: config.http.listen,
-                source,
-            })?;
-        let http_addr = listener.local_addr().map_err(|source| DaemonError::Http {
-            addr: config.http.listen,
-            source,
-        })?;
         let app = http::router(http::AppState {
             ready: Arc::clone(&ready),
             registry: Arc::new(registry),
