@@ -490,3 +490,124 @@ impl Sink for AgentSink<'_> {
             .observe(start.elapsed().as_secs_f64());
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::config::Config;
+    use crate::daemon::monitors;
+
+    fn defs(text: &str) -> Vec<Arc<MonitorDef>> {
+        let c = Config::from_toml(text, None, Vec::new()).unwrap();
+        monitors::load_all(&c.monitors).unwrap()
+    }
+
+    const TWO: &str = r#"
+[[monitor]]
+name = "a"
+agents = ["x-*"]
+avg_reward = { window = 2, mu = 0.0, sigma = 1.0 }
+detector = { kind = "page-hinkley" }
+[[monitor]]
+name = "b"
+avg_reward = { window = 3, mu = 0.0, sigma = 1.0 }
+detector = { kind = "adwin" }
+"#;
+
+    fn engine(max_agents: usize) -> (Engine, Metrics, Arc<AgentsView>) {
+        let (metrics, _) = Metrics::new();
+        let view = Arc::new(AgentsView::default());
+        let (tx, rx) = std::sync::mpsc::sync_channel(16);
+        std::thread::spawn(move || rx.iter().count());
+        let e = Engine::new(
+            "envdrift".into(),
+            defs(TWO),
+            max_agents,
+            metrics.clone(),
+            Arc::clone(&view),
+            tx,
+        );
+        (e, metrics, view)
+    }
+
+    fn step(e: &mut Engine, agent: &str, t: u64) {
+        let s = format!(r#"{{"obs":[0.0],"action":[0.0],"reward":0.5,"next_obs":[0.0],"t":{t}}}"#);
+        e.handle(&format!("envdrift/{agent}/step"), false, s.as_bytes());
+    }
+
+    fn rejected(m: &Metrics, reason: &str) -> u64 {
+        m.rejected
+            .get_or_create(&super::super::metrics::Reason {
+                reason: reason.into(),
+            })
+            .get()
+    }
+
+    fn steps(m: &Metrics, agent: &str, monitor: &str) -> u64 {
+        m.steps
+            .get_or_create(&AgentMonitor {
+                agent: agent.into(),
+                monitor: monitor.into(),
+            })
+            .get()
+    }
+
+    #[test]
+    fn agents_get_the_monitors_their_names_match_up_to_the_limit() {
+        let (mut e, m, view) = engine(2);
+        step(&mut e, "x-1", 0);
+        step(&mut e, "y-1", 0);
+        step(&mut e, "z-1", 0);
+        assert_eq!(rejected(&m, reason::UNKNOWN_AGENT_LIMIT), 1);
+        assert_eq!(e.agents(), 2);
+        let j = view.json();
+        assert_eq!(j[0].agent, "x-1");
+        assert_eq!(j[0].monitors.len(), 2);
+        assert_eq!(j[1].monitors.len(), 1);
+        assert_eq!(j[1].monitors[0].monitor, "b");
+        step(&mut e, "x-1", 0);
+        assert_eq!(rejected(&m, reason::DUPLICATE_T), 1);
+        assert_eq!(steps(&m, "x-1", "a"), 1);
+    }
+
+    #[test]
+    fn swap_keeps_unchanged_pipelines_and_drops_what_is_gone() {
+        let (mut e, m, view) = engine(10);
+        for t in 0..3 {
+            step(&mut e, "x-1", t);
+            step(&mut e, "y-1", t);
+        }
+        // Keep "b" as it is; drop "a".
+        let b = e.monitors.iter().find(|d| d.name == "b").cloned().unwrap();
+        let (reply, _rx) = tokio::sync::oneshot::channel();
+        e.command(Command::Swap {
+            monitors: vec![Arc::clone(&b)],
+            reply,
+        });
+        let j = view.json();
+        assert_eq!(j.len(), 2);
+        assert!(j.iter().all(|a| a.monitors.len() == 1));
+        // "b" kept its pipeline: its window (3) is already full, so the next step scores.
+        assert!(j[0].monitors[0].last_score.is_some());
+        step(&mut e, "x-1", 3);
+        assert_eq!(steps(&m, "x-1", "b"), 4);
+        // Nothing watches anyone: every agent goes.
+        let only_z = defs(&TWO.replace("agents = [\"x-*\"]", "agents = [\"z-*\"]"))
+            .into_iter()
+            .filter(|d| d.name == "a")
+            .collect();
+        let (reply, _rx) = tokio::sync::oneshot::channel();
+        e.command(Command::Swap {
+            monitors: only_z,
+            reply,
+        });
+        assert_eq!(e.agents(), 0);
+        assert!(view.is_empty());
+        let (reply, rx) = tokio::sync::oneshot::channel();
+        e.command(Command::Reset {
+            agent: "x-1".into(),
+            reply,
+        });
+        assert_eq!(rx.blocking_recv(), Ok(false));
+    }
+}
