@@ -668,6 +668,7 @@ struct Counting;
 
 thread_local! {
     static NET_HEAP: std::cell::Cell<isize> = const { std::cell::Cell::new(0) };
+    static ALLOCS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
 }
 
 // SAFETY: defers to the system allocator; only adds bookkeeping in a const thread-local.
@@ -677,6 +678,7 @@ unsafe impl std::alloc::GlobalAlloc for Counting {
         let p = unsafe { std::alloc::System.alloc(layout) };
         if !p.is_null() {
             let _ = NET_HEAP.try_with(|n| n.set(n.get() + layout.size() as isize));
+            let _ = ALLOCS.try_with(|n| n.set(n.get() + 1));
         }
         p
     }
@@ -767,6 +769,32 @@ detector = { kind = "page-hinkley" }
     assert_eq!(engine.agents(), agents);
     assert_eq!(view.len(), agents);
     assert!(per_agent < 16.0 * 1024.0, "{per_agent} bytes per agent");
+
+    // The binary path allocates nothing per step once an agent is warm (decoding reuses a
+    // scratch buffer; joining, scoring and metrics only touch what exists).
+    let batch: Vec<Transition> = (0..100)
+        .map(|t| Transition {
+            obs: vec![(t as f64 * 0.1).sin(), 0.5],
+            action: vec![0.1],
+            reward: 0.0,
+            next_obs: vec![(t as f64 * 0.1 + 0.1).sin(), 0.5],
+            terminated: false,
+            truncated: t == 99,
+            agent: None,
+            t: Some(t),
+        })
+        .collect();
+    let bytes = encode_binary_steps(&batch).unwrap();
+    for _ in 0..20 {
+        engine.handle("envdrift/agent-7/step", true, &bytes);
+    }
+    let before = ALLOCS.with(|n| n.get());
+    for _ in 0..50 {
+        engine.handle("envdrift/agent-7/step", true, &bytes);
+    }
+    let allocs = ALLOCS.with(|n| n.get()) - before;
+    println!("allocations in 5000 binary steps on a warm agent: {allocs}");
+    assert!(allocs <= 50, "{allocs} allocations in 5000 steps");
     drop(engine);
     drain.join().unwrap();
 }
