@@ -3,6 +3,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod detect;
+mod eval;
 mod inspect;
 mod replay;
 mod sim;
@@ -32,6 +33,8 @@ pub enum Command {
     Inspect(inspect::Args),
     /// Run a monitor and detector over a transition file and report the alarms.
     Replay(replay::Args),
+    /// Run the paper's experiment on a simulated environment and compare with its results.
+    Eval(eval::Args),
     /// Fit a GPAction or GPState model from a transition file.
     Train(train::Args),
     /// Write transitions of a simulated environment, optionally drifting at a step.
@@ -52,6 +55,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Detect(args) => detect::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Train(args) => train::run(args),
         Command::Sim(args) => sim::run(args),
         #[cfg(feature = "daemon")]

@@ -9,7 +9,12 @@
 //! Friedman statistic says whether the ranks differ more than chance.
 
 mod metrics;
+mod protocol;
 mod ranking;
 
 pub use metrics::{RunOutcome, auc, normalised_scores, run_outcome};
+pub use protocol::{
+    BlockReport, METHODS, MethodReport, ProtocolConfig, ProtocolError, ProtocolProgress,
+    ProtocolReport, run_protocol,
+};
 pub use ranking::{FriedmanResult, average_ranks, friedman};
