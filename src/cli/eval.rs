@@ -3,6 +3,7 @@ use std::process::ExitCode;
 use envdrift::detect::DetectorSpec;
 use envdrift::eval::{ProtocolConfig, ProtocolProgress, ProtocolReport, run_protocol};
 use envdrift::sim::{EnvKind, EnvParams};
+use envdrift::train::FitOptions;
 
 /// The paper's published results (Table III), for side-by-side comparison.
 const PUBLISHED: &str = include_str!("../../tests/data/published/published-summary.csv");
@@ -74,7 +75,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         reference_steps: args.reference_steps,
         production_steps: args.steps,
         drift_at: args.drift_at,
-        inducing: args.inducing,
+        fit: FitOptions {
+            inducing: args.inducing,
+            ..FitOptions::default()
+        },
         detectors,
         seed: args.seed,
     };

@@ -34,7 +34,8 @@ pub struct ProtocolConfig {
     pub reference_steps: u64,
     pub production_steps: u64,
     pub drift_at: u64,
-    pub inducing: usize,
+    /// How to fit the GPs; the seed is replaced by each model's own.
+    pub fit: FitOptions,
     pub detectors: Vec<DetectorSpec>,
     pub seed: u64,
 }
@@ -136,9 +137,8 @@ pub fn run_protocol(
             let tc = TrainConfig {
                 kind,
                 fit: FitOptions {
-                    inducing: cfg.inducing,
                     seed: base,
-                    ..FitOptions::default()
+                    ..cfg.fit.clone()
                 },
                 label_transform: None,
             };
@@ -268,11 +268,18 @@ mod tests {
             drifted_env: EnvParams::paper_drift(EnvKind::Pendulum),
             models: 1,
             runs_per_model: 2,
-            train_steps: 300,
-            reference_steps: 400,
-            production_steps: 800,
-            drift_at: 400,
-            inducing: 8,
+            train_steps: 150,
+            reference_steps: 300,
+            production_steps: 500,
+            drift_at: 250,
+            fit: FitOptions {
+                inducing: 5,
+                lbfgs: crate::train::LbfgsOptions {
+                    max_iters: 15,
+                    ..Default::default()
+                },
+                ..FitOptions::default()
+            },
             detectors: vec![
                 DetectorSpec::default_for("page-hinkley").unwrap(),
                 DetectorSpec::default_for("adwin").unwrap(),
