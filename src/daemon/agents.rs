@@ -285,7 +285,7 @@ impl Engine {
     }
 
     fn make_slot(&self, agent: &str, monitor: Arc<MonitorDef>) -> Result<Slot, String> {
-        let pipeline = monitor.pipeline()?;
+        let pipeline = monitor.pipeline(agent)?;
         let am = AgentMonitor {
             agent: agent.to_string(),
             monitor: monitor.name.clone(),

@@ -32,10 +32,13 @@ impl MonitorDef {
         self.model.kind().name()
     }
 
-    /// A fresh pipeline for one agent.
-    pub fn pipeline(&self) -> Result<Pipeline, String> {
-        Pipeline::new(Arc::clone(&self.model), &self.detector, self.options)
-            .map_err(|e| e.to_string())
+    /// A fresh pipeline for one agent. Randomised detectors (KSWIN's sampling, Prob CUSUM's
+    /// seed draws) get the configured seed mixed with the agent's name, so agents do not all
+    /// draw the same positions, yet a restart draws them again exactly.
+    pub fn pipeline(&self, agent: &str) -> Result<Pipeline, String> {
+        let mut options = self.options;
+        options.seed ^= fnv1a(agent.as_bytes());
+        Pipeline::new(Arc::clone(&self.model), &self.detector, options).map_err(|e| e.to_string())
     }
 }
 
@@ -63,7 +66,8 @@ pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, String> {
         config: cfg.clone(),
     };
     // Build one pipeline now so a bad detector parameter fails at start, not at the first step.
-    def.pipeline().map_err(|e| format!("{key}.detector: {e}"))?;
+    def.pipeline("")
+        .map_err(|e| format!("{key}.detector: {e}"))?;
     Ok(def)
 }
 
@@ -117,4 +121,23 @@ pub fn load_all(cfgs: &[MonitorConfig]) -> Result<Vec<Arc<MonitorDef>>, String> 
         .enumerate()
         .map(|(i, c)| load(i, c).map(Arc::new))
         .collect()
+}
+
+/// FNV-1a, 64 bit: a hash that is the same on every platform and Rust version, unlike std's.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+#[cfg(test)]
+mod seed_tests {
+    use super::fnv1a;
+
+    #[test]
+    fn fnv1a_matches_the_reference_vectors() {
+        assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a(b"a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(fnv1a(b"foobar"), 0x8594_4171_f739_67e8);
+    }
 }
