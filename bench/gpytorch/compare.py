@@ -14,6 +14,7 @@ import argparse
 import csv
 import json
 import os
+import resource
 import subprocess
 import tempfile
 import time
@@ -44,7 +45,7 @@ def load(path, monitor, lunar):
     return np.concatenate([obs, act], axis=1), nxt - obs
 
 
-def gpytorch_fit(x_train, y_train, epochs, seed, inducing):
+def gpytorch_fit(x_train, y_train, epochs, seed, inducing, x_test=None, y_test=None):
     import gpytorch
     import torch
     from sklearn.cluster import KMeans
@@ -92,17 +93,6 @@ def gpytorch_fit(x_train, y_train, epochs, seed, inducing):
     loader = torch.utils.data.DataLoader(
         torch.utils.data.TensorDataset(X, Y), batch_size=800, shuffle=True,
         generator=torch.Generator().manual_seed(seed))
-    t0 = time.perf_counter()
-    for _ in range(epochs):
-        for xb, yb in loader:
-            opt.zero_grad()
-            loss = -mll(model(xb), yb)
-            loss.backward()
-            opt.step()
-    t_train = time.perf_counter() - t0
-    model.eval()
-    likelihood.eval()
-
     def predict(x):
         with torch.no_grad():
             xt = torch.tensor((x - mean) / std, dtype=torch.float32)
@@ -111,8 +101,31 @@ def gpytorch_fit(x_train, y_train, epochs, seed, inducing):
                 out.append(model(xt[i:i + 4000]).mean.numpy())
             return np.concatenate(out).astype(np.float64).reshape(-1, p)
 
+    curve = []
+    t_train = 0.0
+    cpu_train = 0.0
+    for epoch in range(1, epochs + 1):
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        for xb, yb in loader:
+            opt.zero_grad()
+            loss = -mll(model(xb), yb)
+            loss.backward()
+            opt.step()
+        t_train += time.perf_counter() - t0
+        cpu_train += time.process_time() - c0
+        if x_test is not None and (epoch & (epoch - 1) == 0 or epoch == epochs):
+            model.eval()
+            mse = ((predict(x_test) - y_test) ** 2).mean(0).tolist()
+            curve.append({"epoch": epoch, "train_s": t_train, "cpu_s": cpu_train,
+                          "heldout_mse": mse})
+            model.train()
+    model.eval()
+    likelihood.eval()
+
     noise = likelihood.task_noises.detach().numpy().tolist()
-    return predict, {"kmeans_s": t_kmeans, "train_s": t_train, "noise": noise}
+    return predict, {"kmeans_s": t_kmeans, "train_s": t_train, "cpu_s": cpu_train, "noise": noise,
+                    "curve": curve}
 
 
 def main():
@@ -142,8 +155,11 @@ def main():
         if lunar:
             cmd += ["--label-transform", "lunar-lander"]
         t0 = time.perf_counter()
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         ours = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
         ours_wall = time.perf_counter() - t0
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        ours_cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
         scores_path = os.path.join(tmp, "scores.csv")
         subprocess.run([args.envdrift, "replay", "--model", model_path, "--data", args.prod,
                         "--detector", "page-hinkley", "--scores", scores_path],
@@ -151,7 +167,7 @@ def main():
         with open(scores_path) as f:
             ours_scores = np.array([float(r["raw"]) for r in csv.DictReader(f)])
 
-    predict, info = gpytorch_fit(xtr, ytr, args.epochs, args.seed, args.inducing)
+    predict, info = gpytorch_fit(xtr, ytr, args.epochs, args.seed, args.inducing, xte, yte)
     their_mse = ((predict(xte) - yte) ** 2).mean(0).tolist()
     xp, yp = load(args.prod, args.monitor, lunar)
     their_scores = ((predict(xp) - yp) ** 2).mean(1)
@@ -161,14 +177,15 @@ def main():
     result = {
         "data": os.path.basename(args.data), "monitor": args.monitor, "rows": n,
         "train_rows": n_train, "inducing": args.inducing,
-        "envdrift": {"wall_s": ours_wall, "train_s": ours["seconds"],
+        "envdrift": {"wall_s": ours_wall, "cpu_s": ours_cpu, "train_s": ours["seconds"],
                      "heldout_mse": [o["heldout_mse"] for o in ours["outputs"]],
                      "iterations": [o["iterations"] for o in ours["outputs"]],
                      "noise": [o["noise"] for o in ours["outputs"]]},
         "gpytorch": {"epochs": args.epochs, "kmeans_s": info["kmeans_s"],
-                     "train_s": info["train_s"],
+                     "train_s": info["train_s"], "cpu_s": info["cpu_s"],
                      "train_s_per_epoch": info["train_s"] / max(args.epochs, 1),
-                     "heldout_mse": their_mse, "noise": info["noise"]},
+                     "heldout_mse": their_mse, "noise": info["noise"],
+                     "curve": info["curve"]},
         "prod_score_pearson": corr, "prod_score_spearman": spearman,
         "prod_steps": int(len(ours_scores)),
     }
