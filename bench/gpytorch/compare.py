@@ -139,6 +139,8 @@ def main():
     ap.add_argument("--inducing", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-iters", type=int, default=None,
+                    help="envdrift's L-BFGS cap per output (default: envdrift's own)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     lunar = args.label_transform == "lunar-lander"
@@ -154,6 +156,8 @@ def main():
                "--threads", str(args.threads), "--json", "--quiet"]
         if lunar:
             cmd += ["--label-transform", "lunar-lander"]
+        if args.max_iters is not None:
+            cmd += ["--max-iters", str(args.max_iters)]
         t0 = time.perf_counter()
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         ours = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
@@ -176,7 +180,7 @@ def main():
                                  np.argsort(np.argsort(their_scores)))[0, 1])
     result = {
         "data": os.path.basename(args.data), "monitor": args.monitor, "rows": n,
-        "train_rows": n_train, "inducing": args.inducing,
+        "train_rows": n_train, "inducing": args.inducing, "max_iters": args.max_iters,
         "envdrift": {"wall_s": ours_wall, "cpu_s": ours_cpu, "train_s": ours["seconds"],
                      "heldout_mse": [o["heldout_mse"] for o in ours["outputs"]],
                      "iterations": [o["iterations"] for o in ours["outputs"]],
