@@ -40,14 +40,14 @@ pub struct Args {
     /// A drift other than the paper's, as NAME=VALUE environment parameters (`g=11`).
     #[arg(long = "drift", value_parser = super::parse_key_value)]
     pub drift: Vec<(String, String)>,
-    /// Training transitions to simulate (the paper used 20000).
-    #[arg(long, default_value_t = 8000)]
+    /// Training transitions to simulate (the paper used 20000; fewer keep the demo quick).
+    #[arg(long, default_value_t = 3000)]
     pub train_steps: u64,
     /// Reference-run transitions for the score's statistics (the paper used 4000).
     #[arg(long, default_value_t = 4000)]
     pub reference_steps: u64,
-    /// Inducing points per output (the paper used 100).
-    #[arg(long, default_value_t = 100)]
+    /// Inducing points per output (the paper used 100; fewer keep the demo quick).
+    #[arg(long, default_value_t = 50)]
     pub inducing: usize,
     /// Seed for everything random (simulation, k-means, detectors).
     #[arg(long, default_value_t = 0)]
