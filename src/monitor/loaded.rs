@@ -1,6 +1,6 @@
 use std::sync::Arc;
 
-use super::{AvgRewardMonitor, GpActionMonitor, GpStateMonitor, Monitor};
+use super::{AvgRewardMonitor, GpMonitor, Monitor};
 use crate::data::Transition;
 use crate::model::{ModelSnapshot, MonitorKind, ReferenceStats, SnapshotError, TrainingMeta};
 
@@ -62,8 +62,9 @@ impl LoadedModel {
     /// A fresh per-agent monitor on this model.
     pub fn monitor(self: &Arc<Self>) -> Box<dyn Monitor> {
         match self.snapshot.kind {
-            MonitorKind::GpAction => Box::new(GpActionMonitor::new(Arc::clone(self))),
-            MonitorKind::GpState => Box::new(GpStateMonitor::new(Arc::clone(self))),
+            MonitorKind::GpAction | MonitorKind::GpState => {
+                Box::new(GpMonitor::new(Arc::clone(self)))
+            }
             MonitorKind::AvgReward { window } => Box::new(AvgRewardMonitor::new(window)),
         }
     }

@@ -1,21 +1,19 @@
 //! Monitors turn a transition into a score; the [`Pipeline`] normalises the score with the
 //! model's reference statistics and feeds the drift detector.
 //!
-//! - [`GpActionMonitor`]: MSE over action dimensions between the true `A_t` and the GP's
-//!   prediction from `(S_t, S_{t+1} - S_t)`. The paper's method.
-//! - [`GpStateMonitor`]: MSE over state dimensions between the true `S_{t+1} - S_t` and the
-//!   GP's prediction from `(S_t, A_t)`. A baseline.
+//! - [`GpMonitor`] for GPAction: MSE over action dimensions between the true `A_t` and the
+//!   GP's prediction from `(S_t, S_{t+1} - S_t)`. The paper's method.
+//! - [`GpMonitor`] for GPState: MSE over state dimensions between the true `S_{t+1} - S_t` and
+//!   the GP's prediction from `(S_t, A_t)`. A baseline. ([`gp_example`] defines both.)
 //! - [`AvgRewardMonitor`]: mean of the last `W` step rewards (AveStepRew-W). A baseline.
 
 mod avg_reward;
-mod gp_action;
-mod gp_state;
+mod gp;
 mod loaded;
 mod pipeline;
 
 pub use avg_reward::AvgRewardMonitor;
-pub use gp_action::GpActionMonitor;
-pub use gp_state::GpStateMonitor;
+pub use gp::{GpMonitor, gp_example};
 pub use loaded::{LoadedModel, avg_reward_reference};
 pub use pipeline::{Pipeline, PipelineError, PipelineOptions, StepOutcome};
 

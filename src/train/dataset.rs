@@ -6,6 +6,7 @@ use sha2::{Digest, Sha256};
 use super::TrainError;
 use crate::data::Transition;
 use crate::model::{LabelTransform, MonitorKind};
+use crate::monitor::gp_example;
 
 /// Row-major GP inputs (`rows x input_dim`) and targets (`rows x output_dim`).
 #[derive(Debug, Clone, PartialEq)]
@@ -90,7 +91,6 @@ pub fn gp_data(
     let n = transitions.len();
     let mut inputs = Vec::with_capacity(n * input_dim);
     let mut targets = Vec::with_capacity(n * output_dim);
-    let mut action = vec![0.0; a];
     for (row, tr) in transitions.iter().enumerate() {
         for (field, got, expected) in [
             ("obs", tr.obs.len(), o),
@@ -109,21 +109,16 @@ pub fn gp_data(
         if let Some((field, index)) = tr.as_ref().first_non_finite() {
             return Err(TrainError::NonFinite { row, field, index });
         }
-        action.copy_from_slice(&tr.action);
-        if let Some(t) = label {
-            t.apply(&mut action);
-        }
-        inputs.extend_from_slice(&tr.obs);
-        match kind {
-            MonitorKind::GpAction => {
-                inputs.extend(tr.next_obs.iter().zip(&tr.obs).map(|(n, x)| n - x));
-                targets.extend_from_slice(&action);
-            }
-            _ => {
-                inputs.extend_from_slice(&action);
-                targets.extend(tr.next_obs.iter().zip(&tr.obs).map(|(n, x)| n - x));
-            }
-        }
+        let (i0, t0) = (inputs.len(), targets.len());
+        inputs.resize(i0 + input_dim, 0.0);
+        targets.resize(t0 + output_dim, 0.0);
+        gp_example(
+            kind,
+            &tr.as_ref(),
+            label,
+            &mut inputs[i0..],
+            &mut targets[t0..],
+        );
     }
     Ok(GpData {
         inputs,

@@ -1,0 +1,133 @@
+use std::sync::Arc;
+
+use super::{LoadedModel, Monitor, MonitorError, check_transition, mse};
+use crate::data::TransitionRef;
+use crate::detect::DriftDirection;
+use crate::model::{LabelTransform, MonitorKind};
+
+/// The one definition of the GP monitors' regression problems, shared by the monitors and the
+/// trainer so that a model is always scored on exactly the inputs it was fitted on:
+///
+/// - GPAction: input `concat(S_t, S_{t+1} - S_t)`, target `A_t` (label-cleaned);
+/// - GPState: input `concat(S_t, A_t)` (action label-cleaned), target `S_{t+1} - S_t`.
+///
+/// `input` and `target` must have the kind's GP dimensions for the transition's sizes (callers
+/// check the transition first); AveStepRew has no GP and writes nothing.
+pub fn gp_example(
+    kind: MonitorKind,
+    tr: &TransitionRef<'_>,
+    label: Option<LabelTransform>,
+    input: &mut [f64],
+    target: &mut [f64],
+) {
+    let o = tr.obs.len();
+    let (head, tail) = input.split_at_mut(o.min(input.len()));
+    for (i, x) in head.iter_mut().zip(tr.obs) {
+        *i = *x;
+    }
+    let (action, change) = match kind {
+        MonitorKind::GpAction => (target, tail),
+        MonitorKind::GpState => (tail, target),
+        MonitorKind::AvgReward { .. } => return,
+    };
+    for (a, x) in action.iter_mut().zip(tr.action) {
+        *a = *x;
+    }
+    if let Some(t) = label {
+        t.apply(action);
+    }
+    for ((d, n), x) in change.iter_mut().zip(tr.next_obs).zip(tr.obs) {
+        *d = n - x;
+    }
+}
+
+/// GPAction (the paper's method) or GPState (its baseline): the mean squared error between the
+/// GP's prediction and the truth. GPAction asks how well the training environment's dynamics
+/// explain the action the agent took; if the world changes, `(S_t, S_{t+1} - S_t)` no longer
+/// implies `A_t` and the error grows. GPState is a forward model of the state change.
+#[derive(Debug)]
+pub struct GpMonitor {
+    kind: MonitorKind,
+    model: Arc<LoadedModel>,
+    input: Vec<f64>,
+    scratch: Vec<f64>,
+    predicted: Vec<f64>,
+    target: Vec<f64>,
+}
+
+impl GpMonitor {
+    /// The model must be a GP snapshot (as [`LoadedModel::monitor`] guarantees); buffers are
+    /// sized here so a step allocates nothing.
+    pub(super) fn new(model: Arc<LoadedModel>) -> Self {
+        let s = &model.snapshot;
+        let kind = s.kind;
+        let (din, dout) = kind.gp_dims(s.obs_dim, s.action_dim).unwrap_or((0, 0));
+        Self {
+            kind,
+            model,
+            input: vec![0.0; din],
+            scratch: vec![0.0; din],
+            predicted: vec![0.0; dout],
+            target: vec![0.0; dout],
+        }
+    }
+}
+
+impl Monitor for GpMonitor {
+    fn kind(&self) -> MonitorKind {
+        self.kind
+    }
+
+    fn direction(&self) -> DriftDirection {
+        DriftDirection::Up
+    }
+
+    fn score(&mut self, tr: &TransitionRef<'_>) -> Result<Option<f64>, MonitorError> {
+        let s = &self.model.snapshot;
+        check_transition(tr, s.obs_dim, s.action_dim)?;
+        let Some(gp) = s.gp.as_ref() else {
+            return Err(MonitorError::NonFiniteScore);
+        };
+        gp_example(
+            self.kind,
+            tr,
+            s.label_transform,
+            &mut self.input,
+            &mut self.target,
+        );
+        gp.predict_mean_into(&self.input, &mut self.scratch, &mut self.predicted);
+        let score = mse(&self.target, &self.predicted);
+        if score.is_finite() {
+            Ok(Some(score))
+        } else {
+            Err(MonitorError::NonFiniteScore)
+        }
+    }
+
+    fn reset(&mut self) {}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builds_each_kinds_input_and_target() {
+        let tr = TransitionRef {
+            obs: &[1.0, 2.0],
+            action: &[-0.3, 0.2],
+            reward: 0.0,
+            next_obs: &[1.5, 1.0],
+            terminated: false,
+            truncated: false,
+        };
+        let (mut input, mut target) = ([0.0; 4], [0.0; 2]);
+        gp_example(MonitorKind::GpAction, &tr, None, &mut input, &mut target);
+        assert_eq!((input, target), ([1.0, 2.0, 0.5, -1.0], [-0.3, 0.2]));
+        let label = Some(LabelTransform::LunarLander);
+        gp_example(MonitorKind::GpAction, &tr, label, &mut input, &mut target);
+        assert_eq!(target, [-1e-5, 0.0]);
+        gp_example(MonitorKind::GpState, &tr, label, &mut input, &mut target);
+        assert_eq!((input, target), ([1.0, 2.0, -1e-5, 0.0], [0.5, -1.0]));
+    }
+}
