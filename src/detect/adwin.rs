@@ -303,12 +303,7 @@ fn pow2(i: usize) -> f64 {
 
 impl Detector for Adwin {
     fn update(&mut self, x: f64) -> Result<bool, DetectorError> {
-        if !x.is_finite() {
-            return Err(DetectorError::NonFinite {
-                detector: NAME,
-                value: x,
-            });
-        }
+        super::check_finite(NAME, x)?;
         if self.drift {
             self.reset();
         }

@@ -150,12 +150,7 @@ impl Kswin {
 
 impl Detector for Kswin {
     fn update(&mut self, x: f64) -> Result<bool, DetectorError> {
-        if !x.is_finite() {
-            return Err(DetectorError::NonFinite {
-                detector: NAME,
-                value: x,
-            });
-        }
+        super::check_finite(NAME, x)?;
         if self.drift {
             self.reset();
         }

@@ -37,6 +37,17 @@ pub trait Detector: Send + Sync + std::fmt::Debug {
     fn params(&self) -> Vec<(&'static str, String)>;
 }
 
+/// The guard every detector's `update` starts with: a non-finite value is an error and never
+/// reaches the detector's state.
+#[inline]
+pub(crate) fn check_finite(detector: &'static str, value: f64) -> Result<(), DetectorError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(DetectorError::NonFinite { detector, value })
+    }
+}
+
 /// Which way a monitor's score moves when the environment drifts. Prediction errors grow
 /// (`Up`); average rewards fall (`Down`). Detectors whose direction is not set explicitly
 /// (Page-Hinkley's `mode`, Prob CUSUM's `alternative`) follow it.

@@ -159,12 +159,7 @@ fn normal_sf(z: f64) -> f64 {
 
 impl Detector for ProbCusum {
     fn update(&mut self, x: f64) -> Result<bool, DetectorError> {
-        if !x.is_finite() {
-            return Err(DetectorError::NonFinite {
-                detector: NAME,
-                value: x,
-            });
-        }
+        super::check_finite(NAME, x)?;
         if self.drift {
             self.reseed();
         }
