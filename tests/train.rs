@@ -58,6 +58,8 @@ fn config(kind: MonitorKind) -> TrainConfig {
                 ..Default::default()
             },
             threads: 2,
+            validation: None,
+            learn_inducing: true,
         },
         label_transform: None,
     }
@@ -286,4 +288,83 @@ fn cli_trains_a_model_that_replay_serves_and_names_bad_input() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("obs[1]") && err.contains("constant"), "{err}");
     assert!(!dir.path().join("bad.envdrift").exists());
+}
+
+#[test]
+fn cli_early_stopping_and_fixed_inducing_inputs_are_reported_and_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("train.jsonl");
+    let model = dir.path().join("m.envdrift");
+    write_jsonl(&data, &simulate(240, 6));
+    let train = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_envdrift"))
+            .args(["train", "--monitor", "state", "--inducing", "12"])
+            .args(["--max-iters", "60", "--json", "--quiet", "--data"])
+            .arg(&data)
+            .arg("--out")
+            .arg(&model)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = train(&[
+        "--validation",
+        "0.25",
+        "--validate-every",
+        "5",
+        "--patience",
+        "2",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for o in summary["outputs"].as_array().unwrap() {
+        let v = &o["validation"];
+        // 25% of the 192 fitted rows.
+        assert_eq!(v["rows"], 48, "{o}");
+        let best = v["best_iteration"].as_u64().unwrap();
+        let iterations = o["iterations"].as_u64().unwrap();
+        assert!(
+            best <= iterations && best % 5 == 0 || best == iterations,
+            "{o}"
+        );
+        assert!(v["best_mse"].as_f64().unwrap() >= 0.0);
+        if o["stop"] == "early-stop" {
+            assert_eq!(iterations, best + 10, "{o}");
+        }
+    }
+    let notes = ModelSnapshot::load(&model).unwrap().meta.notes;
+    assert!(
+        notes
+            .iter()
+            .any(|(k, v)| k == "validation" && v == "fraction=0.25 every=5 patience=2"),
+        "{notes:?}"
+    );
+
+    let out = train(&["--fixed-inducing"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(summary["outputs"][0]["validation"].is_null());
+    let notes = ModelSnapshot::load(&model).unwrap().meta.notes;
+    assert!(
+        notes
+            .iter()
+            .any(|(k, v)| k == "inducing_inputs" && v == "fixed-kmeans"),
+        "{notes:?}"
+    );
+
+    let out = train(&["--validation", "0.7"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("validation fraction") && err.contains("0.7"),
+        "{err}"
+    );
 }

@@ -45,12 +45,13 @@ def load(path, monitor, lunar):
     return np.concatenate([obs, act], axis=1), nxt - obs
 
 
-def gpytorch_fit(x_train, y_train, epochs, seed, inducing, x_test=None, y_test=None):
+def gpytorch_fit(x_train, y_train, epochs, seed, inducing, x_test=None, y_test=None, threads=2,
+                 on_checkpoint=None, checkpoint_every=250):
     import gpytorch
     import torch
     from sklearn.cluster import KMeans
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(threads)
     torch.manual_seed(seed)
     mean = x_train.mean(0)
     std = x_train.std(0, ddof=1)
@@ -114,11 +115,14 @@ def gpytorch_fit(x_train, y_train, epochs, seed, inducing, x_test=None, y_test=N
             opt.step()
         t_train += time.perf_counter() - t0
         cpu_train += time.process_time() - c0
-        if x_test is not None and (epoch & (epoch - 1) == 0 or epoch == epochs):
+        if x_test is not None and (epoch & (epoch - 1) == 0 or epoch % checkpoint_every == 0
+                                   or epoch == epochs):
             model.eval()
             mse = ((predict(x_test) - y_test) ** 2).mean(0).tolist()
             curve.append({"epoch": epoch, "train_s": t_train, "cpu_s": cpu_train,
                           "heldout_mse": mse})
+            if on_checkpoint is not None:
+                on_checkpoint(curve)
             model.train()
     model.eval()
     likelihood.eval()
@@ -128,32 +132,34 @@ def gpytorch_fit(x_train, y_train, epochs, seed, inducing, x_test=None, y_test=N
                     "curve": curve}
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--envdrift", required=True, help="path to a release envdrift binary")
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--prod", required=True, help="production file for the score correlation")
-    ap.add_argument("--monitor", choices=["action", "state"], required=True)
-    ap.add_argument("--label-transform", choices=["lunar-lander"])
-    ap.add_argument("--epochs", type=int, default=100)
-    ap.add_argument("--inducing", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--max-iters", type=int, default=None,
-                    help="envdrift's L-BFGS cap per output (default: envdrift's own)")
-    ap.add_argument("--out", required=True)
-    args = ap.parse_args()
-    lunar = args.label_transform == "lunar-lander"
-    x, y = load(args.data, args.monitor, lunar)
-    n = x.shape[0]
-    n_train = n - n // 5
-    xtr, ytr, xte, yte = x[:n_train], y[:n_train], x[n_train:], y[n_train:]
+def correlations(result):
+    """Pearson and Spearman correlation of the two models' per-step production scores, once
+    both sides have run (they may run in separate invocations, see --only)."""
+    a = result.get("envdrift", {}).get("prod_scores")
+    b = result.get("gpytorch", {}).get("prod_scores")
+    if a is None or b is None or len(a) != len(b):
+        return
+    a, b = np.asarray(a), np.asarray(b)
+    result["prod_score_pearson"] = float(np.corrcoef(a, b)[0, 1])
+    result["prod_score_spearman"] = float(np.corrcoef(np.argsort(np.argsort(a)),
+                                                      np.argsort(np.argsort(b)))[0, 1])
+    result["prod_steps"] = int(len(a))
 
+
+def save(path, result):
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(result, f, indent=2)
+    os.replace(tmp, path)
+
+
+def run_envdrift(args, lunar, xp_len):
     with tempfile.TemporaryDirectory() as tmp:
         model_path = os.path.join(tmp, "m.envdrift")
         cmd = [args.envdrift, "train", "--data", args.data, "--monitor", args.monitor,
                "--out", model_path, "--inducing", str(args.inducing), "--seed", str(args.seed),
-               "--threads", str(args.threads), "--json", "--quiet"]
+               "--threads", str(args.threads), "--json", "--quiet"] + args.envdrift_arg
         if lunar:
             cmd += ["--label-transform", "lunar-lander"]
         if args.max_iters is not None:
@@ -169,34 +175,82 @@ def main():
                         "--detector", "page-hinkley", "--scores", scores_path],
                        check=True, capture_output=True)
         with open(scores_path) as f:
-            ours_scores = np.array([float(r["raw"]) for r in csv.DictReader(f)])
+            ours_scores = [float(r["raw"]) for r in csv.DictReader(f)]
+    assert len(ours_scores) == xp_len, "replay scored a different number of steps"
+    return {"wall_s": ours_wall, "cpu_s": ours_cpu, "train_s": ours["seconds"],
+            "command": " ".join(cmd[1:]).replace(model_path, "MODEL"),
+            "heldout_mse": [o["heldout_mse"] for o in ours["outputs"]],
+            "iterations": [o["iterations"] for o in ours["outputs"]],
+            "noise": [o["noise"] for o in ours["outputs"]],
+            "prod_scores": ours_scores}
 
-    predict, info = gpytorch_fit(xtr, ytr, args.epochs, args.seed, args.inducing, xte, yte)
-    their_mse = ((predict(xte) - yte) ** 2).mean(0).tolist()
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--envdrift", default=None, help="path to a release envdrift binary")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--prod", required=True, help="production file for the score correlation")
+    ap.add_argument("--monitor", choices=["action", "state"], required=True)
+    ap.add_argument("--label-transform", choices=["lunar-lander"])
+    ap.add_argument("--epochs", type=int, default=100)
+    ap.add_argument("--inducing", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-iters", type=int, default=None,
+                    help="envdrift's L-BFGS cap per output (default: envdrift's own)")
+    ap.add_argument("--envdrift-arg", action="append", default=[],
+                    help="one more argument for envdrift train (repeatable)")
+    ap.add_argument("--only", choices=["both", "envdrift", "gpytorch"], default="both",
+                    help="run one side and merge it into an existing --out")
+    ap.add_argument("--checkpoint-every", type=int, default=250,
+                    help="GPyTorch: held-out MSE and a partial --out every N epochs (and at powers of 2)")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    if args.only != "gpytorch" and not args.envdrift:
+        ap.error("--envdrift is required unless --only gpytorch")
+    lunar = args.label_transform == "lunar-lander"
+    x, y = load(args.data, args.monitor, lunar)
+    n = x.shape[0]
+    n_train = n - n // 5
+    xtr, ytr, xte, yte = x[:n_train], y[:n_train], x[n_train:], y[n_train:]
+
     xp, yp = load(args.prod, args.monitor, lunar)
-    their_scores = ((predict(xp) - yp) ** 2).mean(1)
-    corr = float(np.corrcoef(ours_scores, their_scores)[0, 1])
-    spearman = float(np.corrcoef(np.argsort(np.argsort(ours_scores)),
-                                 np.argsort(np.argsort(their_scores)))[0, 1])
-    result = {
-        "data": os.path.basename(args.data), "monitor": args.monitor, "rows": n,
-        "train_rows": n_train, "inducing": args.inducing, "max_iters": args.max_iters,
-        "envdrift": {"wall_s": ours_wall, "cpu_s": ours_cpu, "train_s": ours["seconds"],
-                     "heldout_mse": [o["heldout_mse"] for o in ours["outputs"]],
-                     "iterations": [o["iterations"] for o in ours["outputs"]],
-                     "noise": [o["noise"] for o in ours["outputs"]]},
-        "gpytorch": {"epochs": args.epochs, "kmeans_s": info["kmeans_s"],
-                     "train_s": info["train_s"], "cpu_s": info["cpu_s"],
-                     "train_s_per_epoch": info["train_s"] / max(args.epochs, 1),
-                     "heldout_mse": their_mse, "noise": info["noise"],
-                     "curve": info["curve"]},
-        "prod_score_pearson": corr, "prod_score_spearman": spearman,
-        "prod_steps": int(len(ours_scores)),
-    }
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
-    print(json.dumps(result, indent=2))
+    result = {}
+    if args.only != "both" and os.path.exists(args.out):
+        result = json.load(open(args.out))  # the other side's earlier run
+    result.update({"data": os.path.basename(args.data), "monitor": args.monitor, "rows": n,
+                   "train_rows": n_train, "inducing": args.inducing})
+    if args.only in ("both", "envdrift"):
+        result["envdrift"] = run_envdrift(args, lunar, len(xp))
+        result["max_iters"] = args.max_iters
+        correlations(result)
+        save(args.out, result)
+    if args.only in ("both", "gpytorch"):
+        g = {"epochs": args.epochs, "threads": args.threads, "complete": False}
+        result["gpytorch"] = g
+
+        def checkpoint(curve):
+            g["curve"] = curve
+            g["epochs_done"] = curve[-1]["epoch"]
+            save(args.out, result)
+
+        predict, info = gpytorch_fit(xtr, ytr, args.epochs, args.seed, args.inducing, xte, yte,
+                                     threads=args.threads, on_checkpoint=checkpoint,
+                                     checkpoint_every=args.checkpoint_every)
+        g.update({"complete": True, "kmeans_s": info["kmeans_s"], "train_s": info["train_s"],
+                  "cpu_s": info["cpu_s"], "train_s_per_epoch": info["train_s"] / max(args.epochs, 1),
+                  "cpu_s_per_epoch": info["cpu_s"] / max(args.epochs, 1),
+                  "heldout_mse": ((predict(xte) - yte) ** 2).mean(0).tolist(),
+                  "noise": info["noise"], "curve": info["curve"],
+                  "prod_scores": ((predict(xp) - yp) ** 2).mean(1).tolist()})
+        correlations(result)
+        save(args.out, result)
+    summary = {k: v for k, v in result.items() if k not in ("envdrift", "gpytorch")}
+    for side in ("envdrift", "gpytorch"):
+        if side in result:
+            summary[side] = {k: v for k, v in result[side].items()
+                             if k not in ("prod_scores", "curve")}
+    print(json.dumps(summary, indent=2))
 
 
 if __name__ == "__main__":

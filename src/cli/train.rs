@@ -7,7 +7,7 @@ use anyhow::Context;
 use envdrift::data::{Transition, read_transitions};
 use envdrift::model::{LabelTransform, MonitorKind};
 use envdrift::train::dataset::sha256_hex;
-use envdrift::train::{FitOptions, LbfgsOptions, Progress, TrainConfig, train};
+use envdrift::train::{FitOptions, LbfgsOptions, Progress, TrainConfig, ValidationOptions, train};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
@@ -39,6 +39,20 @@ pub struct Args {
     /// Relative decrease of the objective below which L-BFGS stops.
     #[arg(long, default_value_t = 1e-9)]
     pub tol: f64,
+    /// Early stopping: hold out this share of the fitted rows (the last ones, in order) and keep
+    /// the parameters that predict them best; 0 fits every row to L-BFGS's own convergence.
+    #[arg(long, default_value_t = 0.0)]
+    pub validation: f64,
+    /// With --validation: L-BFGS iterations between validation checks.
+    #[arg(long, default_value_t = 10)]
+    pub validate_every: usize,
+    /// With --validation: checks without improvement before the fit of an output stops.
+    #[arg(long, default_value_t = 10)]
+    pub patience: usize,
+    /// Keep the inducing inputs at their k-means++ centres and fit only the kernel, noise and
+    /// mean (d + 3 parameters per output instead of d + 3 + inducing x d).
+    #[arg(long)]
+    pub fixed_inducing: bool,
     /// Worker threads (outputs are fitted in parallel); default: the available cores.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -113,6 +127,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 ..Default::default()
             },
             threads: threads.max(1),
+            validation: (args.validation != 0.0).then_some(ValidationOptions {
+                fraction: args.validation,
+                every: args.validate_every,
+                patience: args.patience,
+            }),
+            learn_inducing: !args.fixed_inducing,
         },
         label_transform,
     };
@@ -176,6 +196,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     "evaluations": o.evaluations,
                     "stop": o.stop.name(),
                     "bound_per_row": o.bound_per_row,
+                    "validation": o.validation.as_ref().map(|v| json!({
+                        "rows": v.rows,
+                        "best_iteration": v.best_iteration,
+                        "best_mse": v.best_mse,
+                        "checks": v.checks,
+                    })),
                 })
             })
             .collect();
@@ -219,6 +245,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 o.iterations,
                 o.stop.name()
             );
+            if let Some(v) = &o.validation {
+                println!(
+                    "    validation ({} rows): best MSE {:.4e} at iteration {} of {} checks",
+                    v.rows, v.best_mse, v.best_iteration, v.checks
+                );
+            }
         }
         println!(
             "  reference ({}): n {}, mu {:.4e}, sigma {:.4e}",

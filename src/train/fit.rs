@@ -5,7 +5,14 @@
 //! `q(u)` to its closed-form optimum. Outputs share nothing but the inputs and the initial `Z`,
 //! so they are fitted on worker threads; each fit is sequential, so the result does not depend
 //! on the number of threads.
+//!
+//! Optionally ([`ValidationOptions`]) the last rows of the training part are kept out of the
+//! bound and used for early stopping: with free inducing inputs a GP has about `m * d` more
+//! parameters than its kernel, and on data whose later episodes visit states the earlier ones
+//! did not (the in-order split), the bound's optimum can fit the training episodes closer than
+//! the noise it learns, and predict later ones worse than a less converged fit.
 
+use std::ops::ControlFlow;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -29,6 +36,14 @@ pub struct FitOptions {
     pub lbfgs: LbfgsOptions,
     /// Worker threads over outputs (at least 1).
     pub threads: usize,
+    /// Early stopping on the last rows of the training part; `None` fits all rows to the
+    /// optimiser's own convergence rule.
+    pub validation: Option<ValidationOptions>,
+    /// Learn the inducing inputs (the paper's way). `false` keeps them at the k-means++
+    /// centres and fits only the `d + 3` kernel, noise and mean parameters per output: far
+    /// fewer free parameters (no fitting of single training episodes) and cheaper iterations,
+    /// for a coarser sparse approximation.
+    pub learn_inducing: bool,
 }
 
 impl Default for FitOptions {
@@ -38,8 +53,73 @@ impl Default for FitOptions {
             seed: 0,
             lbfgs: LbfgsOptions::default(),
             threads: 1,
+            validation: None,
+            learn_inducing: true,
         }
     }
+}
+
+/// Early stopping: the last `fraction` of the fitted rows, in order, are held out of the bound;
+/// every `every` L-BFGS iterations the model at the current iterate (with `q(u)` at its optimum
+/// for the other rows) predicts them, and the fit ends once `patience` checks in a row have not
+/// lowered their mean squared error. The parameters of the best check are kept, and `q(u)` is
+/// then set to its optimum for all the rows, validation rows included.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValidationOptions {
+    /// Share of the rows held out for validation, in (0, 0.5].
+    pub fraction: f64,
+    /// L-BFGS iterations between checks (at least 1). A check costs about one evaluation of
+    /// the bound.
+    pub every: usize,
+    /// Checks without improvement before the fit stops (at least 1).
+    pub patience: usize,
+}
+
+impl Default for ValidationOptions {
+    fn default() -> Self {
+        Self {
+            fraction: 0.1,
+            every: 10,
+            patience: 10,
+        }
+    }
+}
+
+impl ValidationOptions {
+    /// Validation rows out of `rows`; an error for options out of range.
+    pub fn rows(&self, rows: usize) -> Result<usize, TrainError> {
+        if !(self.fraction > 0.0 && self.fraction <= 0.5) {
+            return Err(TrainError::Invalid(format!(
+                "the validation fraction must be in (0, 0.5], got {}",
+                self.fraction
+            )));
+        }
+        if self.every == 0 || self.patience == 0 {
+            return Err(TrainError::Invalid(
+                "validation checks need an interval and a patience of at least 1".into(),
+            ));
+        }
+        let held = (rows as f64 * self.fraction).floor() as usize;
+        if held == 0 {
+            return Err(TrainError::TooFewRows {
+                rows,
+                needed: (1.0 / self.fraction).ceil() as usize,
+                what: "training rows for a validation slice of one row at least",
+            });
+        }
+        Ok(held)
+    }
+}
+
+/// What early stopping saw, for one output.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ValidationReport {
+    pub rows: usize,
+    /// The L-BFGS iteration whose parameters were kept (0 = the starting point).
+    pub best_iteration: usize,
+    /// Validation MSE at that iteration.
+    pub best_mse: f64,
+    pub checks: usize,
 }
 
 /// Relative `Kmm` jitters tried at the starting point, smallest first. The one that works is
@@ -71,25 +151,120 @@ pub struct OutputReport {
     pub lengthscales: Vec<f64>,
     /// Relative jitter on `Kmm` that the fit used.
     pub rel_jitter: f64,
+    pub validation: Option<ValidationReport>,
+}
+
+/// One output's training rows.
+#[derive(Debug, Clone, Copy)]
+pub struct OutputData<'a> {
+    /// Standardised inputs of all rows, `n x d` row-major.
+    pub x_rows: &'a [f64],
+    /// `x_rows[..n_fit]` column-major, for the gradient's matrix product.
+    pub x_fit_mat: &'a Mat<f64>,
+    pub y: &'a [f64],
+    /// Rows `0..n_fit` enter the bound; `n_fit..n` are validation rows (none if `n_fit == n`).
+    pub n_fit: usize,
+    pub d: usize,
+}
+
+/// The best validation check so far.
+struct EarlyStopping {
+    opts: ValidationOptions,
+    best_mse: f64,
+    best_theta: Vec<f64>,
+    best_iteration: usize,
+    since_best: usize,
+    checks: usize,
+    last_checked: usize,
+}
+
+impl EarlyStopping {
+    fn new(opts: ValidationOptions, theta0: &[f64], mse0: f64) -> Self {
+        Self {
+            opts,
+            best_mse: mse0,
+            best_theta: theta0.to_vec(),
+            best_iteration: 0,
+            since_best: 0,
+            checks: 1,
+            last_checked: 0,
+        }
+    }
+
+    fn check(&mut self, iteration: usize, theta: &[f64], mse: f64) -> ControlFlow<()> {
+        self.checks += 1;
+        self.last_checked = iteration;
+        if mse < self.best_mse {
+            self.best_mse = mse;
+            self.best_theta.clear();
+            self.best_theta.extend_from_slice(theta);
+            self.best_iteration = iteration;
+            self.since_best = 0;
+        } else {
+            self.since_best += 1;
+        }
+        if self.since_best >= self.opts.patience {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    }
+}
+
+/// Validation MSE of the model at `theta` with `q(u)` at its optimum for the problem's rows;
+/// infinite where that model cannot be formed (a trial point the bound itself would reject).
+fn validation_mse(prob: &OutputProblem<'_>, theta: &[f64], x_val: &[f64], y_val: &[f64]) -> f64 {
+    let model = || -> Result<SparseGp, GpError> {
+        let p = prob.unpack(theta)?;
+        let kmm_m = kmm(&p.kernel, &p.inducing, prob.rel_jitter);
+        let kmn_m = kmn(&p.kernel, &p.inducing, prob.x_rows);
+        let (q_mean, q_cov) = optimal_q(kmm_m.as_ref(), kmn_m.as_ref(), prob.y, p.mean, p.noise)?;
+        let jitter = prob.rel_jitter * p.kernel.outputscale;
+        SparseGp::new(
+            p.kernel,
+            p.mean,
+            p.noise,
+            Some(jitter),
+            p.inducing,
+            q_mean,
+            q_cov,
+        )
+    };
+    let Ok(gp) = model() else {
+        return f64::INFINITY;
+    };
+    let n = y_val.len().max(1) as f64;
+    let mse = x_val
+        .chunks_exact(prob.d.max(1))
+        .zip(y_val)
+        .map(|(x, y)| {
+            let e = y - gp.predict_mean(x);
+            e * e / n
+        })
+        .sum::<f64>();
+    if mse.is_nan() { f64::INFINITY } else { mse }
 }
 
 type OutputResult = Result<(SparseGp, OutputReport), GpError>;
 
-/// Fits one output on standardised inputs (`x_rows`, `n x d` row-major) from inducing inputs
-/// `z0`.
+/// Fits one output from inducing inputs `z0`, with early stopping when `validation` is given
+/// and `data` has validation rows.
 pub fn fit_output(
-    x_rows: &[f64],
-    x_mat: &Mat<f64>,
-    y: &[f64],
+    data: OutputData<'_>,
     z0: &[f64],
-    d: usize,
     lbfgs: &LbfgsOptions,
+    validation: Option<ValidationOptions>,
+    learn_inducing: bool,
     mut on_iter: impl FnMut(usize, f64),
 ) -> Result<(SparseGp, OutputReport), GpError> {
-    let n = y.len();
+    let d = data.d;
+    let (x_fit, y_fit) = (&data.x_rows[..data.n_fit * d], &data.y[..data.n_fit]);
+    let (x_val, y_val) = (&data.x_rows[data.n_fit * d..], &data.y[data.n_fit..]);
+    let validation = validation.filter(|_| !y_val.is_empty());
+    let n = y_fit.len();
     let m = z0.len() / d.max(1);
-    let mean = y.iter().sum::<f64>() / n as f64;
-    let var = y.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n.max(2) - 1) as f64;
+    let mean = y_fit.iter().sum::<f64>() / n as f64;
+    let var = y_fit.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n.max(2) - 1) as f64;
     let scale = if var.is_finite() && var > 0.0 {
         var
     } else {
@@ -106,16 +281,33 @@ pub fn fit_output(
     let mut last_err = GpError::NotPositiveDefinite { jitter: 0.0 };
     for rel_jitter in REL_JITTERS {
         let prob = OutputProblem {
-            x_rows,
-            x_mat,
-            y,
+            x_rows: x_fit,
+            x_mat: data.x_fit_mat,
+            y: y_fit,
             d,
             m,
             noise_floor,
             rel_jitter,
+            fixed_inducing: (!learn_inducing).then_some(z0),
         };
         let theta0 = prob.pack(&start);
-        let result = match minimize(|t, g| prob.eval(t, g), theta0, lbfgs, &mut on_iter) {
+        let mut early = validation
+            .map(|v| EarlyStopping::new(v, &theta0, validation_mse(&prob, &theta0, x_val, y_val)));
+        let minimized = minimize(
+            |t, g| prob.eval(t, g),
+            theta0,
+            lbfgs,
+            |it, f, theta| {
+                on_iter(it, f);
+                match early.as_mut() {
+                    Some(e) if it % e.opts.every == 0 => {
+                        e.check(it, theta, validation_mse(&prob, theta, x_val, y_val))
+                    }
+                    _ => ControlFlow::Continue(()),
+                }
+            },
+        );
+        let result = match minimized {
             Ok(r) => r,
             Err(OptimError::Objective(e @ GpError::NotPositiveDefinite { .. })) => {
                 last_err = e;
@@ -128,20 +320,40 @@ pub fn fit_output(
                 });
             }
         };
-        let p = prob.unpack(&result.x)?;
+        let (theta, bound_per_row, validation_report) = match early {
+            Some(mut e) => {
+                if e.last_checked != result.iterations {
+                    let mse = validation_mse(&prob, &result.x, x_val, y_val);
+                    let _ = e.check(result.iterations, &result.x, mse);
+                }
+                let mut grad = vec![0.0; e.best_theta.len()];
+                let f = prob.eval(&e.best_theta, &mut grad)?;
+                let report = ValidationReport {
+                    rows: y_val.len(),
+                    best_iteration: e.best_iteration,
+                    best_mse: e.best_mse,
+                    checks: e.checks,
+                };
+                (e.best_theta, -f, Some(report))
+            }
+            None => (result.x, -result.f, None),
+        };
+        let p = prob.unpack(&theta)?;
+        // q(u) from every row: the validation rows chose when to stop, and are data too.
         let kmm_m = kmm(&p.kernel, &p.inducing, rel_jitter);
-        let kmn_m = kmn(&p.kernel, &p.inducing, x_rows);
-        let (q_mean, q_cov) = optimal_q(kmm_m.as_ref(), kmn_m.as_ref(), y, p.mean, p.noise)?;
+        let kmn_m = kmn(&p.kernel, &p.inducing, data.x_rows);
+        let (q_mean, q_cov) = optimal_q(kmm_m.as_ref(), kmn_m.as_ref(), data.y, p.mean, p.noise)?;
         let jitter = rel_jitter * p.kernel.outputscale;
         let report = OutputReport {
             iterations: result.iterations,
             evaluations: result.evaluations,
             stop: result.stop,
-            bound_per_row: -result.f,
+            bound_per_row,
             noise: p.noise,
             outputscale: p.kernel.outputscale,
             lengthscales: p.kernel.lengthscales.clone(),
             rel_jitter,
+            validation: validation_report,
         };
         let gp = SparseGp::new(
             p.kernel,
@@ -203,8 +415,20 @@ pub fn fit_gp(
     for (o, x) in x_rows.chunks_exact_mut(d).zip(inputs.chunks_exact(d)) {
         standardizer.apply_into(x, o);
     }
-    let x_mat = Mat::from_fn(n, d, |i, k| x_rows[i * d + k]);
-    let z0 = kmeans(&x_rows, d, opts.inducing, opts.seed)?;
+    let n_fit = match &opts.validation {
+        Some(v) => n - v.rows(n)?,
+        None => n,
+    };
+    if n_fit < opts.inducing {
+        return Err(TrainError::TooFewRows {
+            rows: n_fit,
+            needed: opts.inducing,
+            what: "training rows outside the validation slice (one per inducing point at least)",
+        });
+    }
+    let x_fit_mat = Mat::from_fn(n_fit, d, |i, k| x_rows[i * d + k]);
+    // Validation rows stay unseen by the fit, k-means included, so their error is honest.
+    let z0 = kmeans(&x_rows[..n_fit * d], d, opts.inducing, opts.seed)?;
     let columns: Vec<Vec<f64>> = (0..p)
         .map(|j| targets.chunks_exact(p).map(|row| row[j]).collect())
         .collect();
@@ -215,9 +439,21 @@ pub fn fit_gp(
         loop {
             let j = next.fetch_add(1, Ordering::Relaxed);
             let Some(y) = columns.get(j) else { break };
-            let r = fit_output(&x_rows, &x_mat, y, &z0, d, &opts.lbfgs, |it, f| {
-                progress.iteration(j, it, f)
-            });
+            let data = OutputData {
+                x_rows: &x_rows,
+                x_fit_mat: &x_fit_mat,
+                y,
+                n_fit,
+                d,
+            };
+            let r = fit_output(
+                data,
+                &z0,
+                &opts.lbfgs,
+                opts.validation,
+                opts.learn_inducing,
+                |it, f| progress.iteration(j, it, f),
+            );
             if let Ok((_, rep)) = &r {
                 progress.output_done(j, rep.iterations);
             }
@@ -299,6 +535,8 @@ mod tests {
                 ..Default::default()
             },
             threads: 1,
+            validation: None,
+            learn_inducing: true,
         };
         // Two outputs: the function, and its negative.
         let targets: Vec<f64> = y.iter().flat_map(|v| [*v, -*v]).collect();
@@ -310,9 +548,124 @@ mod tests {
                 r.noise.sqrt()
             );
         }
-        let threaded = FitOptions { threads: 2, ..opts };
+        let threaded = FitOptions {
+            threads: 2,
+            ..opts.clone()
+        };
         let (model2, _) = fit_gp(&x, &targets, 2, 2, &names, &threaded, &()).unwrap();
         assert_eq!(model, model2);
+        // With Z held at the k-means++ centres the noise is found too (the approximation is
+        // coarser, so the tolerance is wider), and Z is exactly where k-means put it.
+        let fixed = FitOptions {
+            learn_inducing: false,
+            ..opts
+        };
+        let (model3, reports) = fit_gp(&x, &targets, 2, 2, &names, &fixed, &()).unwrap();
+        for r in &reports {
+            assert!(
+                (r.noise.sqrt() - 0.1).abs() < 0.05,
+                "noise sd {} should be near 0.1 ({r:?})",
+                r.noise.sqrt()
+            );
+        }
+        let mut xs = vec![0.0; x.len()];
+        for (o, r) in xs.chunks_exact_mut(2).zip(x.chunks_exact(2)) {
+            model3.standardizer.apply_into(r, o);
+        }
+        let z0 = kmeans(&xs, 2, 15, 3).unwrap();
+        assert_eq!(model3.outputs[0].inducing, z0);
+        assert_eq!(model3.outputs[1].inducing, z0);
+    }
+
+    #[test]
+    fn early_stopping_keeps_the_iterate_that_predicts_the_validation_rows_best() {
+        // The last 30% of rows carry the negated function: the better the fit of the first
+        // 70%, the worse those rows are predicted, so the validation error rises from the first
+        // checks on and the fit must stop long before its cap, keeping an early iterate.
+        let (x, mut y) = synthetic(200);
+        for v in &mut y[140..] {
+            *v = -*v;
+        }
+        let names = vec!["a".into(), "b".into()];
+        let validation = ValidationOptions {
+            fraction: 0.3,
+            every: 1,
+            patience: 3,
+        };
+        let opts = FitOptions {
+            inducing: 10,
+            seed: 1,
+            lbfgs: LbfgsOptions {
+                max_iters: 200,
+                ftol: 0.0,
+                gtol: 0.0,
+                ..Default::default()
+            },
+            threads: 1,
+            validation: Some(validation),
+            learn_inducing: true,
+        };
+        let (_, reports) = fit_gp(&x, &y, 2, 1, &names, &opts, &()).unwrap();
+        let r = &reports[0];
+        let v = r.validation.as_ref().unwrap();
+        assert_eq!(r.stop, Stop::Requested, "{r:?}");
+        assert_eq!(v.rows, 60);
+        assert_eq!(
+            r.iterations,
+            v.best_iteration + validation.patience,
+            "{r:?}"
+        );
+        assert_eq!(
+            v.checks,
+            r.iterations + 1,
+            "one check at the start, one per iteration"
+        );
+        assert!(v.best_mse.is_finite() && v.best_mse > 0.0);
+
+        // Without validation the same data runs on to the cap.
+        let plain = FitOptions {
+            validation: None,
+            ..opts.clone()
+        };
+        let (_, reports) = fit_gp(&x, &y, 2, 1, &names, &plain, &()).unwrap();
+        assert!(reports[0].validation.is_none());
+        assert!(reports[0].iterations > r.iterations, "{:?}", reports[0]);
+    }
+
+    #[test]
+    fn rejects_validation_options_out_of_range() {
+        let (x, y) = synthetic(50);
+        let names = vec!["a".into(), "b".into()];
+        for (fraction, every, patience) in [
+            (0.0, 1, 1),
+            (0.7, 1, 1),
+            (f64::NAN, 1, 1),
+            (0.1, 0, 1),
+            (0.1, 1, 0),
+        ] {
+            let opts = FitOptions {
+                inducing: 5,
+                validation: Some(ValidationOptions {
+                    fraction,
+                    every,
+                    patience,
+                }),
+                ..Default::default()
+            };
+            let err = fit_gp(&x, &y, 2, 1, &names, &opts, &()).unwrap_err();
+            assert!(matches!(err, TrainError::Invalid(_)), "{err}");
+        }
+        // 5% of 10 rows is no row at all.
+        let opts = FitOptions {
+            inducing: 5,
+            validation: Some(ValidationOptions {
+                fraction: 0.05,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        let err = fit_gp(&x[..20], &y[..10], 2, 1, &names, &opts, &()).unwrap_err();
+        assert!(matches!(err, TrainError::TooFewRows { .. }), "{err}");
     }
 
     #[test]

@@ -23,7 +23,7 @@ pub mod objective;
 pub mod optimize;
 pub mod trainer;
 
-pub use fit::{FitOptions, OutputReport, Progress};
+pub use fit::{FitOptions, OutputReport, Progress, ValidationOptions, ValidationReport};
 pub use optimize::{LbfgsOptions, Stop};
 pub use trainer::{ReferenceSource, TrainConfig, TrainOutcome, TrainReport, train};
 

@@ -7,6 +7,8 @@
 //! [ log l_1 .. log l_d | log s | log(noise - floor) | c | Z (m x d, row-major) ]
 //! ```
 //!
+//! (without the `Z` block when the inducing inputs are held fixed).
+//!
 //! The noise is `floor + exp(theta)`: a tiny floor (relative to the target variance) keeps the
 //! noise off zero when an output is an almost exact function of the inputs, as GPyTorch's
 //! `GreaterThan(1e-4)` noise constraint does.
@@ -40,6 +42,9 @@ pub struct OutputProblem<'a> {
     pub noise_floor: f64,
     /// Jitter on `Kmm`, relative to the outputscale.
     pub rel_jitter: f64,
+    /// Inducing inputs held fixed (`m x d`, row-major): then `theta` ends after `c`, and only
+    /// the `d + 3` kernel, noise and mean parameters are fitted.
+    pub fixed_inducing: Option<&'a [f64]>,
 }
 
 impl OutputProblem<'_> {
@@ -48,7 +53,10 @@ impl OutputProblem<'_> {
     }
 
     pub fn num_params(&self) -> usize {
-        self.d + 3 + self.m * self.d
+        match self.fixed_inducing {
+            Some(_) => self.d + 3,
+            None => self.d + 3 + self.m * self.d,
+        }
     }
 
     pub fn pack(&self, p: &Params) -> Vec<f64> {
@@ -57,7 +65,9 @@ impl OutputProblem<'_> {
         theta.push(p.kernel.outputscale.ln());
         theta.push((p.noise - self.noise_floor).max(f64::MIN_POSITIVE).ln());
         theta.push(p.mean);
-        theta.extend_from_slice(&p.inducing);
+        if self.fixed_inducing.is_none() {
+            theta.extend_from_slice(&p.inducing);
+        }
         theta
     }
 
@@ -79,7 +89,10 @@ impl OutputProblem<'_> {
             });
         }
         let mean = theta[d + 2];
-        let inducing = theta[d + 3..].to_vec();
+        let inducing = match self.fixed_inducing {
+            Some(z) => z.to_vec(),
+            None => theta[d + 3..].to_vec(),
+        };
         if !mean.is_finite() || inducing.iter().any(|v| !v.is_finite()) {
             return Err(GpError::NonFinite { what: "parameters" });
         }
@@ -131,6 +144,7 @@ impl OutputProblem<'_> {
         grad[d] = scale * k.d_log_outputscale;
         grad[d + 1] = scale * b.d_noise * (p.noise - self.noise_floor);
         grad[d + 2] = scale * b.d_mean;
+        // Empty when Z is held fixed.
         for (g, v) in grad[d + 3..].iter_mut().zip(&k.d_inducing) {
             *g = scale * v;
         }
@@ -160,6 +174,7 @@ mod tests {
             m,
             noise_floor: 1e-4,
             rel_jitter: 1e-4,
+            fixed_inducing: None,
         };
         let p = Params {
             kernel: SeArd::new(0.9, vec![0.7, 1.6]).unwrap(),
@@ -167,7 +182,23 @@ mod tests {
             noise: 0.05,
             inducing: vec![-0.8, 0.1, 0.3, -0.6, 0.9, 0.7, -0.2, 0.4],
         };
-        let theta = prob.pack(&p);
+        check_gradient(&prob, &p);
+        // The same with Z held fixed: d + 3 parameters, the same gradient in those.
+        let fixed = OutputProblem {
+            fixed_inducing: Some(&p.inducing),
+            ..prob
+        };
+        check_gradient(&fixed, &p);
+        let (mut g_all, mut g_fixed) = (vec![0.0; prob.num_params()], vec![0.0; d + 3]);
+        let f_all = prob.eval(&prob.pack(&p), &mut g_all).unwrap();
+        let f_fixed = fixed.eval(&fixed.pack(&p), &mut g_fixed).unwrap();
+        assert_eq!(f_all, f_fixed);
+        assert_eq!(g_all[..d + 3], g_fixed[..]);
+    }
+
+    fn check_gradient(prob: &OutputProblem<'_>, p: &Params) {
+        let theta = prob.pack(p);
+        assert_eq!(theta.len(), prob.num_params());
         assert_eq!(prob.unpack(&theta).unwrap().inducing, p.inducing);
         let mut g = vec![0.0; theta.len()];
         prob.eval(&theta, &mut g).unwrap();

@@ -6,6 +6,8 @@
 //! Everything is sequential and in a fixed order, so the same start gives the same iterates bit
 //! for bit.
 
+use std::ops::ControlFlow;
+
 /// When to stop and how hard to search.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LbfgsOptions {
@@ -41,6 +43,8 @@ pub enum Stop {
     /// No step along the (reset) search direction decreased the objective: a point as good as
     /// rounding allows, or a very rough objective.
     LineSearchFailed,
+    /// The per-iteration callback asked to stop (early stopping on validation rows).
+    Requested,
 }
 
 impl Stop {
@@ -50,6 +54,7 @@ impl Stop {
             Stop::GradientTolerance => "gtol",
             Stop::MaxIterations => "max-iters",
             Stop::LineSearchFailed => "line-search",
+            Stop::Requested => "early-stop",
         }
     }
 }
@@ -217,13 +222,14 @@ where
 }
 
 /// Minimises `fun` from `x0`. `fun(x, grad)` returns the value and writes the gradient; an
-/// `Err` or a non-finite value at a trial point shortens the step. `on_iter(iteration, f)` is
-/// called after every accepted step.
+/// `Err` or a non-finite value at a trial point shortens the step. `on_iter(iteration, f, x)` is
+/// called after every accepted step with the new iterate; returning `Break` ends the run there
+/// with [`Stop::Requested`] (the caller keeps whatever iterate it judged best).
 pub fn minimize<F, E>(
     mut fun: F,
     x0: Vec<f64>,
     opts: &LbfgsOptions,
-    mut on_iter: impl FnMut(usize, f64),
+    mut on_iter: impl FnMut(usize, f64, &[f64]) -> ControlFlow<()>,
 ) -> Result<OptimResult, OptimError<E>>
 where
     F: FnMut(&[f64], &mut [f64]) -> Result<f64, E>,
@@ -326,7 +332,9 @@ where
         f = t.f;
         g = t.g;
         iterations += 1;
-        on_iter(iterations, f);
+        if on_iter(iterations, f, &x).is_break() {
+            break Stop::Requested;
+        }
         if gnorm_inf(&g) <= opts.gtol {
             break Stop::GradientTolerance;
         }
@@ -368,7 +376,10 @@ mod tests {
             gtol: 1e-8,
             ..Default::default()
         };
-        let r = minimize(rosenbrock, vec![-1.2, 1.0, -0.5, 0.8], &opts, |_, _| {}).unwrap();
+        let r = minimize(rosenbrock, vec![-1.2, 1.0, -0.5, 0.8], &opts, |_, _, _| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
         assert_eq!(r.stop, Stop::GradientTolerance, "{r:?}");
         for v in &r.x {
             assert!((v - 1.0).abs() < 1e-6, "{r:?}");
@@ -379,8 +390,15 @@ mod tests {
     fn is_deterministic_and_counts_iterations() {
         let opts = LbfgsOptions::default();
         let mut seen = 0;
-        let a = minimize(rosenbrock, vec![-1.2, 1.0], &opts, |i, _| seen = i).unwrap();
-        let b = minimize(rosenbrock, vec![-1.2, 1.0], &opts, |_, _| {}).unwrap();
+        let a = minimize(rosenbrock, vec![-1.2, 1.0], &opts, |i, _, _| {
+            seen = i;
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        let b = minimize(rosenbrock, vec![-1.2, 1.0], &opts, |_, _, _| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
         assert_eq!(a, b);
         assert_eq!(seen, a.iterations);
         assert!(a.evaluations >= a.iterations);
@@ -396,8 +414,29 @@ mod tests {
             g[0] = 2.0 * (x[0] - 3.0);
             Ok((x[0] - 3.0) * (x[0] - 3.0))
         };
-        let r = minimize(fun, vec![-100.0], &LbfgsOptions::default(), |_, _| {}).unwrap();
+        let r = minimize(fun, vec![-100.0], &LbfgsOptions::default(), |_, _, _| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
         assert!((r.x[0] - 3.0).abs() < 1e-4, "{r:?}");
+    }
+
+    #[test]
+    fn stops_where_the_callback_asks_and_hands_it_each_iterate() {
+        let opts = LbfgsOptions::default();
+        let mut iterates = Vec::new();
+        let r = minimize(rosenbrock, vec![-1.2, 1.0], &opts, |i, _, x| {
+            iterates.push(x.to_vec());
+            if i == 4 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        })
+        .unwrap();
+        assert_eq!((r.iterations, r.stop), (4, Stop::Requested));
+        assert_eq!(iterates.len(), 4);
+        assert_eq!(iterates.last(), Some(&r.x));
     }
 
     #[test]
@@ -408,16 +447,19 @@ mod tests {
             gtol: 0.0,
             ..Default::default()
         };
-        let r = minimize(rosenbrock, vec![-1.2, 1.0], &opts, |_, _| {}).unwrap();
+        let r = minimize(rosenbrock, vec![-1.2, 1.0], &opts, |_, _, _| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
         assert_eq!((r.iterations, r.stop), (3, Stop::MaxIterations));
         let bad = |_: &[f64], _: &mut [f64]| Ok::<f64, ()>(f64::NAN);
         assert_eq!(
-            minimize(bad, vec![0.0], &opts, |_, _| {}),
+            minimize(bad, vec![0.0], &opts, |_, _, _| ControlFlow::Continue(())),
             Err(OptimError::NonFiniteStart)
         );
         let err = |_: &[f64], _: &mut [f64]| Err::<f64, &str>("no");
         assert_eq!(
-            minimize(err, vec![0.0], &opts, |_, _| {}),
+            minimize(err, vec![0.0], &opts, |_, _, _| ControlFlow::Continue(())),
             Err(OptimError::Objective("no"))
         );
     }

@@ -120,10 +120,28 @@ pub fn train(
         ("optimizer".to_string(), "lbfgs".to_string()),
         ("objective".into(), "collapsed-vfe".into()),
         ("inducing".into(), cfg.fit.inducing.to_string()),
+        (
+            "inducing_inputs".into(),
+            if cfg.fit.learn_inducing {
+                "learned"
+            } else {
+                "fixed-kmeans"
+            }
+            .into(),
+        ),
         ("max_iters".into(), cfg.fit.lbfgs.max_iters.to_string()),
         ("ftol".into(), format!("{:e}", cfg.fit.lbfgs.ftol)),
         ("gtol".into(), format!("{:e}", cfg.fit.lbfgs.gtol)),
     ];
+    if let Some(v) = &cfg.fit.validation {
+        notes.push((
+            "validation".into(),
+            format!(
+                "fraction={} every={} patience={}",
+                v.fraction, v.every, v.patience
+            ),
+        ));
+    }
     for (j, r) in outputs.iter().enumerate() {
         notes.push((
             format!("output{j}"),
@@ -134,7 +152,12 @@ pub fn train(
                 r.stop.name(),
                 r.bound_per_row,
                 r.rel_jitter
-            ),
+            ) + &r.validation.as_ref().map_or(String::new(), |v| {
+                format!(
+                    " validation_best_iteration={} validation_mse={:e}",
+                    v.best_iteration, v.best_mse
+                )
+            }),
         ));
     }
     let reference_source = match reference {
