@@ -132,9 +132,34 @@ def gpytorch_fit(x_train, y_train, epochs, seed, inducing, x_test=None, y_test=N
                     "curve": curve}
 
 
+DRIFT_AT = 3000  # record.py --drift-at of the production files
+
+
+def auc(undrifted, drifted):
+    """P(score of a drifted step > score of an undrifted one), ties counted half: the paper's
+    ablation metric (its AUC of the normalised MSE, undrifted vs drifted steps)."""
+    a, b = np.asarray(undrifted), np.asarray(drifted)
+    both = np.concatenate([a, b])
+    order = np.argsort(both, kind="mergesort")
+    ranks = np.empty(len(both))
+    sorted_vals = both[order]
+    i = 0
+    while i < len(both):  # average ranks over ties
+        j = i
+        while j + 1 < len(both) and sorted_vals[j + 1] == sorted_vals[i]:
+            j += 1
+        ranks[order[i:j + 1]] = (i + j) / 2 + 1
+        i = j + 1
+    return float((ranks[len(a):].sum() - len(b) * (len(b) + 1) / 2) / (len(a) * len(b)))
+
+
 def correlations(result):
-    """Pearson and Spearman correlation of the two models' per-step production scores, once
-    both sides have run (they may run in separate invocations, see --only)."""
+    """Pearson and Spearman correlation of the two models' per-step production scores, and
+    each model's drift AUC, once both sides have run (they may run separately, see --only)."""
+    for side in ("envdrift", "gpytorch"):
+        sc = result.get(side, {}).get("prod_scores")
+        if sc is not None and len(sc) > DRIFT_AT:
+            result[side]["prod_auc"] = auc(sc[:DRIFT_AT], sc[DRIFT_AT:])
     a = result.get("envdrift", {}).get("prod_scores")
     b = result.get("gpytorch", {}).get("prod_scores")
     if a is None or b is None or len(a) != len(b):

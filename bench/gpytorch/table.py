@@ -1,23 +1,114 @@
-"""Prints the results/*.json of compare.py as the Markdown table in docs/performance.md."""
+"""Prints the Markdown tables of docs/performance.md ("Training") from compare.py results.
+
+    python table.py RESULTS [SPEED [SWEEP]]
+
+RESULTS holds one merged result per data set and monitor (merge.py); SPEED, if given, holds
+short 2-thread GPyTorch runs of the same data (compare.py --only gpytorch --threads 2
+--epochs 20) for GPyTorch's cost per epoch with the paper's 2 threads; SWEEP, if given, holds
+envdrift runs at smaller L-BFGS caps (compare.py --only envdrift --max-iters K, files named
+DATA-MONITOR-K.json) for envdrift's own accuracy against cost.
+"""
 import glob
 import json
+import os
 import sys
 
-rows = []
-for path in sorted(glob.glob((sys.argv[1] if len(sys.argv) > 1 else "results") + "/*.json")):
-    r = json.load(open(path))
-    e, g = r["envdrift"], r["gpytorch"]
-    per_epoch_cpu = g["cpu_s"] / g["epochs"]
-    fmt = lambda v: ", ".join(f"{x:.3g}" for x in v)
-    rows.append(
-        f"| {r['data'].replace('-train.jsonl', '')} | {r['monitor']} | {fmt(e['heldout_mse'])} "
-        f"| {e['cpu_s']:.1f} ({e['wall_s']:.0f}) | {max(e['iterations'])} "
-        f"| {g['epochs']}: {fmt(g['heldout_mse'])} | {g['cpu_s']:.1f} ({g['train_s']:.0f}) "
-        f"| {per_epoch_cpu * 3000 / 3600:.1f} h | {per_epoch_cpu * 3000 / e['cpu_s']:.0f}x "
-        f"| {g['cpu_s'] / e['cpu_s']:.1f}x | {r['prod_score_pearson']:.3f} / {r['prod_score_spearman']:.3f} |")
-print("| data | monitor | envdrift held-out MSE per output | envdrift CPU s (wall s) | L-BFGS iters (max) "
-      "| GPyTorch epochs: held-out MSE per output | GPyTorch CPU s (wall s) "
-      "| GPyTorch 3000 epochs, CPU (extrapolated) | speed-up vs 3000 epochs | CPU ratio at the cap "
-      "| prod score Pearson / Spearman |")
-print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-print("\n".join(rows))
+from compare import DRIFT_AT, auc
+
+
+def fmt(v):
+    return f"{v:.3g}"
+
+
+def load_dir(path):
+    out = {}
+    for p in sorted(glob.glob(os.path.join(path, "*.json"))):
+        r = json.load(open(p))
+        out[os.path.basename(p)[:-5]] = r
+    return out
+
+
+def drift_auc(side):
+    sc = side.get("prod_scores")
+    return auc(sc[:DRIFT_AT], sc[DRIFT_AT:]) if sc and len(sc) > DRIFT_AT else float("nan")
+
+
+def name(r):
+    return r["data"].replace("-train.jsonl", "")
+
+
+def first_epoch_at_or_below(curve, target):
+    for c in curve:
+        if sum(c["heldout_mse"]) <= target:
+            return c
+    return None
+
+
+def main():
+    results = load_dir(sys.argv[1] if len(sys.argv) > 1 else "results")
+    speed = load_dir(sys.argv[2]) if len(sys.argv) > 2 else {}
+    sweep = load_dir(sys.argv[3]) if len(sys.argv) > 3 else {}
+
+    print("Accuracy: held-out MSE per output (last 4,000 rows of the file)\n")
+    print("| data | monitor | output | envdrift | GPyTorch, final epoch | GPyTorch, range over "
+          "its last 5 checkpoints | envdrift / GPyTorch |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for key, r in results.items():
+        e, g = r["envdrift"], r["gpytorch"]
+        last = g["curve"][-5:]
+        for j, (a, b) in enumerate(zip(e["heldout_mse"], g["heldout_mse"])):
+            lo = min(c["heldout_mse"][j] for c in last)
+            hi = max(c["heldout_mse"][j] for c in last)
+            print(f"| {name(r)} | {r['monitor']}{' (' + key.split('-')[-1] + ')' if key.endswith('validation') else ''} "
+                  f"| {j} | {fmt(a)} | {fmt(b)} | {fmt(lo)} to {fmt(hi)} | {a / b:.3g} |")
+        sa, sb = sum(e["heldout_mse"]), sum(g["heldout_mse"])
+        print(f"| {name(r)} | {r['monitor']} | sum | {fmt(sa)} | {fmt(sb)} | | {sa / sb:.3g} |")
+
+    print("\nCost, and what the models make of the production file\n")
+    print("| data | monitor | envdrift CPU s (wall s), L-BFGS iterations (max) | GPyTorch "
+          "epochs, CPU s (1 thread) | GPyTorch s/epoch with 2 threads, wall (CPU) | GPyTorch's "
+          "budget with 2 threads, wall | wall speed-up | first GPyTorch checkpoint at or "
+          "below envdrift's summed MSE | drift AUC envdrift / GPyTorch | score Pearson / "
+          "Spearman |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for key, r in results.items():
+        e, g = r["envdrift"], r["gpytorch"]
+        s = speed.get(key.replace("-validation", ""), {}).get("gpytorch")
+        if s:
+            per_wall, per_cpu = s["train_s_per_epoch"], s["cpu_s_per_epoch"]
+            budget = per_wall * g["epochs"]
+            sp = (f"{per_wall:.3f} ({per_cpu:.3f}) | {budget / 60:.1f} min "
+                  f"| {budget / e['wall_s']:.0f}x")
+        else:
+            sp = " | | "
+        hit = first_epoch_at_or_below(g["curve"], sum(e["heldout_mse"]))
+        hit = f"epoch {hit['epoch']} ({hit['cpu_s']:.0f} CPU s)" if hit else "none"
+        print(f"| {name(r)} | {r['monitor']}{' (validation)' if key.endswith('validation') else ''} "
+              f"| {e['cpu_s']:.0f} ({e['wall_s']:.0f}), {max(e['iterations'])} "
+              f"| {g['epochs']}, {g['cpu_s']:.0f} | {sp} | {hit} "
+              f"| {drift_auc(e):.3f} / {drift_auc(g):.3f} "
+              f"| {r.get('prod_score_pearson', float('nan')):.3f} / {r.get('prod_score_spearman', float('nan')):.3f} |")
+
+    if not sweep:
+        return
+    print("\nenvdrift at smaller L-BFGS caps, against GPyTorch's final result\n")
+    print("| data | monitor | --max-iters | held-out MSE, sum over outputs | / GPyTorch's final "
+          "| CPU s (wall s) | drift AUC | GPyTorch's budget with 2 threads / this wall |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    rows = []
+    for key, r in sweep.items():
+        base = key.rsplit("-", 1)[0]
+        rows.append((base, int(key.rsplit("-", 1)[1]), r))
+    for base, k, r in sorted(rows, key=lambda t: (t[0], t[1])):
+        e = r["envdrift"]
+        full = results.get(base)
+        g = full["gpytorch"] if full else None
+        ratio = f"{sum(e['heldout_mse']) / sum(g['heldout_mse']):.3g}" if g else ""
+        s2 = speed.get(base, {}).get("gpytorch")
+        sp = f"{s2['train_s_per_epoch'] * g['epochs'] / e['wall_s']:.0f}x" if (s2 and g) else ""
+        print(f"| {name(r)} | {r['monitor']} | {k} | {fmt(sum(e['heldout_mse']))} | {ratio} "
+              f"| {e['cpu_s']:.0f} ({e['wall_s']:.0f}) | {drift_auc(e):.3f} | {sp} |")
+
+
+if __name__ == "__main__":
+    main()
