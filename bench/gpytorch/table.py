@@ -15,6 +15,8 @@ import sys
 
 from compare import DRIFT_AT, auc
 
+PAPER_EPOCHS = 3000
+
 
 def fmt(v):
     return f"{v:.3g}"
@@ -66,8 +68,8 @@ def main():
 
     print("\nCost, and what the models make of the production file\n")
     print("| data | monitor | envdrift CPU s (wall s), L-BFGS iterations (max) | GPyTorch "
-          "epochs, CPU s (1 thread) | GPyTorch s/epoch with 2 threads, wall (CPU) | GPyTorch's "
-          "budget with 2 threads, wall | wall speed-up | first GPyTorch checkpoint at or "
+          "epochs run, CPU s (1 thread) | GPyTorch s/epoch with 2 threads, wall (CPU) | the paper's "
+          "3000 epochs with 2 threads, wall (s/epoch x 3000) | wall speed-up | first GPyTorch checkpoint at or "
           "below envdrift's summed MSE | drift AUC envdrift / GPyTorch | score Pearson / "
           "Spearman |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -76,7 +78,7 @@ def main():
         s = speed.get(key.replace("-validation", ""), {}).get("gpytorch")
         if s:
             per_wall, per_cpu = s["train_s_per_epoch"], s["cpu_s_per_epoch"]
-            budget = per_wall * g["epochs"]
+            budget = per_wall * PAPER_EPOCHS
             sp = (f"{per_wall:.3f} ({per_cpu:.3f}) | {budget / 60:.1f} min "
                   f"| {budget / e['wall_s']:.0f}x")
         else:
@@ -93,7 +95,7 @@ def main():
         return
     print("\nenvdrift at smaller L-BFGS caps, against GPyTorch's final result\n")
     print("| data | monitor | --max-iters | held-out MSE, sum over outputs | / GPyTorch's final "
-          "| CPU s (wall s) | drift AUC | GPyTorch's budget with 2 threads / this wall |")
+          "| CPU s (wall s) | drift AUC | the paper's 3000 GPyTorch epochs with 2 threads / this wall |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     rows = []
     for key, r in sweep.items():
@@ -105,7 +107,7 @@ def main():
         g = full["gpytorch"] if full else None
         ratio = f"{sum(e['heldout_mse']) / sum(g['heldout_mse']):.3g}" if g else ""
         s2 = speed.get(base, {}).get("gpytorch")
-        sp = f"{s2['train_s_per_epoch'] * g['epochs'] / e['wall_s']:.0f}x" if (s2 and g) else ""
+        sp = f"{s2['train_s_per_epoch'] * PAPER_EPOCHS / e['wall_s']:.0f}x" if s2 else ""
         print(f"| {name(r)} | {r['monitor']} | {k} | {fmt(sum(e['heldout_mse']))} | {ratio} "
               f"| {e['cpu_s']:.0f} ({e['wall_s']:.0f}) | {drift_auc(e):.3f} | {sp} |")
 
