@@ -211,26 +211,36 @@ impl EarlyStopping {
     }
 }
 
+/// The sparse GP with parameters `p` and `q(u)` at its closed-form optimum for the rows
+/// `x_rows` (standardised, row-major) and targets `y`.
+fn gp_with_optimal_q(
+    p: Params,
+    rel_jitter: f64,
+    x_rows: &[f64],
+    y: &[f64],
+) -> Result<SparseGp, GpError> {
+    let kmm_m = kmm(&p.kernel, &p.inducing, rel_jitter);
+    let kmn_m = kmn(&p.kernel, &p.inducing, x_rows);
+    let (q_mean, q_cov) = optimal_q(kmm_m.as_ref(), kmn_m.as_ref(), y, p.mean, p.noise)?;
+    let jitter = rel_jitter * p.kernel.outputscale;
+    SparseGp::new(
+        p.kernel,
+        p.mean,
+        p.noise,
+        Some(jitter),
+        p.inducing,
+        q_mean,
+        q_cov,
+    )
+}
+
 /// Validation MSE of the model at `theta` with `q(u)` at its optimum for the problem's rows;
 /// infinite where that model cannot be formed (a trial point the bound itself would reject).
 fn validation_mse(prob: &OutputProblem<'_>, theta: &[f64], x_val: &[f64], y_val: &[f64]) -> f64 {
-    let model = || -> Result<SparseGp, GpError> {
-        let p = prob.unpack(theta)?;
-        let kmm_m = kmm(&p.kernel, &p.inducing, prob.rel_jitter);
-        let kmn_m = kmn(&p.kernel, &p.inducing, prob.x_rows);
-        let (q_mean, q_cov) = optimal_q(kmm_m.as_ref(), kmn_m.as_ref(), prob.y, p.mean, p.noise)?;
-        let jitter = prob.rel_jitter * p.kernel.outputscale;
-        SparseGp::new(
-            p.kernel,
-            p.mean,
-            p.noise,
-            Some(jitter),
-            p.inducing,
-            q_mean,
-            q_cov,
-        )
-    };
-    let Ok(gp) = model() else {
+    let Ok(gp) = prob
+        .unpack(theta)
+        .and_then(|p| gp_with_optimal_q(p, prob.rel_jitter, prob.x_rows, prob.y))
+    else {
         return f64::INFINITY;
     };
     let n = y_val.len().max(1) as f64;
@@ -339,11 +349,6 @@ pub fn fit_output(
             None => (result.x, -result.f, None),
         };
         let p = prob.unpack(&theta)?;
-        // q(u) from every row: the validation rows chose when to stop, and are data too.
-        let kmm_m = kmm(&p.kernel, &p.inducing, rel_jitter);
-        let kmn_m = kmn(&p.kernel, &p.inducing, data.x_rows);
-        let (q_mean, q_cov) = optimal_q(kmm_m.as_ref(), kmn_m.as_ref(), data.y, p.mean, p.noise)?;
-        let jitter = rel_jitter * p.kernel.outputscale;
         let report = OutputReport {
             iterations: result.iterations,
             evaluations: result.evaluations,
@@ -355,15 +360,8 @@ pub fn fit_output(
             rel_jitter,
             validation: validation_report,
         };
-        let gp = SparseGp::new(
-            p.kernel,
-            p.mean,
-            p.noise,
-            Some(jitter),
-            p.inducing,
-            q_mean,
-            q_cov,
-        )?;
+        // q(u) from every row: the validation rows chose when to stop, and are data too.
+        let gp = gp_with_optimal_q(p, rel_jitter, data.x_rows, data.y)?;
         return Ok((gp, report));
     }
     Err(last_err)
