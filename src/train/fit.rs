@@ -41,8 +41,8 @@ pub struct FitOptions {
     pub validation: Option<ValidationOptions>,
     /// Learn the inducing inputs (the paper's way). `false` keeps them at the k-means++
     /// centres and fits only the `d + 3` kernel, noise and mean parameters per output: far
-    /// fewer free parameters (no fitting of single training episodes) and cheaper iterations,
-    /// for a coarser sparse approximation.
+    /// fewer free parameters (no fitting of single training episodes) and far fewer
+    /// iterations, for a coarser sparse approximation.
     pub learn_inducing: bool,
 }
 
