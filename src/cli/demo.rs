@@ -106,8 +106,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         args.train_steps,
         args.reference_steps
     ));
-    let training = simulate(&train_env, None, args.train_steps, args.seed)?;
-    let reference = simulate(&train_env, None, args.reference_steps, args.seed + 1)?;
+    let training = Rollout::new(&train_env, args.seed)?
+        .take(args.train_steps as usize)
+        .collect::<Result<Vec<_>, _>>()?;
+    let reference = Rollout::new(&train_env, args.seed + 1)?
+        .take(args.reference_steps as usize)
+        .collect::<Result<Vec<_>, _>>()?;
     say(&format!(
         "2/4 training GPAction ({} inducing points)",
         args.inducing
@@ -370,21 +374,6 @@ fn summarise(
 
 fn say(line: &str) {
     eprintln!("{line}");
-}
-
-fn simulate(
-    env: &EnvParams,
-    drift: Option<(u64, &EnvParams)>,
-    steps: u64,
-    seed: u64,
-) -> anyhow::Result<Vec<Transition>> {
-    let mut rollout = Rollout::new(env, seed)?;
-    if let Some((at, drifted)) = drift {
-        rollout = rollout.with_drift(at, drifted)?;
-    }
-    (0..steps)
-        .map(|_| Ok(rollout.step()?.to_transition()))
-        .collect()
 }
 
 /// A port on 127.0.0.1 that was free a moment ago, for the daemon's Zenoh listener.

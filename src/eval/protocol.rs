@@ -11,7 +11,6 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use super::{RunOutcome, auc, friedman, normalised_scores, run_outcome};
-use crate::data::Transition;
 use crate::detect::DetectorSpec;
 use crate::model::MonitorKind;
 use crate::monitor::{LoadedModel, Pipeline, PipelineOptions, avg_reward_reference};
@@ -87,21 +86,6 @@ pub struct MethodReport {
     pub outcomes: Vec<RunOutcome>,
 }
 
-fn simulate(
-    env: &EnvParams,
-    drift: Option<(u64, &EnvParams)>,
-    steps: u64,
-    seed: u64,
-) -> Result<Vec<Transition>, SimError> {
-    let mut rollout = Rollout::new(env, seed)?;
-    if let Some((at, drifted)) = drift {
-        rollout = rollout.with_drift(at, drifted)?;
-    }
-    (0..steps)
-        .map(|_| Ok(rollout.step()?.to_transition()))
-        .collect()
-}
-
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
     if n == 0 { f64::NAN } else { s / n as f64 }
@@ -130,8 +114,12 @@ pub fn run_protocol(
             m + 1,
             cfg.models
         ));
-        let training = simulate(&cfg.train_env, None, cfg.train_steps, base)?;
-        let reference = simulate(&cfg.train_env, None, cfg.reference_steps, base + 1)?;
+        let training = Rollout::new(&cfg.train_env, base)?
+            .take(cfg.train_steps as usize)
+            .collect::<Result<Vec<_>, _>>()?;
+        let reference = Rollout::new(&cfg.train_env, base + 1)?
+            .take(cfg.reference_steps as usize)
+            .collect::<Result<Vec<_>, _>>()?;
         let mut models: Vec<Arc<LoadedModel>> = Vec::with_capacity(METHODS.len());
         for kind in [MonitorKind::GpAction, MonitorKind::GpState] {
             let tc = TrainConfig {
@@ -163,12 +151,10 @@ pub fn run_protocol(
                 r + 1,
                 cfg.runs_per_model
             ));
-            let production = simulate(
-                &cfg.train_env,
-                Some((cfg.drift_at, &cfg.drifted_env)),
-                cfg.production_steps,
-                run_seed,
-            )?;
+            let production = Rollout::new(&cfg.train_env, run_seed)?
+                .with_drift(cfg.drift_at, &cfg.drifted_env)?
+                .take(cfg.production_steps as usize)
+                .collect::<Result<Vec<_>, _>>()?;
             for (mi, model) in models.iter().enumerate() {
                 for (di, spec) in cfg.detectors.iter().enumerate() {
                     let options = PipelineOptions {
