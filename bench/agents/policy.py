@@ -1,0 +1,66 @@
+"""Load a trained policy from bench/agents/policies/ as a plain function obs -> action.
+
+    act = load_policy("reacher")        # PPO + its VecNormalize statistics
+    action = act(obs)                   # deterministic, clipped to the action space, float32
+
+The action returned is exactly what the scripts send to the environment (and record).
+"""
+
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+POLICY_DIR = HERE / "policies"
+REPO = HERE.parent.parent
+
+# Which algorithm trained each env's policy (the paper's Table I).
+ALGOS = {"pendulum": "sac", "mountain-car": "sac", "lunar-lander": "ppo", "reacher": "ppo"}
+# Envs whose policy was trained behind VecNormalize (observation statistics saved as .pkl).
+NORMALIZED = {"reacher"}
+
+
+def policy_path(name, policy_dir=POLICY_DIR):
+    return Path(policy_dir) / f"{name}.zip"
+
+
+def vecnormalize_path(name, policy_dir=POLICY_DIR):
+    return Path(policy_dir) / f"{name}-vecnormalize.pkl"
+
+
+def one_thread():
+    """One torch thread (and one OpenMP/BLAS thread) in this process."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MKL_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def load_policy(name, action_space, policy_dir=POLICY_DIR):
+    """Return act(obs) -> np.ndarray float32, deterministic, clipped to `action_space`."""
+    one_thread()
+    from stable_baselines3 import PPO, SAC
+
+    cls = {"sac": SAC, "ppo": PPO}[ALGOS[name]]
+    model = cls.load(str(policy_path(name, policy_dir)), device="cpu")
+    vecnorm = None
+    if name in NORMALIZED:
+        # VecNormalize pickles itself without its venv; normalize_obs needs only obs_rms.
+        with open(vecnormalize_path(name, policy_dir), "rb") as f:
+            vecnorm = pickle.load(f)
+        vecnorm.training = False
+        vecnorm.norm_reward = False
+    low = action_space.low.astype(np.float32)
+    high = action_space.high.astype(np.float32)
+
+    def act(obs):
+        x = np.asarray(obs, dtype=np.float32)
+        if vecnorm is not None:
+            x = vecnorm.normalize_obs(x).astype(np.float32)
+        action, _ = model.predict(x, deterministic=True)
+        return np.clip(np.asarray(action, dtype=np.float32), low, high)
+
+    return act
