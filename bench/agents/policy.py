@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-POLICY_DIR = HERE / "policies"
+# ENVDRIFT_POLICY_DIR points the scripts at another folder of policies (e.g. a trial run).
+POLICY_DIR = Path(os.environ.get("ENVDRIFT_POLICY_DIR", HERE / "policies"))
 REPO = HERE.parent.parent
 
 # Which algorithm trained each env's policy (the paper's Table I).
@@ -56,11 +57,25 @@ def load_policy(name, action_space, policy_dir=POLICY_DIR):
     low = action_space.low.astype(np.float32)
     high = action_space.high.astype(np.float32)
 
+    import torch
+
+    policy = model.policy
+    policy.set_training_mode(False)
+    squash = bool(policy.squash_output)  # SAC: tanh-squashed, rescaled to the bounds
+
     def act(obs):
+        """What model.predict(obs, deterministic=True) returns, without its per-call overhead."""
         x = np.asarray(obs, dtype=np.float32)
         if vecnorm is not None:
             x = vecnorm.normalize_obs(x).astype(np.float32)
-        action, _ = model.predict(x, deterministic=True)
-        return np.clip(np.asarray(action, dtype=np.float32), low, high)
+        with torch.no_grad():
+            a = policy._predict(torch.as_tensor(x).reshape(1, -1), deterministic=True)
+        a = a.numpy().reshape(-1).astype(np.float32)
+        if squash:
+            a = policy.unscale_action(a)
+        return np.clip(np.asarray(a, dtype=np.float32), low, high)
+
+    act.model = model
+    act.vecnorm = vecnorm
 
     return act
