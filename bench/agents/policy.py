@@ -64,15 +64,22 @@ def load_policy(name, action_space, policy_dir=POLICY_DIR):
     squash = bool(policy.squash_output)  # SAC: tanh-squashed, rescaled to the bounds
 
     def act(obs):
-        """What model.predict(obs, deterministic=True) returns, without its per-call overhead."""
+        """Bit for bit what model.predict(obs, deterministic=True) returns, clipped to the
+        action space, without predict's per-call overhead (no distribution object)."""
         x = np.asarray(obs, dtype=np.float32)
         if vecnorm is not None:
             x = vecnorm.normalize_obs(x).astype(np.float32)
         with torch.no_grad():
-            a = policy._predict(torch.as_tensor(x).reshape(1, -1), deterministic=True)
-        a = a.numpy().reshape(-1).astype(np.float32)
-        if squash:
-            a = policy.unscale_action(a)
+            x = torch.as_tensor(x).reshape(1, -1)
+            if squash:
+                # SAC: the mode of the squashed Gaussian (also with gSDE) is tanh(mean).
+                mean, _, _ = policy.actor.get_action_dist_params(x)
+                a = policy.unscale_action(torch.tanh(mean).numpy().reshape(-1))
+            else:
+                # PPO: the mode of the diagonal Gaussian is its mean.
+                latent = policy.mlp_extractor.forward_actor(
+                    policy.extract_features(x, policy.pi_features_extractor))
+                a = policy.action_net(latent).numpy().reshape(-1)
         return np.clip(np.asarray(a, dtype=np.float32), low, high)
 
     act.model = model
