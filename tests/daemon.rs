@@ -402,15 +402,13 @@ fn gp_action_model() -> ModelSnapshot {
         action_dim: 1,
         gp: Some(
             GpModel::new(
-                Standardizer {
-                    mean: vec![0.0; 4],
-                    std: vec![1.0; 4],
-                },
+                Standardizer::all_columns(vec![0.0; 4], vec![1.0; 4]).unwrap(),
                 vec![gp],
             )
             .unwrap(),
         ),
         label_transform: None,
+        score: envdrift::model::ScoreSettings::PAPER,
         reference: ReferenceStats::from_scores(&[0.01, 0.02, 0.04, 0.03]).unwrap(),
         meta: TrainingMeta::default(),
     }
@@ -423,9 +421,11 @@ fn reward_model(mu: f64) -> ModelSnapshot {
         action_dim: 1,
         gp: None,
         label_transform: None,
+        score: envdrift::model::ScoreSettings::PAPER,
         reference: ReferenceStats {
             mu,
             sigma: 1.0,
+            sigma_floor: 0.0,
             n: 0,
             sample: Vec::new(),
         },

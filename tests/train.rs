@@ -62,6 +62,7 @@ fn config(kind: MonitorKind) -> TrainConfig {
             learn_inducing: true,
         },
         label_transform: None,
+        scoring: envdrift::train::Scoring::PAPER,
     }
 }
 
@@ -271,10 +272,66 @@ fn cli_trains_a_model_that_replay_serves_and_names_bad_input() {
         String::from_utf8_lossy(&replay.stderr)
     );
 
-    // A constant observation column cannot be standardised: the error names the column.
+    // A constant observation column (Reacher's target never moves within an episode) does not
+    // stop the fit: it is left out with a warning that names it, and the model records it.
     let mut rows = simulate(240, 7);
     for r in &mut rows {
         r.obs[1] = 0.5;
+    }
+    write_jsonl(&data, &rows);
+    let dropped = dir.path().join("dropped.envdrift");
+    let out = Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .args(["train", "--monitor", "state", "--quiet", "--json", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(&dropped)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning: GP input column 1 (obs[1]) is constant"),
+        "{err}"
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["dropped_inputs"][0]["column"], 1);
+    assert_eq!(summary["dropped_inputs"][0]["name"], "obs[1]");
+    let snap = ModelSnapshot::load(&dropped).unwrap();
+    let gp = snap.gp.as_ref().unwrap();
+    assert_eq!(gp.standardizer.dropped(), vec![1]);
+    assert_eq!((gp.input_dim(), gp.feature_dim()), (3, 2));
+    assert!(
+        snap.meta
+            .notes
+            .iter()
+            .any(|(k, v)| k == "dropped_inputs" && v == "1 (obs[1])"),
+        "{:?}",
+        snap.meta.notes
+    );
+    let inspect = Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .arg("inspect")
+        .arg(&dropped)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&inspect.stdout);
+    assert!(text.contains("input columns 1 left out"), "{text}");
+    let replay = Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .args(["replay", "--detector", "adwin", "--model"])
+        .arg(&dropped)
+        .arg("--data")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(
+        replay.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+
+    // Only a data set whose every input is constant is refused, naming a column.
+    for r in &mut rows {
+        r.obs = vec![0.5, 0.5];
+        r.action = vec![1.0];
     }
     write_jsonl(&data, &rows);
     let out = Command::new(env!("CARGO_BIN_EXE_envdrift"))
@@ -286,7 +343,7 @@ fn cli_trains_a_model_that_replay_serves_and_names_bad_input() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("obs[1]") && err.contains("constant"), "{err}");
+    assert!(err.contains("obs[0]") && err.contains("constant"), "{err}");
     assert!(!dir.path().join("bad.envdrift").exists());
 }
 

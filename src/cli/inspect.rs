@@ -26,8 +26,12 @@ struct Summary<'a> {
     obs_dim: usize,
     action_dim: usize,
     gp_input_dim: Option<usize>,
+    /// Input columns left out of the GP (constant in training).
+    gp_dropped_inputs: Vec<usize>,
     gp_outputs: Vec<OutputSummary<'a>>,
     label_transform: Option<&'static str>,
+    score: &'static str,
+    skip_after_reset: u32,
     reference: ReferenceSummary,
     meta: &'a envdrift::model::TrainingMeta,
 }
@@ -46,6 +50,7 @@ struct OutputSummary<'a> {
 struct ReferenceSummary {
     mu: f64,
     sigma: f64,
+    sigma_floor: f64,
     n: u64,
     sample: usize,
 }
@@ -71,17 +76,29 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let s = Summary {
         file: args.model.display().to_string(),
         bytes: bytes.len() as u64,
-        format_version: FORMAT_VERSION,
+        // The file's own version (a v1 file is shown converted, see docs/model-format.md).
+        format_version: bytes
+            .get(8..12)
+            .and_then(|b| b.try_into().ok())
+            .map_or(FORMAT_VERSION, u32::from_le_bytes),
         model_id: snap.id()?,
         monitor: snap.kind.name(),
         obs_dim: snap.obs_dim,
         action_dim: snap.action_dim,
         gp_input_dim: snap.gp.as_ref().map(|g| g.input_dim()),
+        gp_dropped_inputs: snap
+            .gp
+            .as_ref()
+            .map(|g| g.standardizer.dropped())
+            .unwrap_or_default(),
         gp_outputs,
         label_transform: snap.label_transform.map(|t| t.name()),
+        score: snap.score.kind.name(),
+        skip_after_reset: snap.score.skip_after_reset,
         reference: ReferenceSummary {
             mu: snap.reference.mu,
             sigma: snap.reference.sigma,
+            sigma_floor: snap.reference.sigma_floor,
             n: snap.reference.n,
             sample: snap.reference.sample.len(),
         },
@@ -113,6 +130,17 @@ fn print_text(s: &Summary<'_>) {
             d,
             s.gp_outputs.len()
         );
+        if !s.gp_dropped_inputs.is_empty() {
+            let cols: Vec<String> = s.gp_dropped_inputs.iter().map(|c| c.to_string()).collect();
+            println!(
+                "            input columns {} left out (constant in training)",
+                cols.join(", ")
+            );
+        }
+        println!(
+            "score      {} (first {} steps of each episode not scored)",
+            s.score, s.skip_after_reset
+        );
     }
     for (i, o) in s.gp_outputs.iter().enumerate() {
         let ls: Vec<String> = o.lengthscales.iter().map(|l| format!("{l:.4}")).collect();
@@ -124,8 +152,8 @@ fn print_text(s: &Summary<'_>) {
     }
     let r = &s.reference;
     println!(
-        "reference  mu {:.6e}, sigma {:.6e} (n {}, {} stored for Prob CUSUM)",
-        r.mu, r.sigma, r.n, r.sample
+        "reference  mu {:.6e}, sigma {:.6e}, floor {:.6e} (n {}, {} stored for Prob CUSUM)",
+        r.mu, r.sigma, r.sigma_floor, r.n, r.sample
     );
     let m = s.meta;
     if !m.data_sha256.is_empty() {

@@ -9,7 +9,7 @@ use anyhow::{Context, bail};
 use envdrift::data::{TransitionReader, read_transitions};
 use envdrift::detect::DetectorSpec;
 use envdrift::model::ReferenceStats;
-use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions, avg_reward_reference};
+use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions, SignRule, avg_reward_reference};
 use serde::Serialize;
 
 /// Run a monitor and a detector over a transition file, as the daemon would, and report the
@@ -46,9 +46,24 @@ pub struct Args {
     /// Seed for randomised detectors.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Raise an alarm on every detection, whatever the sign of the current score.
+    /// Raise an alarm on every detection, whatever the sign of the score.
     #[arg(long)]
     pub no_sign_filter: bool,
+    /// What the sign filter reads: `current` (the paper: the current score) or `window-mean`
+    /// (the mean of the last --sign-window scores). Default: envdrift's.
+    #[arg(long)]
+    pub sign_rule: Option<String>,
+    /// Scores in the window mean.
+    #[arg(long)]
+    pub sign_window: Option<usize>,
+    /// Whether a detection the sign filter drops resets the detector (`true`: the paper's,
+    /// river's). Default: envdrift's.
+    #[arg(long)]
+    pub reset_on_suppressed: Option<bool>,
+    /// The paper's detection rules exactly (current-value sign filter, every detection
+    /// resets); the flags above then refine them.
+    #[arg(long)]
+    pub paper_rules: bool,
     /// Write every step's scores as CSV (agent, step, raw, score, alarm) to this file.
     #[arg(long)]
     pub scores: Option<PathBuf>,
@@ -93,6 +108,7 @@ fn load_model(args: &Args) -> anyhow::Result<Arc<LoadedModel>> {
             let r = ReferenceStats {
                 mu,
                 sigma,
+                sigma_floor: 0.0,
                 n: 0,
                 sample: Vec::new(),
             };
@@ -109,10 +125,23 @@ fn load_model(args: &Args) -> anyhow::Result<Arc<LoadedModel>> {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let model = load_model(&args)?;
     let spec = DetectorSpec::parse(&args.detector, &args.params)?;
-    let options = PipelineOptions {
-        sign_filter: !args.no_sign_filter,
-        seed: args.seed,
+    let mut options = if args.paper_rules {
+        PipelineOptions::PAPER
+    } else {
+        PipelineOptions::DEFAULT
     };
+    options.seed = args.seed;
+    options.sign_filter &= !args.no_sign_filter;
+    if let Some(r) = &args.sign_rule {
+        options.sign_rule = r.parse::<SignRule>().map_err(anyhow::Error::msg)?;
+    }
+    if let Some(w) = args.sign_window {
+        options.sign_window = w;
+    }
+    if let Some(r) = args.reset_on_suppressed {
+        options.reset_on_suppressed = r;
+    }
+    options.validate().map_err(anyhow::Error::msg)?;
     // Fail on a bad detector before reading any data.
     Pipeline::new(Arc::clone(&model), &spec, options)?;
 

@@ -5,9 +5,11 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use envdrift::data::{Transition, read_transitions};
-use envdrift::model::{LabelTransform, MonitorKind};
+use envdrift::model::{LabelTransform, MonitorKind, ScoreKind};
 use envdrift::train::dataset::sha256_hex;
-use envdrift::train::{FitOptions, LbfgsOptions, Progress, TrainConfig, ValidationOptions, train};
+use envdrift::train::{
+    FitOptions, LbfgsOptions, Progress, Scoring, TrainConfig, ValidationOptions, train,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
@@ -56,9 +58,27 @@ pub struct Args {
     /// Worker threads (outputs are fitted in parallel); default: the available cores.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Clean recorded actions before use: `lunar-lander` (the paper's LunarLander transform).
-    #[arg(long, value_parser = ["lunar-lander"])]
-    pub label_transform: Option<String>,
+    /// Clean recorded actions before use: `auto` recognises the environments that need it
+    /// from the data (LunarLander's dead-zone engines: the paper's transform) and says so;
+    /// `none`; or `lunar-lander`. The choice is stored in the model, which then applies it.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "none", "lunar-lander"])]
+    pub label_transform: String,
+    /// The score: `mse` (the paper's squared error), `ssr` (the squared error over the GP's
+    /// predictive variance) or `nlpd` (negative log predictive density). Default: envdrift's
+    /// (docs/evaluation.md, "Choosing the defaults").
+    #[arg(long)]
+    pub score: Option<String>,
+    /// Steps after each reset that give no score. Default: envdrift's.
+    #[arg(long)]
+    pub skip_after_reset: Option<u32>,
+    /// The floor under the reference spread, as a fraction of the score's natural scale (the
+    /// targets' variance for mse, 1 for ssr and nlpd); 0 for none. Default: envdrift's.
+    #[arg(long)]
+    pub reference_floor: Option<f64>,
+    /// The paper's scoring exactly (mse, every step, no floor); other score flags then refine
+    /// it.
+    #[arg(long)]
+    pub paper_score: bool,
     /// Print a JSON summary instead of text.
     #[arg(long)]
     pub json: bool,
@@ -102,11 +122,42 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if !(args.tol.is_finite() && args.tol >= 0.0) {
         anyhow::bail!("--tol must be a non-negative number, got {}", args.tol);
     }
-    let label_transform = args
-        .label_transform
-        .as_deref()
-        .map(|_| LabelTransform::LunarLander);
     let (rows, bytes) = read_file(&args.data)?;
+    let label_transform = match args.label_transform.as_str() {
+        "none" => None,
+        "auto" => {
+            let t = LabelTransform::recognise(rows.iter().map(Transition::as_ref));
+            if let Some(t) = t {
+                eprintln!(
+                    "note: the data looks like LunarLander (continuous); its actions are cleaned with the {} label transform (--label-transform none to keep them raw)",
+                    t.name()
+                );
+            }
+            t
+        }
+        other => Some(
+            other
+                .parse::<LabelTransform>()
+                .map_err(anyhow::Error::msg)?,
+        ),
+    };
+    let mut scoring = if args.paper_score {
+        Scoring::PAPER
+    } else {
+        Scoring::DEFAULT
+    };
+    if let Some(s) = &args.score {
+        scoring.settings.kind = s.parse::<ScoreKind>().map_err(anyhow::Error::msg)?;
+    }
+    if let Some(k) = args.skip_after_reset {
+        scoring.settings.skip_after_reset = k;
+    }
+    if let Some(f) = args.reference_floor {
+        if !(f.is_finite() && f >= 0.0) {
+            anyhow::bail!("--reference-floor must be a number >= 0, got {f}");
+        }
+        scoring.floor = f;
+    }
     let reference = match &args.reference {
         Some(p) => Some(read_file(p)?.0),
         None => None,
@@ -135,6 +186,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             learn_inducing: !args.fixed_inducing,
         },
         label_transform,
+        scoring,
     };
     let outputs = kind
         .gp_dims(
@@ -169,6 +221,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     .with_context(|| format!("training on {}", args.data.display()))?;
     progress.bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
+    for (c, name) in &outcome.report.dropped_inputs {
+        eprintln!(
+            "warning: GP input column {c} ({name}) is constant in the training rows; it is left out of the model"
+        );
+    }
     outcome.snapshot.meta.created_unix = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
@@ -222,7 +279,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 "n": reference.n,
                 "mu": reference.mu,
                 "sigma": reference.sigma,
+                "sigma_floor": reference.sigma_floor,
             },
+            "score": outcome.snapshot.score.kind.name(),
+            "skip_after_reset": outcome.snapshot.score.skip_after_reset,
+            "label_transform": outcome.snapshot.label_transform.map(|t| t.name()),
+            "dropped_inputs": r.dropped_inputs.iter().map(|(c, n)| json!({"column": c, "name": n})).collect::<Vec<_>>(),
         });
         println!("{summary}");
     } else {
@@ -253,11 +315,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         println!(
-            "  reference ({}): n {}, mu {:.4e}, sigma {:.4e}",
+            "  score {}; reference ({}): n {}, mu {:.4e}, sigma {:.4e}, floor {:.4e}",
+            outcome.snapshot.score.describe(),
             r.reference_source.name(),
             reference.n,
             reference.mu,
-            reference.sigma
+            reference.sigma,
+            reference.sigma_floor
         );
         println!("wrote {} (model {id})", args.out.display());
     }

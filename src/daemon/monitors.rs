@@ -81,6 +81,7 @@ fn avg_reward_model(a: &AvgRewardConfig) -> Result<Arc<LoadedModel>, String> {
         action_dim: 1,
         gp: None,
         label_transform: None,
+        score: crate::model::ScoreSettings::PAPER,
         reference,
         meta: TrainingMeta {
             created_by: format!("envdrift {} (config)", env!("CARGO_PKG_VERSION")),
@@ -91,6 +92,7 @@ fn avg_reward_model(a: &AvgRewardConfig) -> Result<Arc<LoadedModel>, String> {
         (Some(mu), Some(sigma), None) => ReferenceStats {
             mu,
             sigma,
+            sigma_floor: 0.0,
             n: 0,
             sample: Vec::new(),
         },
@@ -102,6 +104,7 @@ fn avg_reward_model(a: &AvgRewardConfig) -> Result<Arc<LoadedModel>, String> {
             let probe = LoadedModel::new(snapshot(ReferenceStats {
                 mu: 0.0,
                 sigma: 1.0,
+                sigma_floor: 0.0,
                 n: 0,
                 sample: Vec::new(),
             }))

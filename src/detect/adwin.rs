@@ -324,6 +324,10 @@ impl Detector for Adwin {
         self.drift = false;
     }
 
+    fn cancel_reset(&mut self) {
+        self.drift = false;
+    }
+
     fn name(&self) -> &'static str {
         NAME
     }

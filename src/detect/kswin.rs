@@ -183,6 +183,10 @@ impl Detector for Kswin {
         self.drift = false;
     }
 
+    fn cancel_reset(&mut self) {
+        self.drift = false;
+    }
+
     fn name(&self) -> &'static str {
         NAME
     }

@@ -31,6 +31,9 @@ pub trait Detector: Send + Sync + std::fmt::Debug {
     fn update(&mut self, x: f64) -> Result<bool, DetectorError>;
     /// Forgets everything seen, as if just built (a seeded detector re-seeds).
     fn reset(&mut self);
+    /// Cancels the reset that the last detection scheduled, so the detector keeps what it has
+    /// seen (a detection the pipeline's sign filter dropped need not cost the evidence).
+    fn cancel_reset(&mut self);
     /// The CLI name: `page-hinkley`, `adwin`, `kswin`, `prob-cusum`.
     fn name(&self) -> &'static str;
     /// The parameters in force, by river's names, for display and the model of record.

@@ -118,6 +118,10 @@ impl Detector for PageHinkley {
         self.drift = false;
     }
 
+    fn cancel_reset(&mut self) {
+        self.drift = false;
+    }
+
     fn name(&self) -> &'static str {
         NAME
     }

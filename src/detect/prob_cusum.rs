@@ -181,6 +181,10 @@ impl Detector for ProbCusum {
         self.p_value = 1.0;
     }
 
+    fn cancel_reset(&mut self) {
+        self.drift = false;
+    }
+
     fn name(&self) -> &'static str {
         NAME
     }

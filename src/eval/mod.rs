@@ -11,10 +11,15 @@
 mod metrics;
 mod protocol;
 mod ranking;
+mod source;
 
 pub use metrics::{RunOutcome, auc, normalised_scores, run_outcome};
 pub use protocol::{
-    BlockReport, METHODS, MethodReport, ProtocolConfig, ProtocolError, ProtocolProgress,
-    ProtocolReport, run_protocol,
+    BlockReport, EvalReport, GP_METHODS, LabelChoice, METHODS, MISSED_DELAY, MethodReport,
+    ModelFit, ProtocolConfig, ProtocolError, ProtocolProgress, Trace, Variant, VariantReport,
+    run_protocol,
 };
 pub use ranking::{FriedmanResult, average_ranks, friedman};
+pub use source::{
+    DataSource, Manifest, ManifestModel, ModelData, RECORDING_FORMAT, RecordingSource, SimSource,
+};

@@ -1,42 +1,177 @@
-//! The paper's experiment on the simulator: train GPAction and GPState on the training
-//! environment, then score production runs that drift half-way with every detector and every
-//! method (GPAction, GPState, AveStepRew-100, AveStepRew-200) through the same [`Pipeline`]
-//! the daemon uses.
+//! The paper's experiment on any [`DataSource`]: train GPAction and GPState on each model's
+//! training run, then score its production runs, which drift part-way, with every detector and
+//! every method (GPAction, GPState, AveStepRew-100, AveStepRew-200) through the same
+//! [`Pipeline`] the daemon uses, under each scoring and detection [`Variant`].
 //!
 //! Unlike the authors' code, everything is seeded and each run's detectors all see the same
-//! production run, so methods are compared on identical data.
+//! production run, so methods and variants are compared on identical data. Each GP is fitted
+//! once and re-scored per variant (only the reference statistics change).
 
-use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
+use super::source::{DataSource, ModelData};
 use super::{RunOutcome, auc, friedman, normalised_scores, run_outcome};
+use crate::data::Transition;
 use crate::detect::DetectorSpec;
-use crate::model::MonitorKind;
+use crate::model::{LabelTransform, ModelSnapshot, MonitorKind};
 use crate::monitor::{LoadedModel, Pipeline, PipelineOptions, avg_reward_reference};
-use crate::sim::{EnvParams, Rollout, SimError};
-use crate::train::{FitOptions, TrainConfig, TrainError, train};
+use crate::sim::SimError;
+use crate::train::{FitOptions, Scoring, TrainConfig, TrainError, train, with_scoring};
 
 /// The methods compared, in the paper's order.
 pub const METHODS: [&str; 4] = ["GPAction", "GPState", "AveStepRew100", "AveStepRew200"];
 
-/// One evaluation: an environment, its drift and the protocol's sizes.
+/// The GP methods (the first two of [`METHODS`]), whose scores have AUCs and traces.
+pub const GP_METHODS: usize = 2;
+
+/// The delay counted for a run with no alarm after the drift (the paper's 4000).
+pub const MISSED_DELAY: u64 = 4000;
+
+/// A way of scoring and of turning detections into alarms, evaluated on the same fits.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Variant {
+    pub name: String,
+    #[serde(skip)]
+    pub scoring: Scoring,
+    /// The pipeline options (their seed is replaced by each run's).
+    pub options: PipelineOptions,
+}
+
+impl Variant {
+    /// The paper's method exactly: MSE of every step, no floor, current-value sign filter,
+    /// every detection resets.
+    pub fn paper() -> Self {
+        Self {
+            name: "paper".into(),
+            scoring: Scoring::PAPER,
+            options: PipelineOptions::PAPER,
+        }
+    }
+
+    /// envdrift's defaults: what `envdrift train` and the daemon use unless told otherwise.
+    pub fn envdrift() -> Self {
+        Self {
+            name: "envdrift".into(),
+            scoring: Scoring::DEFAULT,
+            options: PipelineOptions::DEFAULT,
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        format!(
+            "score {}; {}",
+            self.scoring.describe(),
+            self.options.describe()
+        )
+    }
+
+    /// A variant from `paper`, `envdrift`, or `NAME:key=value,...` over the paper's settings
+    /// (`NAME:base=envdrift,...` starts from envdrift's). Keys: `score` (mse, ssr, nlpd),
+    /// `floor` (fraction of the score's scale), `skip` (steps after a reset), `sign`
+    /// (current, window-mean, off), `window` (the window mean's length), `reset` (true, false:
+    /// whether a suppressed detection resets the detector).
+    pub fn parse(spec: &str) -> Result<Self, String> {
+        match spec {
+            "paper" => return Ok(Self::paper()),
+            "envdrift" => return Ok(Self::envdrift()),
+            _ => {}
+        }
+        let (name, rest) = spec.split_once(':').ok_or_else(|| {
+            format!("variant `{spec}`: expected paper, envdrift or NAME:key=value,...")
+        })?;
+        if name.is_empty()
+            || !name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        {
+            return Err(format!(
+                "variant `{spec}`: the name must be letters, digits, '-', '_' or '.'"
+            ));
+        }
+        let mut v = Self::paper();
+        v.name = name.to_string();
+        for kv in rest.split(',').filter(|s| !s.is_empty()) {
+            let (k, val) = kv
+                .split_once('=')
+                .ok_or_else(|| format!("variant `{name}`: `{kv}` is not key=value"))?;
+            let bad = |e: String| format!("variant `{name}`: {k}: {e}");
+            match k {
+                "base" => match val {
+                    "paper" => {
+                        v.scoring = Scoring::PAPER;
+                        v.options = PipelineOptions::PAPER;
+                    }
+                    "envdrift" => {
+                        v.scoring = Scoring::DEFAULT;
+                        v.options = PipelineOptions::DEFAULT;
+                    }
+                    _ => return Err(bad(format!("`{val}` is not paper or envdrift"))),
+                },
+                "score" => v.scoring.settings.kind = val.parse().map_err(bad)?,
+                "floor" => {
+                    v.scoring.floor = val
+                        .parse::<f64>()
+                        .ok()
+                        .filter(|f| f.is_finite() && *f >= 0.0)
+                        .ok_or_else(|| bad(format!("`{val}` is not a number >= 0")))?
+                }
+                "skip" => {
+                    v.scoring.settings.skip_after_reset = val
+                        .parse()
+                        .map_err(|_| bad(format!("`{val}` is not a step count")))?
+                }
+                "sign" => match val {
+                    "off" => v.options.sign_filter = false,
+                    rule => {
+                        v.options.sign_filter = true;
+                        v.options.sign_rule = rule.parse().map_err(bad)?;
+                    }
+                },
+                "window" => {
+                    v.options.sign_window = val
+                        .parse()
+                        .map_err(|_| bad(format!("`{val}` is not a step count")))?
+                }
+                "reset" => {
+                    v.options.reset_on_suppressed = val
+                        .parse()
+                        .map_err(|_| bad(format!("`{val}` is not true or false")))?
+                }
+                _ => {
+                    return Err(format!(
+                        "variant `{name}`: unknown key `{k}` (known: base, score, floor, skip, sign, window, reset)"
+                    ));
+                }
+            }
+        }
+        v.options
+            .validate()
+            .map_err(|e| format!("variant `{name}`: {e}"))?;
+        Ok(v)
+    }
+}
+
+/// Which label cleaning the GPs are fitted with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LabelChoice {
+    /// As the source prescribes, else recognised from the training data.
+    Auto,
+    Fixed(Option<LabelTransform>),
+}
+
+/// One evaluation: sizes, fit, detectors and the variants compared.
 #[derive(Debug, Clone)]
 pub struct ProtocolConfig {
-    pub train_env: EnvParams,
-    pub drifted_env: EnvParams,
-    /// GP models trained per method (the paper: 3), each on its own training run.
-    pub models: usize,
-    /// Production runs per model (the paper: 10).
-    pub runs_per_model: usize,
-    pub train_steps: u64,
-    pub reference_steps: u64,
-    pub production_steps: u64,
-    pub drift_at: u64,
     /// How to fit the GPs; the seed is replaced by each model's own.
     pub fit: FitOptions,
     pub detectors: Vec<DetectorSpec>,
-    pub seed: u64,
+    pub variants: Vec<Variant>,
+    pub label: LabelChoice,
+    /// Models evaluated at once (each in its own thread; fits then use one thread each).
+    pub jobs: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -50,24 +185,67 @@ pub enum ProtocolError {
 }
 
 /// Observes a long evaluation.
-pub trait ProtocolProgress {
+pub trait ProtocolProgress: Sync {
     fn stage(&self, _message: &str) {}
 }
 
 impl ProtocolProgress for () {}
 
-/// Everything measured, per detector and method.
+/// Everything measured.
 #[derive(Debug, Clone, Serialize)]
-pub struct ProtocolReport {
+pub struct EvalReport {
     pub env: String,
+    pub source: String,
+    pub drift_at: u64,
+    /// Production runs per (detector, method): models x runs per model.
     pub runs: usize,
+    pub detectors: Vec<String>,
+    pub label_transform: Option<String>,
+    pub models: Vec<ModelFit>,
+    pub variants: Vec<VariantReport>,
+}
+
+/// How one model's GPs fitted.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelFit {
+    pub seed: u64,
+    pub training_rows: usize,
+    pub reference_rows: usize,
+    pub production_runs: usize,
+    /// Held-out MSE per output, GPAction then GPState.
+    pub heldout_mse: [Vec<f64>; GP_METHODS],
+    /// Input columns left out as constant, GPAction then GPState.
+    pub dropped_inputs: [Vec<String>; GP_METHODS],
+}
+
+/// The paper's tables for one variant.
+#[derive(Debug, Clone, Serialize)]
+pub struct VariantReport {
+    pub variant: Variant,
+    pub description: String,
     pub blocks: Vec<BlockReport>,
     /// Average rank of each method on the normalised score over all (detector, run) rows.
     pub average_ranks: Vec<(String, f64)>,
     pub friedman_chi_square: f64,
+    /// (detector, run) rows ranked.
+    pub rank_rows: usize,
+    /// Per (detector, run) row, the normalised score of each method (for post-hoc tests).
+    #[serde(skip)]
+    pub score_rows: Vec<Vec<f64>>,
     /// AUC of the normalised score, undrifted vs drifted steps, per GP method: mean and sd
     /// over runs.
     pub auc: Vec<(String, f64, f64)>,
+    /// Mean and sd over runs of each step's normalised score, per GP method (the paper's
+    /// Fig. 2). Steps without a score in a run do not count for that run.
+    #[serde(skip)]
+    pub traces: Vec<Trace>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Trace {
+    pub method: String,
+    pub mean: Vec<f64>,
+    pub sd: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -91,175 +269,465 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { f64::NAN } else { s / n as f64 }
 }
 
-/// Runs the protocol. Seeds: model `m` trains on run `seed + 100 m` with reference run
-/// `seed + 100 m + 1`; its production run `r` is `seed + 100 m + 10 + r`.
-pub fn run_protocol(
-    cfg: &ProtocolConfig,
-    progress: &dyn ProtocolProgress,
-) -> Result<ProtocolReport, ProtocolError> {
-    if cfg.drift_at >= cfg.production_steps {
-        return Err(ProtocolError::Other(format!(
-            "drift_at {} must be below production_steps {}",
-            cfg.drift_at, cfg.production_steps
-        )));
+fn sd(v: &[f64]) -> f64 {
+    if v.len() < 2 {
+        return 0.0;
     }
-    let nd = cfg.detectors.len();
-    // outcomes[detector][method] over all runs, in run order.
-    let mut outcomes: Vec<Vec<Vec<RunOutcome>>> = vec![vec![Vec::new(); METHODS.len()]; nd];
-    let mut aucs: Vec<Vec<f64>> = vec![Vec::new(); 2];
-    for m in 0..cfg.models {
-        let base = cfg.seed + 100 * m as u64;
-        progress.stage(&format!(
-            "model {}/{}: simulating and training",
-            m + 1,
-            cfg.models
-        ));
-        let training = Rollout::new(&cfg.train_env, base)?
-            .take(cfg.train_steps as usize)
-            .collect::<Result<Vec<_>, _>>()?;
-        let reference = Rollout::new(&cfg.train_env, base + 1)?
-            .take(cfg.reference_steps as usize)
-            .collect::<Result<Vec<_>, _>>()?;
-        let mut models: Vec<Arc<LoadedModel>> = Vec::with_capacity(METHODS.len());
-        for kind in [MonitorKind::GpAction, MonitorKind::GpState] {
-            let tc = TrainConfig {
-                kind,
-                fit: FitOptions {
-                    seed: base,
-                    ..cfg.fit.clone()
-                },
-                label_transform: None,
-            };
-            let out = train(&training, "simulated", Some(&reference), &tc, &())?;
-            models.push(
-                LoadedModel::new(out.snapshot).map_err(|e| ProtocolError::Other(e.to_string()))?,
-            );
+    let m = mean(v.iter().copied());
+    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+}
+
+/// Sums over runs for one trace: per step, count, sum and sum of squares.
+#[derive(Debug, Clone, Default)]
+struct TraceSums {
+    n: Vec<f64>,
+    s: Vec<f64>,
+    s2: Vec<f64>,
+}
+
+impl TraceSums {
+    fn add(&mut self, scores: &[Option<f64>]) {
+        if self.n.len() < scores.len() {
+            self.n.resize(scores.len(), 0.0);
+            self.s.resize(scores.len(), 0.0);
+            self.s2.resize(scores.len(), 0.0);
         }
-        for window in [100, 200] {
-            let r = avg_reward_reference(window, &reference).map_err(ProtocolError::Other)?;
-            models.push(
-                LoadedModel::avg_reward(window, r)
-                    .map_err(|e| ProtocolError::Other(e.to_string()))?,
-            );
+        for (i, z) in scores.iter().enumerate() {
+            if let Some(z) = z {
+                self.n[i] += 1.0;
+                self.s[i] += z;
+                self.s2[i] += z * z;
+            }
         }
-        for r in 0..cfg.runs_per_model {
-            let run_seed = base + 10 + r as u64;
-            progress.stage(&format!(
-                "model {}/{}: production run {}/{}",
-                m + 1,
-                cfg.models,
-                r + 1,
-                cfg.runs_per_model
-            ));
-            let production = Rollout::new(&cfg.train_env, run_seed)?
-                .with_drift(cfg.drift_at, &cfg.drifted_env)?
-                .take(cfg.production_steps as usize)
-                .collect::<Result<Vec<_>, _>>()?;
-            for (mi, model) in models.iter().enumerate() {
-                for (di, spec) in cfg.detectors.iter().enumerate() {
-                    let options = PipelineOptions {
-                        sign_filter: true,
-                        seed: run_seed,
+    }
+
+    fn merge(&mut self, other: &TraceSums) {
+        let len = other.n.len().max(self.n.len());
+        for v in [&mut self.n, &mut self.s, &mut self.s2] {
+            v.resize(len, 0.0);
+        }
+        for i in 0..other.n.len() {
+            self.n[i] += other.n[i];
+            self.s[i] += other.s[i];
+            self.s2[i] += other.s2[i];
+        }
+    }
+
+    fn finish(&self, method: &str) -> Trace {
+        let (mean, sd) = self
+            .n
+            .iter()
+            .zip(&self.s)
+            .zip(&self.s2)
+            .map(|((&n, &s), &s2)| {
+                if n == 0.0 {
+                    (f64::NAN, f64::NAN)
+                } else {
+                    let m = s / n;
+                    let var = if n > 1.0 {
+                        ((s2 - n * m * m) / (n - 1.0)).max(0.0)
+                    } else {
+                        0.0
                     };
-                    let mut p = Pipeline::new(Arc::clone(model), spec, options)
-                        .map_err(|e| ProtocolError::Other(e.to_string()))?;
-                    let mut alarms = Vec::new();
-                    let mut scores = Vec::with_capacity(production.len());
-                    for tr in &production {
-                        let o = p
-                            .step(&tr.as_ref())
-                            .map_err(|e| ProtocolError::Other(e.to_string()))?;
-                        if o.alarm {
-                            alarms.push(o.step);
-                        }
-                        scores.push(o.score);
-                    }
-                    outcomes[di][mi].push(run_outcome(&alarms, cfg.drift_at, 4000));
-                    if di == 0 && mi < 2 {
-                        let split = cfg.drift_at as usize;
+                    (m, var.sqrt())
+                }
+            })
+            .unzip();
+        Trace {
+            method: method.into(),
+            mean,
+            sd,
+        }
+    }
+}
+
+/// What one model contributes: per variant, per detector, per method, its runs' outcomes;
+/// per variant and GP method, AUCs and trace sums.
+struct ModelResult {
+    fit: ModelFit,
+    outcomes: Vec<Vec<Vec<Vec<RunOutcome>>>>,
+    aucs: Vec<Vec<Vec<f64>>>,
+    traces: Vec<Vec<TraceSums>>,
+    label: Option<LabelTransform>,
+}
+
+/// A production run's raw scores under one model (one monitor, in order) and where its
+/// episodes end: computed once and fed to every detector and detection variant.
+struct ScoredRun {
+    raw: Vec<Option<f64>>,
+    ends: Vec<bool>,
+}
+
+fn score_run(model: &Arc<LoadedModel>, run: &[Transition]) -> Result<ScoredRun, ProtocolError> {
+    let mut monitor = model.monitor();
+    let mut raw = Vec::with_capacity(run.len());
+    for (i, tr) in run.iter().enumerate() {
+        raw.push(
+            monitor
+                .score(&tr.as_ref())
+                .map_err(|e| ProtocolError::Other(format!("production step {i}: {e}")))?,
+        );
+    }
+    Ok(ScoredRun {
+        raw,
+        ends: run.iter().map(|t| t.terminated || t.truncated).collect(),
+    })
+}
+
+/// One scoring's models (GPAction, GPState re-scored; the AveStepRew ones) and their scored
+/// production runs, per model then run.
+type Scored = (Scoring, Vec<Arc<LoadedModel>>, Vec<Vec<ScoredRun>>);
+
+/// Runs a detector over a scored run through a fresh pipeline; returns the alarm steps and
+/// every step's normalised score.
+fn detect_run(
+    model: &Arc<LoadedModel>,
+    spec: &DetectorSpec,
+    options: PipelineOptions,
+    run: &ScoredRun,
+) -> Result<(Vec<u64>, Vec<Option<f64>>), ProtocolError> {
+    let mut p = Pipeline::new(Arc::clone(model), spec, options)
+        .map_err(|e| ProtocolError::Other(e.to_string()))?;
+    let mut alarms = Vec::new();
+    let mut scores = Vec::with_capacity(run.raw.len());
+    for (i, (&raw, &end)) in run.raw.iter().zip(&run.ends).enumerate() {
+        let o = p
+            .step_scored(raw, end)
+            .map_err(|e| ProtocolError::Other(format!("production step {i}: {e}")))?;
+        if o.alarm {
+            alarms.push(o.step);
+        }
+        scores.push(o.score);
+    }
+    Ok((alarms, scores))
+}
+
+fn loaded(s: ModelSnapshot) -> Result<Arc<LoadedModel>, ProtocolError> {
+    LoadedModel::new(s).map_err(|e| ProtocolError::Other(e.to_string()))
+}
+
+fn evaluate_model(
+    cfg: &ProtocolConfig,
+    source: &dyn DataSource,
+    m: usize,
+    threads: usize,
+    progress: &dyn ProtocolProgress,
+) -> Result<ModelResult, ProtocolError> {
+    let n_models = source.models();
+    progress.stage(&format!("model {}/{n_models}: loading", m + 1));
+    let data: ModelData = source.load(m)?;
+    let label = match cfg.label {
+        LabelChoice::Fixed(l) => l,
+        LabelChoice::Auto => source.label_transform().unwrap_or_else(|| {
+            LabelTransform::recognise(data.training.iter().map(Transition::as_ref))
+        }),
+    };
+    let drift_at = source.drift_at();
+    let mut gp_snapshots = Vec::with_capacity(GP_METHODS);
+    let mut heldout_mse: [Vec<f64>; GP_METHODS] = Default::default();
+    let mut dropped: [Vec<String>; GP_METHODS] = Default::default();
+    for (i, kind) in [MonitorKind::GpAction, MonitorKind::GpState]
+        .into_iter()
+        .enumerate()
+    {
+        progress.stage(&format!(
+            "model {}/{n_models}: training {} on {} rows",
+            m + 1,
+            kind.name(),
+            data.training.len()
+        ));
+        let tc = TrainConfig {
+            kind,
+            fit: FitOptions {
+                seed: data.seed,
+                threads,
+                ..cfg.fit.clone()
+            },
+            label_transform: label,
+            scoring: Scoring::PAPER,
+        };
+        let out = train(
+            &data.training,
+            "evaluation",
+            Some(&data.reference),
+            &tc,
+            &(),
+        )?;
+        heldout_mse[i] = out.report.heldout_mse.clone();
+        dropped[i] = out
+            .report
+            .dropped_inputs
+            .iter()
+            .map(|(_, n)| n.clone())
+            .collect();
+        gp_snapshots.push(out.snapshot);
+    }
+    let mut reward_models = Vec::with_capacity(2);
+    for window in [100, 200] {
+        let r = avg_reward_reference(window, &data.reference).map_err(ProtocolError::Other)?;
+        reward_models.push(
+            LoadedModel::avg_reward(window, r).map_err(|e| ProtocolError::Other(e.to_string()))?,
+        );
+    }
+    let (nv, nd) = (cfg.variants.len(), cfg.detectors.len());
+    let mut outcomes = vec![vec![vec![Vec::new(); METHODS.len()]; nd]; nv];
+    let mut aucs = vec![vec![Vec::new(); GP_METHODS]; nv];
+    let mut traces = vec![vec![TraceSums::default(); GP_METHODS]; nv];
+    // Variants that score alike share one scoring pass over the runs.
+    let mut scored: Vec<Scored> = Vec::new();
+    for (vi, variant) in cfg.variants.iter().enumerate() {
+        let si = match scored.iter().position(|(sc, ..)| *sc == variant.scoring) {
+            Some(i) => i,
+            None => {
+                let mut models = Vec::with_capacity(METHODS.len());
+                for s in &gp_snapshots {
+                    models.push(loaded(with_scoring(s, variant.scoring, &data.reference)?)?);
+                }
+                models.extend(reward_models.iter().cloned());
+                progress.stage(&format!(
+                    "model {}/{n_models}: scoring {} production runs ({})",
+                    m + 1,
+                    data.production.len(),
+                    variant.scoring.describe()
+                ));
+                let runs = models
+                    .iter()
+                    .map(|model| {
+                        data.production
+                            .iter()
+                            .map(|run| score_run(model, run))
+                            .collect::<Result<Vec<_>, _>>()
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                scored.push((variant.scoring, models, runs));
+                scored.len() - 1
+            }
+        };
+        let (_, models, runs) = &scored[si];
+        for r in 0..data.production.len() {
+            let options = PipelineOptions {
+                seed: data.seed + 10 + r as u64,
+                ..variant.options
+            };
+            for (mi, (model, model_runs)) in models.iter().zip(runs).enumerate() {
+                for (di, spec) in cfg.detectors.iter().enumerate() {
+                    let (alarms, scores) = detect_run(model, spec, options, &model_runs[r])?;
+                    outcomes[vi][di][mi].push(run_outcome(&alarms, drift_at, MISSED_DELAY));
+                    if di == 0 && mi < GP_METHODS {
+                        let split = (drift_at as usize).min(scores.len());
                         let before: Vec<f64> = scores[..split].iter().flatten().copied().collect();
                         let after: Vec<f64> = scores[split..].iter().flatten().copied().collect();
                         if let Some(a) = auc(&before, &after) {
-                            aucs[mi].push(a);
+                            aucs[vi][mi].push(a);
                         }
+                        traces[vi][mi].add(&scores);
                     }
                 }
             }
         }
     }
-    let runs = cfg.models * cfg.runs_per_model;
-    let mut blocks = Vec::with_capacity(nd);
-    let mut rank_rows: Vec<Vec<f64>> = Vec::new();
-    for (di, spec) in cfg.detectors.iter().enumerate() {
-        let flat: Vec<RunOutcome> = outcomes[di].iter().flatten().copied().collect();
-        let s = normalised_scores(&flat);
-        for r in 0..runs {
-            rank_rows.push((0..METHODS.len()).map(|mi| s[mi * runs + r]).collect());
+    Ok(ModelResult {
+        fit: ModelFit {
+            seed: data.seed,
+            training_rows: data.training.len(),
+            reference_rows: data.reference.len(),
+            production_runs: data.production.len(),
+            heldout_mse,
+            dropped_inputs: dropped,
+        },
+        outcomes,
+        aucs,
+        traces,
+        label,
+    })
+}
+
+/// Runs the protocol on every model of `source`, `cfg.jobs` models at a time. The report does
+/// not depend on `jobs`: results are gathered in model order.
+pub fn run_protocol(
+    source: &dyn DataSource,
+    cfg: &ProtocolConfig,
+    progress: &dyn ProtocolProgress,
+) -> Result<EvalReport, ProtocolError> {
+    if cfg.variants.is_empty() || cfg.detectors.is_empty() {
+        return Err(ProtocolError::Other(
+            "an evaluation needs at least one variant and one detector".into(),
+        ));
+    }
+    for v in &cfg.variants {
+        v.options
+            .validate()
+            .map_err(|e| ProtocolError::Other(format!("variant {}: {e}", v.name)))?;
+    }
+    let n_models = source.models();
+    if n_models == 0 {
+        return Err(ProtocolError::Other("the source has no models".into()));
+    }
+    let jobs = cfg.jobs.clamp(1, n_models);
+    // Fits use the cores the model-level jobs leave.
+    let threads = (cfg.fit.threads / jobs).max(1);
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<ModelResult, ProtocolError>>>> =
+        Mutex::new((0..n_models).map(|_| None).collect());
+    let work = || {
+        loop {
+            let m = next.fetch_add(1, Ordering::Relaxed);
+            if m >= n_models {
+                break;
+            }
+            let r = evaluate_model(cfg, source, m, threads, progress);
+            let failed = r.is_err();
+            if let Ok(mut all) = results.lock()
+                && let Some(slot) = all.get_mut(m)
+            {
+                *slot = Some(r);
+            }
+            if failed {
+                // Stop handing out work; the first error is reported.
+                next.store(n_models, Ordering::Relaxed);
+            }
         }
-        let methods = METHODS
-            .iter()
-            .enumerate()
-            .map(|(mi, name)| {
-                let o = &outcomes[di][mi];
-                MethodReport {
-                    method: name.to_string(),
-                    false_alarms_mean: mean(o.iter().map(|x| x.false_alarms as f64)),
-                    delay_mean: mean(o.iter().map(|x| x.delay as f64)),
-                    score_mean: mean(s[mi * runs..(mi + 1) * runs].iter().copied()),
-                    detected_runs: o.iter().filter(|x| x.detected).count(),
-                    outcomes: o.clone(),
-                }
-            })
-            .collect();
-        blocks.push(BlockReport {
-            detector: spec.name().to_string(),
-            methods,
+    };
+    std::thread::scope(|s| {
+        for _ in 1..jobs {
+            s.spawn(work);
+        }
+        work();
+    });
+    let results = results
+        .into_inner()
+        .map_err(|_| ProtocolError::Other("an evaluation thread panicked".into()))?;
+    let mut per_model = Vec::with_capacity(n_models);
+    for r in results {
+        match r {
+            Some(Ok(r)) => per_model.push(r),
+            Some(Err(e)) => return Err(e),
+            None => {}
+        }
+    }
+    if per_model.len() != n_models {
+        return Err(ProtocolError::Other(format!(
+            "{} of {n_models} models were evaluated",
+            per_model.len()
+        )));
+    }
+    let runs: usize = per_model.iter().map(|r| r.fit.production_runs).sum();
+    let mut variants = Vec::with_capacity(cfg.variants.len());
+    for (vi, variant) in cfg.variants.iter().enumerate() {
+        let mut blocks = Vec::with_capacity(cfg.detectors.len());
+        let mut rank_rows: Vec<Vec<f64>> = Vec::new();
+        for (di, spec) in cfg.detectors.iter().enumerate() {
+            let per_method: Vec<Vec<RunOutcome>> = (0..METHODS.len())
+                .map(|mi| {
+                    per_model
+                        .iter()
+                        .flat_map(|r| r.outcomes[vi][di][mi].iter().copied())
+                        .collect()
+                })
+                .collect();
+            let flat: Vec<RunOutcome> = per_method.iter().flatten().copied().collect();
+            let s = normalised_scores(&flat);
+            for r in 0..runs {
+                rank_rows.push((0..METHODS.len()).map(|mi| s[mi * runs + r]).collect());
+            }
+            let methods = METHODS
+                .iter()
+                .enumerate()
+                .map(|(mi, name)| {
+                    let o = &per_method[mi];
+                    MethodReport {
+                        method: name.to_string(),
+                        false_alarms_mean: mean(o.iter().map(|x| x.false_alarms as f64)),
+                        delay_mean: mean(o.iter().map(|x| x.delay as f64)),
+                        score_mean: mean(s[mi * runs..(mi + 1) * runs].iter().copied()),
+                        detected_runs: o.iter().filter(|x| x.detected).count(),
+                        outcomes: o.clone(),
+                    }
+                })
+                .collect();
+            blocks.push(BlockReport {
+                detector: spec.name().to_string(),
+                methods,
+            });
+        }
+        let f = friedman(&rank_rows);
+        let mut auc_out = Vec::with_capacity(GP_METHODS);
+        let mut traces = Vec::with_capacity(GP_METHODS);
+        for (mi, name) in METHODS.iter().take(GP_METHODS).enumerate() {
+            let v: Vec<f64> = per_model
+                .iter()
+                .flat_map(|r| r.aucs[vi][mi].iter().copied())
+                .collect();
+            auc_out.push((name.to_string(), mean(v.iter().copied()), sd(&v)));
+            let mut sums = TraceSums::default();
+            for r in &per_model {
+                sums.merge(&r.traces[vi][mi]);
+            }
+            traces.push(sums.finish(name));
+        }
+        variants.push(VariantReport {
+            variant: variant.clone(),
+            description: variant.describe(),
+            blocks,
+            average_ranks: METHODS
+                .iter()
+                .map(|m| m.to_string())
+                .zip(f.average_ranks)
+                .collect(),
+            friedman_chi_square: f.chi_square,
+            rank_rows: f.rows,
+            score_rows: rank_rows,
+            auc: auc_out,
+            traces,
         });
     }
-    let f = friedman(&rank_rows);
-    let sd = |v: &[f64]| {
-        let m = mean(v.iter().copied());
-        if v.len() < 2 {
-            return 0.0;
-        }
-        (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
-    };
-    Ok(ProtocolReport {
-        env: cfg.train_env.kind().name().to_string(),
+    let label_transform = per_model
+        .first()
+        .and_then(|r| r.label)
+        .map(|l| l.name().to_string());
+    Ok(EvalReport {
+        env: source.env().to_string(),
+        source: source.describe(),
+        drift_at: source.drift_at(),
         runs,
-        blocks,
-        average_ranks: METHODS
-            .iter()
-            .map(|m| m.to_string())
-            .zip(f.average_ranks)
-            .collect(),
-        friedman_chi_square: f.chi_square,
-        auc: ["GPAction", "GPState"]
-            .iter()
-            .zip(&aucs)
-            .map(|(m, v)| (m.to_string(), mean(v.iter().copied()), sd(v)))
-            .collect(),
+        detectors: cfg.detectors.iter().map(|d| d.name().to_string()).collect(),
+        label_transform,
+        models: per_model.into_iter().map(|r| r.fit).collect(),
+        variants,
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::EnvKind;
+    use crate::eval::SimSource;
+    use crate::model::ScoreKind;
+    use crate::monitor::SignRule;
+    use crate::sim::{EnvKind, EnvParams};
 
-    #[test]
-    fn a_small_protocol_runs_and_is_deterministic() {
-        let cfg = ProtocolConfig {
+    fn small() -> (SimSource, ProtocolConfig) {
+        let source = SimSource {
             train_env: EnvParams::defaults(EnvKind::Pendulum),
             drifted_env: EnvParams::paper_drift(EnvKind::Pendulum),
-            models: 1,
+            models: 2,
             runs_per_model: 2,
             train_steps: 150,
             reference_steps: 300,
             production_steps: 500,
             drift_at: 250,
+            seed: 3,
+        };
+        let mut robust = Variant::paper();
+        robust.name = "robust".into();
+        robust.scoring.settings.kind = ScoreKind::Ssr;
+        robust.scoring.settings.skip_after_reset = 3;
+        robust.scoring.floor = 0.1;
+        robust.options.sign_rule = SignRule::WindowMean;
+        robust.options.reset_on_suppressed = false;
+        let cfg = ProtocolConfig {
             fit: FitOptions {
                 inducing: 5,
+                threads: 1,
                 lbfgs: crate::train::LbfgsOptions {
                     max_iters: 15,
                     ..Default::default()
@@ -270,27 +738,89 @@ mod tests {
                 DetectorSpec::default_for("page-hinkley").unwrap(),
                 DetectorSpec::default_for("adwin").unwrap(),
             ],
-            seed: 3,
+            variants: vec![Variant::paper(), robust],
+            label: LabelChoice::Auto,
+            jobs: 1,
         };
-        let a = run_protocol(&cfg, &()).unwrap();
-        assert_eq!(a.runs, 2);
-        assert_eq!(a.blocks.len(), 2);
-        for b in &a.blocks {
-            assert_eq!(b.methods.len(), 4);
-            for m in &b.methods {
-                assert_eq!(m.outcomes.len(), 2);
-                assert!(m.outcomes.iter().all(|o| o.delay <= 4000));
+        (source, cfg)
+    }
+
+    #[test]
+    fn a_small_protocol_runs_and_is_deterministic_whatever_the_jobs() {
+        let (source, cfg) = small();
+        let a = run_protocol(&source, &cfg, &()).unwrap();
+        assert_eq!((a.runs, a.variants.len(), a.models.len()), (4, 2, 2));
+        for v in &a.variants {
+            assert_eq!(v.blocks.len(), 2);
+            assert_eq!(v.rank_rows, 8);
+            for b in &v.blocks {
+                assert_eq!(b.methods.len(), 4);
+                for m in &b.methods {
+                    assert_eq!(m.outcomes.len(), 4);
+                    assert!(m.outcomes.iter().all(|o| o.delay <= MISSED_DELAY));
+                }
             }
+            let ranks: f64 = v.average_ranks.iter().map(|r| r.1).sum();
+            assert!((ranks - 10.0).abs() < 1e-9, "ranks sum to 10, got {ranks}");
+            assert_eq!(v.traces.len(), 2);
+            assert_eq!(v.traces[0].mean.len(), 500);
         }
-        let ranks: f64 = a.average_ranks.iter().map(|r| r.1).sum();
-        assert!(
-            (ranks - 10.0).abs() < 1e-9,
-            "ranks of 4 methods sum to 10, got {ranks}"
-        );
-        let b = run_protocol(&cfg, &()).unwrap();
+        // The robust variant skips 3 steps after each reset: step 0 has no score in any run.
+        assert!(a.variants[1].traces[0].mean[0].is_nan());
+        assert!(a.variants[0].traces[0].mean[0].is_finite());
+        let b = run_protocol(
+            &source,
+            &ProtocolConfig {
+                jobs: 2,
+                ..cfg.clone()
+            },
+            &(),
+        )
+        .unwrap();
         assert_eq!(
             serde_json::to_string(&a).unwrap(),
             serde_json::to_string(&b).unwrap()
         );
+    }
+
+    #[test]
+    fn variants_parse_from_their_specs() {
+        assert_eq!(Variant::parse("paper").unwrap(), Variant::paper());
+        assert_eq!(Variant::parse("envdrift").unwrap(), Variant::envdrift());
+        let v =
+            Variant::parse("x:score=nlpd,floor=0.5,skip=4,sign=window-mean,window=10,reset=false")
+                .unwrap();
+        assert_eq!(v.name, "x");
+        assert_eq!(v.scoring.settings.kind, ScoreKind::Nlpd);
+        assert_eq!(
+            (v.scoring.floor, v.scoring.settings.skip_after_reset),
+            (0.5, 4)
+        );
+        assert_eq!(v.options.sign_rule, SignRule::WindowMean);
+        assert_eq!(
+            (v.options.sign_window, v.options.reset_on_suppressed),
+            (10, false)
+        );
+        assert!(!Variant::parse("y:sign=off").unwrap().options.sign_filter);
+        for bad in [
+            "nope",
+            "x:score=rmse",
+            "x:floor=-1",
+            "x:window=0",
+            "x:colour=red",
+            "a b:skip=1",
+            "x:skip",
+        ] {
+            assert!(Variant::parse(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn bad_configurations_are_refused() {
+        let (source, mut cfg) = small();
+        cfg.variants[0].options.sign_window = 0;
+        assert!(run_protocol(&source, &cfg, &()).is_err());
+        cfg.variants.clear();
+        assert!(run_protocol(&source, &cfg, &()).is_err());
     }
 }

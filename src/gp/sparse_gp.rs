@@ -182,6 +182,33 @@ impl SparseGp {
         self.mean + acc
     }
 
+    /// Latent predictive mean and variance at a standardised input, allocation-free: `kbuf`
+    /// (at least `m` long) receives the unit-scale kernel column `exp(-r_i / 2)`. The
+    /// variance is `s - s^2 kᵀ B k` with `s` the outputscale, clamped at zero.
+    #[inline]
+    pub fn predict_mean_var(&self, x: &[f64], kbuf: &mut [f64]) -> (f64, f64) {
+        let c = &self.cache;
+        let d = c.inv_lengthscales.len();
+        let m = c.alpha.len();
+        let k = &mut kbuf[..m];
+        let mut acc = 0.0;
+        for ((z, a), kz) in c.z_scaled.chunks_exact(d).zip(&c.alpha).zip(k.iter_mut()) {
+            let mut r = 0.0;
+            for ((xk, zk), il) in x.iter().zip(z).zip(&c.inv_lengthscales) {
+                let t = xk * il - zk;
+                r += t * t;
+            }
+            *kz = (-0.5 * r).exp();
+            acc += a * *kz;
+        }
+        let mut quad = 0.0;
+        for (row, ki) in c.var_b.chunks_exact(m).zip(k.iter()) {
+            quad += ki * row.iter().zip(k.iter()).map(|(b, kj)| b * kj).sum::<f64>();
+        }
+        let s = self.kernel.outputscale;
+        (self.mean + acc, (s - s * s * quad).max(0.0))
+    }
+
     /// Latent predictive variance at a standardised input (allocates one `m`-vector; meant for
     /// diagnostics and densities, not the per-step path). Clamped at zero against rounding.
     pub fn predict_var(&self, x: &[f64]) -> f64 {
@@ -303,6 +330,21 @@ mod tests {
             "{} vs {var}",
             gp.predict_var(&x)
         );
+    }
+
+    #[test]
+    fn mean_and_variance_together_match_the_separate_paths() {
+        let (gp, ..) = exact_case();
+        let mut kbuf = [0.0; 4];
+        for x in [[0.4, 0.2], [-1.0, 2.0], [3.0, 0.0]] {
+            let (m, v) = gp.predict_mean_var(&x, &mut kbuf);
+            assert!((m - gp.predict_mean(&x)).abs() < 1e-14);
+            assert!(
+                (v - gp.predict_var(&x)).abs() < 1e-12,
+                "{v} vs {}",
+                gp.predict_var(&x)
+            );
+        }
     }
 
     #[test]

@@ -6,10 +6,13 @@
 //! and how the model was made. See `docs/model-format.md` for the byte layout.
 
 mod reference;
+mod score;
 mod snapshot;
 mod synthetic;
+mod v1;
 
 pub use reference::ReferenceStats;
+pub use score::{ScoreKind, ScoreSettings};
 pub use snapshot::{FORMAT_VERSION, MAGIC, SnapshotError};
 pub use synthetic::synthetic_snapshot;
 
@@ -82,6 +85,85 @@ impl LabelTransform {
             LabelTransform::LunarLander => "lunar-lander",
         }
     }
+
+    /// The cleaning an agent's recorded data calls for, recognised from the data itself, so
+    /// that a user need not know that LunarLander's engines have dead zones (its GPAction AUC
+    /// was 0.62 without the cleaning, 0.76 with it). LunarLander (continuous) is recognised by
+    /// its shape: 8 observations whose last two (the legs' ground contacts) are only ever 0 or
+    /// 1, some contact seen, and 2 actions. `None` for anything else.
+    pub fn recognise<'a>(
+        rows: impl IntoIterator<Item = crate::data::TransitionRef<'a>>,
+    ) -> Option<Self> {
+        let mut contact = false;
+        let mut any = false;
+        for tr in rows {
+            any = true;
+            if tr.obs.len() != 8 || tr.action.len() != 2 {
+                return None;
+            }
+            for obs in [tr.obs, tr.next_obs] {
+                for &leg in &obs[6..8] {
+                    if leg != 0.0 && leg != 1.0 {
+                        return None;
+                    }
+                    contact |= leg == 1.0;
+                }
+            }
+        }
+        (any && contact).then_some(LabelTransform::LunarLander)
+    }
+}
+
+impl std::str::FromStr for LabelTransform {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "lunar-lander" => Ok(LabelTransform::LunarLander),
+            _ => Err(format!(
+                "unknown label transform `{s}` (expected lunar-lander)"
+            )),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::TransitionRef;
+
+    fn tr<'a>(obs: &'a [f64], action: &'a [f64]) -> TransitionRef<'a> {
+        TransitionRef {
+            obs,
+            action,
+            reward: 0.0,
+            next_obs: obs,
+            terminated: false,
+            truncated: false,
+        }
+    }
+
+    #[test]
+    fn recognises_lunar_lander_by_its_leg_contacts() {
+        let flying = [0.1, 1.2, 0.0, -0.3, 0.01, 0.0, 0.0, 0.0];
+        let landed = [0.1, 0.0, 0.0, 0.0, 0.01, 0.0, 1.0, 1.0];
+        let a = [0.2, -0.7];
+        assert_eq!(
+            LabelTransform::recognise([tr(&flying, &a), tr(&landed, &a)]),
+            Some(LabelTransform::LunarLander)
+        );
+        // Never touching down: nothing shows it is LunarLander.
+        assert_eq!(LabelTransform::recognise([tr(&flying, &a)]), None);
+        // A contact column with another value is not a contact flag.
+        let other = [0.1, 0.0, 0.0, 0.0, 0.01, 0.0, 0.5, 1.0];
+        assert_eq!(
+            LabelTransform::recognise([tr(&landed, &a), tr(&other, &a)]),
+            None
+        );
+        assert_eq!(LabelTransform::recognise([tr(&landed, &[0.1])]), None);
+        assert_eq!(LabelTransform::recognise(std::iter::empty()), None);
+        assert_eq!("lunar-lander".parse(), Ok(LabelTransform::LunarLander));
+    }
 }
 
 /// How and from what a model was made. Not used for prediction; for the record and `inspect`.
@@ -115,6 +197,8 @@ pub struct ModelSnapshot {
     /// Present for GPAction and GPState, absent for AveStepRew.
     pub gp: Option<GpModel>,
     pub label_transform: Option<LabelTransform>,
+    /// How a transition becomes a score (the reference statistics are of this score).
+    pub score: ScoreSettings,
     pub reference: ReferenceStats,
     pub meta: TrainingMeta,
 }

@@ -2,13 +2,18 @@ use serde::{Deserialize, Serialize};
 
 /// Statistics of the raw monitoring score on a reference run of the training environment.
 ///
-/// Scores are normalised as `(score - mu) / sigma` before they reach a detector; `sample`
-/// holds raw reference scores from which Prob CUSUM draws its seed values.
+/// Scores are normalised as `(score - mu) / max(sigma, sigma_floor)` before they reach a
+/// detector; `sample` holds raw reference scores from which Prob CUSUM draws its seed values.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReferenceStats {
     pub mu: f64,
     /// Sample standard deviation (ddof=1).
     pub sigma: f64,
+    /// The least spread the normalisation divides by (0: none, as in the paper). A fit that
+    /// predicts its reference run almost exactly has a tiny `sigma`, and then an error that is
+    /// small in absolute terms (2e-5 on Reacher's actions) becomes a 100-sigma alarm; the
+    /// floor states how small an error may be and still not matter.
+    pub sigma_floor: f64,
     /// How many reference scores the statistics came from.
     pub n: u64,
     pub sample: Vec<f64>,
@@ -30,6 +35,7 @@ impl ReferenceStats {
         let r = Self {
             mu,
             sigma: var.sqrt(),
+            sigma_floor: 0.0,
             n: n as u64,
             sample: scores.to_vec(),
         };
@@ -47,16 +53,28 @@ impl ReferenceStats {
                 self.sigma
             ));
         }
+        if !(self.sigma_floor.is_finite() && self.sigma_floor >= 0.0) {
+            return Err(format!(
+                "reference sigma floor must be finite and not negative, got {}",
+                self.sigma_floor
+            ));
+        }
         if self.sample.iter().any(|s| !s.is_finite()) {
             return Err("reference sample contains a non-finite value".into());
         }
         Ok(())
     }
 
-    /// `(score - mu) / sigma`.
+    /// The spread scores are divided by: `max(sigma, sigma_floor)`.
+    #[inline]
+    pub fn spread(&self) -> f64 {
+        self.sigma.max(self.sigma_floor)
+    }
+
+    /// `(score - mu) / spread`.
     #[inline]
     pub fn normalise(&self, score: f64) -> f64 {
-        (score - self.mu) / self.sigma
+        (score - self.mu) / self.spread()
     }
 }
 
@@ -73,5 +91,16 @@ mod tests {
         assert!(ReferenceStats::from_scores(&[1.0, 1.0]).is_err());
         assert!(ReferenceStats::from_scores(&[1.0]).is_err());
         assert!(ReferenceStats::from_scores(&[1.0, f64::INFINITY]).is_err());
+    }
+
+    #[test]
+    fn the_floor_bounds_the_spread_from_below() {
+        let mut r = ReferenceStats::from_scores(&[1.0, 1.0 + 1e-6]).unwrap();
+        assert!(r.normalise(2.0) > 1e5);
+        r.sigma_floor = 0.5;
+        assert_eq!(r.spread(), 0.5);
+        assert!((r.normalise(2.0) - 2.0 * (1.0 - 0.5e-6)).abs() < 1e-12);
+        r.sigma_floor = -1.0;
+        assert!(r.validate().is_err());
     }
 }

@@ -3,7 +3,7 @@
 //! ```text
 //! offset  size  field
 //! 0       8     magic  b"ENVDRIFT"
-//! 8       4     format version, u32 little-endian (this build reads and writes 1)
+//! 8       4     format version, u32 little-endian (this build writes 2, reads 1 and 2)
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      32    SHA-256 of the payload
 //! 52      ...   payload: the ModelSnapshot, bincode 2 (standard config) via serde
@@ -21,7 +21,9 @@ use super::ModelSnapshot;
 use crate::gp::GpError;
 
 pub const MAGIC: &[u8; 8] = b"ENVDRIFT";
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
+/// Older versions this build still reads, converting them on load (`v1.rs`).
+pub const READS_VERSIONS: [u32; 2] = [1, 2];
 const HEADER_LEN: usize = 8 + 4 + 8 + 32;
 
 #[derive(Debug, thiserror::Error)]
@@ -35,7 +37,7 @@ pub enum SnapshotError {
     #[error("not an envdrift model file (bad magic bytes)")]
     BadMagic,
     #[error(
-        "model format version {found} is not supported (this build reads version {FORMAT_VERSION})"
+        "model format version {found} is not supported (this build reads versions 1 and {FORMAT_VERSION})"
     )]
     UnsupportedVersion { found: u32 },
     #[error("model file is truncated: expected {expected} bytes, found {found}")]
@@ -82,7 +84,7 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
         });
     }
     let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
-    if version != FORMAT_VERSION {
+    if !READS_VERSIONS.contains(&version) {
         return Err(SnapshotError::UnsupportedVersion { found: version });
     }
     let mut len = [0u8; 8];
@@ -102,9 +104,15 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
     if Sha256::digest(body).as_slice() != &bytes[20..52] {
         return Err(SnapshotError::Checksum);
     }
-    let (snapshot, used): (ModelSnapshot, usize) =
+    let (snapshot, used): (ModelSnapshot, usize) = if version == 1 {
+        let (old, used): (super::v1::SnapshotV1, usize) =
+            bincode::serde::decode_from_slice(body, bincode::config::standard())
+                .map_err(|e| SnapshotError::Decode(e.to_string()))?;
+        (old.upgrade()?, used)
+    } else {
         bincode::serde::decode_from_slice(body, bincode::config::standard())
-            .map_err(|e| SnapshotError::Decode(e.to_string()))?;
+            .map_err(|e| SnapshotError::Decode(e.to_string()))?
+    };
     if used != body.len() {
         return Err(SnapshotError::Decode(format!(
             "payload has {} bytes after the snapshot",
@@ -153,7 +161,7 @@ pub(super) fn load(path: &Path) -> Result<ModelSnapshot, SnapshotError> {
 mod tests {
     use super::*;
     use crate::gp::{GpModel, SeArd, SparseGp, Standardizer};
-    use crate::model::{MonitorKind, ReferenceStats, TrainingMeta};
+    use crate::model::{MonitorKind, ReferenceStats, ScoreSettings, TrainingMeta};
 
     pub(crate) fn sample_snapshot() -> ModelSnapshot {
         let gp = SparseGp::new(
@@ -172,15 +180,13 @@ mod tests {
             action_dim: 1,
             gp: Some(
                 GpModel::new(
-                    Standardizer {
-                        mean: vec![0.0, 1.0],
-                        std: vec![1.0, 2.0],
-                    },
+                    Standardizer::all_columns(vec![0.0, 1.0], vec![1.0, 2.0]).unwrap(),
                     vec![gp],
                 )
                 .unwrap(),
             ),
             label_transform: None,
+            score: ScoreSettings::PAPER,
             reference: ReferenceStats::from_scores(&[0.1, 0.2, 0.4]).unwrap(),
             meta: TrainingMeta {
                 data_sha256: "ab".repeat(32),
@@ -254,6 +260,37 @@ mod tests {
         assert!(matches!(
             ModelSnapshot::from_bytes(b"hello"),
             Err(SnapshotError::BadMagic)
+        ));
+    }
+
+    #[test]
+    fn reads_format_version_1_as_the_papers_scoring() {
+        let s = sample_snapshot();
+        let body = crate::model::v1::encode_v1_payload(&s);
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend_from_slice(&1u32.to_le_bytes());
+        bytes.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(&Sha256::digest(&body));
+        bytes.extend_from_slice(&body);
+        let back = ModelSnapshot::from_bytes(&bytes).unwrap();
+        assert_eq!(back, s, "a v1 file upgrades to the same snapshot");
+        assert_eq!(back.score, ScoreSettings::PAPER);
+        assert_eq!(back.reference.sigma_floor, 0.0);
+        let gp = back.gp.as_ref().unwrap();
+        assert_eq!(gp.standardizer.columns, vec![0, 1]);
+        // Rewritten, it is a version 2 file with the same content.
+        let v2 = back.to_bytes().unwrap();
+        assert_eq!(
+            u32::from_le_bytes([v2[8], v2[9], v2[10], v2[11]]),
+            FORMAT_VERSION
+        );
+        assert_eq!(ModelSnapshot::from_bytes(&v2).unwrap(), s);
+        // Damage in a v1 file is still caught.
+        let n = bytes.len();
+        bytes[n - 1] ^= 1;
+        assert!(matches!(
+            ModelSnapshot::from_bytes(&bytes),
+            Err(SnapshotError::Checksum)
         ));
     }
 

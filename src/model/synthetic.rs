@@ -35,10 +35,7 @@ pub fn synthetic_snapshot(
         }
         outputs.push(SparseGp::new(kernel, 0.0, 0.01, None, z, q_mean, q_cov)?);
     }
-    let standardizer = Standardizer {
-        mean: vec![0.0; din],
-        std: vec![1.0; din],
-    };
+    let standardizer = Standardizer::all_columns(vec![0.0; din], vec![1.0; din])?;
     let sample: Vec<f64> = (0..400).map(|_| rng.random_range(0.0..2.0)).collect();
     let mut reference = ReferenceStats::from_scores(&sample).map_err(SnapshotError::Invalid)?;
     reference.mu = 1.0;
@@ -49,6 +46,7 @@ pub fn synthetic_snapshot(
         action_dim,
         gp: Some(GpModel::new(standardizer, outputs)?),
         label_transform: None,
+        score: crate::model::ScoreSettings::PAPER,
         reference,
         meta: TrainingMeta {
             created_by: "envdrift synthetic".into(),

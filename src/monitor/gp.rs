@@ -3,7 +3,7 @@ use std::sync::Arc;
 use super::{LoadedModel, Monitor, MonitorError, check_transition, mse};
 use crate::data::TransitionRef;
 use crate::detect::DriftDirection;
-use crate::model::{LabelTransform, MonitorKind};
+use crate::model::{LabelTransform, MonitorKind, ScoreSettings};
 
 /// The one definition of the GP monitors' regression problems, shared by the monitors and the
 /// trainer so that a model is always scored on exactly the inputs it was fitted on:
@@ -41,18 +41,25 @@ pub fn gp_example(
     }
 }
 
-/// GPAction (the paper's method) or GPState (its baseline): the mean squared error between the
-/// GP's prediction and the truth. GPAction asks how well the training environment's dynamics
-/// explain the action the agent took; if the world changes, `(S_t, S_{t+1} - S_t)` no longer
-/// implies `A_t` and the error grows. GPState is a forward model of the state change.
+/// GPAction (the paper's method) or GPState (its baseline): a mean over the GP's outputs of
+/// the error between prediction and truth, as the model's [`ScoreSettings`] say (the paper's
+/// squared error, or one weighed by the predictive variance). GPAction asks how well the
+/// training environment's dynamics explain the action the agent took; if the world changes,
+/// `(S_t, S_{t+1} - S_t)` no longer implies `A_t` and the error grows. GPState is a forward
+/// model of the state change.
 #[derive(Debug)]
 pub struct GpMonitor {
     kind: MonitorKind,
+    settings: ScoreSettings,
     model: Arc<LoadedModel>,
     input: Vec<f64>,
     scratch: Vec<f64>,
+    kbuf: Vec<f64>,
     predicted: Vec<f64>,
+    variance: Vec<f64>,
     target: Vec<f64>,
+    /// Transitions seen since the episode began (saturating).
+    episode_step: u32,
 }
 
 impl GpMonitor {
@@ -62,13 +69,18 @@ impl GpMonitor {
         let s = &model.snapshot;
         let kind = s.kind;
         let (din, dout) = kind.gp_dims(s.obs_dim, s.action_dim).unwrap_or((0, 0));
+        let m = s.gp.as_ref().map_or(0, |g| g.max_inducing());
         Self {
             kind,
+            settings: s.score,
             model,
             input: vec![0.0; din],
             scratch: vec![0.0; din],
+            kbuf: vec![0.0; m],
             predicted: vec![0.0; dout],
+            variance: vec![0.0; dout],
             target: vec![0.0; dout],
+            episode_step: 0,
         }
     }
 }
@@ -88,6 +100,16 @@ impl Monitor for GpMonitor {
         let Some(gp) = s.gp.as_ref() else {
             return Err(MonitorError::NonFiniteScore);
         };
+        let in_episode = self.episode_step;
+        let next = if tr.terminated || tr.truncated {
+            0
+        } else {
+            in_episode.saturating_add(1)
+        };
+        if in_episode < self.settings.skip_after_reset {
+            self.episode_step = next;
+            return Ok(None);
+        }
         gp_example(
             self.kind,
             tr,
@@ -95,16 +117,39 @@ impl Monitor for GpMonitor {
             &mut self.input,
             &mut self.target,
         );
-        gp.predict_mean_into(&self.input, &mut self.scratch, &mut self.predicted);
-        let score = mse(&self.target, &self.predicted);
+        let kind = self.settings.kind;
+        let score = if kind.needs_variance() {
+            gp.predict_mean_var_into(
+                &self.input,
+                &mut self.scratch,
+                &mut self.kbuf,
+                &mut self.predicted,
+                &mut self.variance,
+            );
+            let n = self.target.len() as f64;
+            self.target
+                .iter()
+                .zip(&self.predicted)
+                .zip(&self.variance)
+                .zip(&gp.outputs)
+                .map(|(((y, mu), var), out)| kind.term(y - mu, var + out.noise))
+                .sum::<f64>()
+                / n
+        } else {
+            gp.predict_mean_into(&self.input, &mut self.scratch, &mut self.predicted);
+            mse(&self.target, &self.predicted)
+        };
         if score.is_finite() {
+            self.episode_step = next;
             Ok(Some(score))
         } else {
             Err(MonitorError::NonFiniteScore)
         }
     }
 
-    fn reset(&mut self) {}
+    fn reset(&mut self) {
+        self.episode_step = 0;
+    }
 }
 
 #[cfg(test)]

@@ -38,6 +38,7 @@ impl LoadedModel {
             action_dim: 0,
             gp: None,
             label_transform: None,
+            score: crate::model::ScoreSettings::PAPER,
             reference,
             meta: TrainingMeta {
                 created_by: concat!("envdrift ", env!("CARGO_PKG_VERSION")).into(),

@@ -15,7 +15,9 @@ mod pipeline;
 pub use avg_reward::AvgRewardMonitor;
 pub use gp::{GpMonitor, gp_example};
 pub use loaded::{LoadedModel, avg_reward_reference};
-pub use pipeline::{Pipeline, PipelineError, PipelineOptions, StepOutcome};
+pub use pipeline::{
+    MAX_SIGN_WINDOW, Pipeline, PipelineError, PipelineOptions, SignRule, StepOutcome,
+};
 
 use crate::data::TransitionRef;
 use crate::detect::DriftDirection;

@@ -5,24 +5,162 @@ use crate::data::TransitionRef;
 use crate::detect::{Detector, DetectorContext, DetectorError, DetectorSpec, DriftDirection};
 use crate::model::MonitorKind;
 
+/// What the sign filter looks at when a detector fires.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SignRule {
+    /// The current normalised score (the paper). With heavy-tailed scores (a near-perfect fit
+    /// with rare large errors) the current value is usually below the reference mean even
+    /// when the stream has moved up, so most true detections are dropped.
+    #[default]
+    Current,
+    /// The mean of the last `sign_window` normalised scores, which shows where the stream
+    /// sits rather than where one value fell.
+    WindowMean,
+}
+
+impl SignRule {
+    pub fn name(&self) -> &'static str {
+        match self {
+            SignRule::Current => "current",
+            SignRule::WindowMean => "window-mean",
+        }
+    }
+}
+
+impl std::str::FromStr for SignRule {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "current" => Ok(SignRule::Current),
+            "window-mean" => Ok(SignRule::WindowMean),
+            _ => Err(format!(
+                "unknown sign rule `{s}` (expected current or window-mean)"
+            )),
+        }
+    }
+}
+
+/// The longest `sign_window` accepted; the window is allocated once per pipeline.
+pub const MAX_SIGN_WINDOW: usize = 100_000;
+
 /// How a pipeline turns detections into alarms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PipelineOptions {
-    /// The paper's sign filter: a detection becomes an alarm only when the current normalised
-    /// score lies on the drift's side of the reference mean (> 0 for errors, < 0 for rewards).
-    /// Detections it drops are counted as suppressed. On by default, as in the paper.
+    /// The paper's sign filter: a detection becomes an alarm only when the normalised score
+    /// (as `sign_rule` reads it) lies on the drift's side of the reference mean (> 0 for
+    /// errors, < 0 for rewards). Detections it drops are counted as suppressed. On by default,
+    /// as in the paper.
     pub sign_filter: bool,
+    /// What the sign filter reads: the current value (the paper) or a recent mean.
+    pub sign_rule: SignRule,
+    /// Scores in the mean that `sign_rule = "window-mean"` reads.
+    pub sign_window: usize,
+    /// Whether a suppressed detection resets the detector as an alarm does (the paper, and
+    /// river, whose detectors reset at the next update after any detection). Off keeps the
+    /// detector's evidence, so a drift whose first detection fell on the wrong side is
+    /// detected again at once rather than after a full refill of the detector's window.
+    pub reset_on_suppressed: bool,
     /// Seed for randomised detectors (KSWIN, Prob CUSUM's reference draws).
     pub seed: u64,
 }
 
 impl Default for PipelineOptions {
     fn default() -> Self {
-        Self {
-            sign_filter: true,
-            seed: 0,
+        Self::DEFAULT
+    }
+}
+
+impl PipelineOptions {
+    /// The paper's detection rules: current-value sign filter, every detection resets.
+    pub const PAPER: PipelineOptions = PipelineOptions {
+        sign_filter: true,
+        sign_rule: SignRule::Current,
+        sign_window: 30,
+        reset_on_suppressed: true,
+        seed: 0,
+    };
+
+    /// envdrift's default (see `docs/evaluation.md`, "Choosing the defaults").
+    pub const DEFAULT: PipelineOptions = PipelineOptions::PAPER;
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.sign_window == 0 || self.sign_window > MAX_SIGN_WINDOW {
+            return Err(format!(
+                "sign_window must be between 1 and {MAX_SIGN_WINDOW}, got {}",
+                self.sign_window
+            ));
         }
+        Ok(())
+    }
+
+    pub fn describe(&self) -> String {
+        if !self.sign_filter {
+            return "no sign filter".into();
+        }
+        let rule = match self.sign_rule {
+            SignRule::Current => "sign of the current score".to_string(),
+            SignRule::WindowMean => format!("sign of the mean of the last {}", self.sign_window),
+        };
+        let reset = if self.reset_on_suppressed {
+            "suppressed detections reset"
+        } else {
+            "suppressed detections keep the detector's state"
+        };
+        format!("{rule}, {reset}")
+    }
+}
+
+/// The last `n` scores and their sum, for the window-mean sign rule: one allocation at
+/// construction, O(1) per step.
+#[derive(Debug, Clone)]
+struct RecentMean {
+    values: Vec<f64>,
+    head: usize,
+    len: usize,
+    sum: f64,
+}
+
+impl RecentMean {
+    fn new(n: usize) -> Self {
+        Self {
+            values: vec![0.0; n.max(1)],
+            head: 0,
+            len: 0,
+            sum: 0.0,
+        }
+    }
+
+    fn push(&mut self, x: f64) {
+        let cap = self.values.len();
+        if self.len == cap {
+            self.sum -= self.values[self.head];
+        } else {
+            self.len += 1;
+        }
+        self.values[self.head] = x;
+        self.sum += x;
+        self.head = (self.head + 1) % cap;
+        // Re-add from scratch once per lap, so rounding in the running sum cannot build up.
+        if self.head == 0 {
+            self.sum = self.values[..self.len].iter().sum();
+        }
+    }
+
+    fn mean(&self) -> f64 {
+        if self.len == 0 {
+            0.0
+        } else {
+            self.sum / self.len as f64
+        }
+    }
+
+    fn clear(&mut self) {
+        self.head = 0;
+        self.len = 0;
+        self.sum = 0.0;
     }
 }
 
@@ -68,6 +206,7 @@ pub struct Pipeline {
     detector: Box<dyn Detector>,
     direction: DriftDirection,
     options: PipelineOptions,
+    recent: RecentMean,
     steps: u64,
     episodes: u64,
     alarms: u64,
@@ -85,6 +224,13 @@ impl Pipeline {
         spec: &DetectorSpec,
         options: PipelineOptions,
     ) -> Result<Self, DetectorError> {
+        options
+            .validate()
+            .map_err(|reason| DetectorError::Invalid {
+                detector: "pipeline",
+                name: "sign_window",
+                reason,
+            })?;
         let monitor = model.monitor();
         let direction = monitor.direction();
         let ctx = DetectorContext {
@@ -110,6 +256,7 @@ impl Pipeline {
             detector,
             direction,
             options,
+            recent: RecentMean::new(options.sign_window.clamp(1, MAX_SIGN_WINDOW)),
             steps: 0,
             episodes: 0,
             alarms: 0,
@@ -123,15 +270,36 @@ impl Pipeline {
     /// dimensions, non-finite values) changes nothing and is not counted as a step.
     pub fn step(&mut self, tr: &TransitionRef<'_>) -> Result<StepOutcome, PipelineError> {
         let raw = self.monitor.score(tr)?;
+        self.step_scored(raw, tr.terminated || tr.truncated)
+    }
+
+    /// The detection half of [`Pipeline::step`], for a raw score computed elsewhere by this
+    /// pipeline's monitor kind (evaluation scores a run once and feeds the scores to every
+    /// detector). `episode_end` says the transition was terminated or truncated. A non-finite
+    /// raw score is rejected and changes nothing.
+    pub fn step_scored(
+        &mut self,
+        raw: Option<f64>,
+        episode_end: bool,
+    ) -> Result<StepOutcome, PipelineError> {
+        if raw.is_some_and(|r| !r.is_finite()) {
+            return Err(PipelineError::Monitor(MonitorError::NonFiniteScore));
+        }
         let r = &self.model.snapshot.reference;
         let score = raw.map(|s| r.normalise(s));
         let mut alarm = false;
         let mut suppressed = false;
         if let Some(z) = score {
-            if self.detector.update(z)? {
+            let fired = self.detector.update(z)?;
+            self.recent.push(z);
+            if fired {
+                let seen = match self.options.sign_rule {
+                    SignRule::Current => z,
+                    SignRule::WindowMean => self.recent.mean(),
+                };
                 let right_side = match self.direction {
-                    DriftDirection::Up => z > 0.0,
-                    DriftDirection::Down => z < 0.0,
+                    DriftDirection::Up => seen > 0.0,
+                    DriftDirection::Down => seen < 0.0,
                 };
                 if right_side || !self.options.sign_filter {
                     alarm = true;
@@ -139,6 +307,9 @@ impl Pipeline {
                 } else {
                     suppressed = true;
                     self.suppressed += 1;
+                    if !self.options.reset_on_suppressed {
+                        self.detector.cancel_reset();
+                    }
                 }
             }
             self.last_score = Some(z);
@@ -146,7 +317,7 @@ impl Pipeline {
         }
         let step = self.steps;
         self.steps += 1;
-        if tr.terminated || tr.truncated {
+        if episode_end {
             self.episodes += 1;
         }
         Ok(StepOutcome {
@@ -162,6 +333,11 @@ impl Pipeline {
     pub fn reset_detector(&mut self) {
         self.detector.reset();
         self.monitor.reset();
+        self.recent.clear();
+    }
+
+    pub fn options(&self) -> &PipelineOptions {
+        &self.options
     }
 
     pub fn model(&self) -> &Arc<LoadedModel> {
@@ -215,6 +391,7 @@ mod tests {
             Ok(x.abs() > self.0)
         }
         fn reset(&mut self) {}
+        fn cancel_reset(&mut self) {}
         fn name(&self) -> &'static str {
             "threshold"
         }
@@ -230,6 +407,7 @@ mod tests {
             action_dim: 1,
             gp: None,
             label_transform: None,
+            score: crate::model::ScoreSettings::PAPER,
             reference: ReferenceStats::from_scores(&[-1.0, 0.0, 1.0]).unwrap(),
             meta: TrainingMeta::default(),
         })
@@ -272,6 +450,100 @@ mod tests {
             (p.steps(), p.alarms(), p.suppressed(), p.last_score()),
             (3, 1, 1, Some(0.5))
         );
+    }
+
+    #[test]
+    fn the_window_mean_rule_reads_where_the_stream_sits() {
+        // Scores 3, 3, 3, then -3: with the current-value rule the detection at -3 is
+        // suppressed; the mean of the last 4 (1.5) lets it through.
+        let run = |rule| {
+            let model = reward_model(1);
+            let monitor = model.monitor();
+            let options = PipelineOptions {
+                sign_rule: rule,
+                sign_window: 4,
+                ..PipelineOptions::PAPER
+            };
+            let mut p = Pipeline::from_parts(model, monitor, Box::new(Threshold(100.0)), options);
+            for _ in 0..3 {
+                p.step(&tr(3.0, &[0.0])).unwrap();
+            }
+            // Threshold never fires below 100, so use a fresh one that fires on |x| > 2.
+            p.detector = Box::new(Threshold(2.0));
+            let o = p.step(&tr(-3.0, &[0.0])).unwrap();
+            (o.alarm, o.suppressed)
+        };
+        // A reward monitor drifts down: at -3 the current value is on the drift's side...
+        assert_eq!(run(SignRule::Current), (true, false));
+        // ...but the recent mean (3+3+3-3)/4 = 1.5 is not.
+        assert_eq!(run(SignRule::WindowMean), (false, true));
+        assert!(
+            PipelineOptions {
+                sign_window: 0,
+                ..PipelineOptions::PAPER
+            }
+            .validate()
+            .is_err()
+        );
+        assert_eq!("window-mean".parse::<SignRule>(), Ok(SignRule::WindowMean));
+        assert!("mean".parse::<SignRule>().is_err());
+    }
+
+    /// Fires on |x| > 2 and, like river's detectors, resets at the update after a detection
+    /// unless that reset is cancelled; counts the resets it made.
+    #[derive(Debug, Default)]
+    struct Pending {
+        pending: bool,
+        resets: usize,
+    }
+
+    impl Detector for Pending {
+        fn update(&mut self, x: f64) -> Result<bool, DetectorError> {
+            if self.pending {
+                self.resets += 1;
+            }
+            self.pending = x.abs() > 2.0;
+            Ok(self.pending)
+        }
+        fn reset(&mut self) {}
+        fn cancel_reset(&mut self) {
+            self.pending = false;
+        }
+        fn name(&self) -> &'static str {
+            "pending"
+        }
+        fn params(&self) -> Vec<(&'static str, String)> {
+            Vec::new()
+        }
+    }
+
+    #[test]
+    fn a_suppressed_detection_can_keep_the_detectors_state() {
+        // A reward monitor: +3 fires on the wrong side (suppressed), -3 on the right side.
+        let resets = |reset_on_suppressed| {
+            let model = reward_model(1);
+            let monitor = model.monitor();
+            let options = PipelineOptions {
+                reset_on_suppressed,
+                ..PipelineOptions::PAPER
+            };
+            let mut p = Pipeline::from_parts(model, monitor, Box::new(Pending::default()), options);
+            let outcomes: Vec<_> = [3.0, 0.0, -3.0, 0.0]
+                .iter()
+                .map(|&r| {
+                    let o = p.step(&tr(r, &[0.0])).unwrap();
+                    (o.alarm, o.suppressed)
+                })
+                .collect();
+            assert_eq!(
+                outcomes,
+                [(false, true), (false, false), (true, false), (false, false)]
+            );
+            format!("{:?}", p.detector())
+        };
+        // The alarm's reset always happens; the suppressed detection's only when asked.
+        assert!(resets(true).contains("resets: 2"), "{}", resets(true));
+        assert!(resets(false).contains("resets: 1"), "{}", resets(false));
     }
 
     #[test]

@@ -409,8 +409,12 @@ pub fn fit_gp(
             source: e,
         },
     })?;
-    let mut x_rows = vec![0.0; inputs.len()];
-    for (o, x) in x_rows.chunks_exact_mut(d).zip(inputs.chunks_exact(d)) {
+    // The GPs see only the columns that varied; constant ones are reported by the caller
+    // (`Standardizer::dropped`) and recorded in the snapshot.
+    let raw_d = d;
+    let d = standardizer.feature_dim();
+    let mut x_rows = vec![0.0; n * d];
+    for (o, x) in x_rows.chunks_exact_mut(d).zip(inputs.chunks_exact(raw_d)) {
         standardizer.apply_into(x, o);
     }
     let n_fit = match &opts.validation {
@@ -667,16 +671,36 @@ mod tests {
     }
 
     #[test]
-    fn names_a_constant_column_and_too_few_rows() {
-        let x: Vec<f64> = (0..40).flat_map(|i| [i as f64, 1.0]).collect();
-        let y: Vec<f64> = (0..40).map(|i| i as f64).collect();
+    fn leaves_a_constant_column_out_and_names_too_few_rows() {
+        let x: Vec<f64> = (0..40)
+            .flat_map(|i| [(i as f64 / 7.0).sin(), 1.0])
+            .collect();
+        let y: Vec<f64> = (0..40).map(|i| (i as f64 / 7.0).sin() * 2.0).collect();
         let names = vec!["obs[0]".into(), "obs[1]".into()];
         let opts = FitOptions {
             inducing: 5,
+            lbfgs: LbfgsOptions {
+                max_iters: 50,
+                ..Default::default()
+            },
             ..Default::default()
         };
-        let err = fit_gp(&x, &y, 2, 1, &names, &opts, &()).unwrap_err();
-        assert!(err.to_string().contains("obs[1]"), "{err}");
+        // Column 1 never changes: the GP reads column 0 only, and predicts as well as with it.
+        let (model, _) = fit_gp(&x, &y, 2, 1, &names, &opts, &()).unwrap();
+        assert_eq!(model.standardizer.dropped(), vec![1]);
+        assert_eq!((model.input_dim(), model.feature_dim()), (2, 1));
+        assert_eq!(model.outputs[0].input_dim(), 1);
+        let mut scratch = [0.0; 2];
+        let mut out = [0.0];
+        for (row, y) in x.chunks_exact(2).zip(&y).step_by(5) {
+            model.predict_mean_into(row, &mut scratch, &mut out);
+            assert!((out[0] - y).abs() < 0.05, "{} vs {y}", out[0]);
+        }
+        // Every column constant: an error that names one.
+        let flat: Vec<f64> = (0..40).flat_map(|_| [3.0, 1.0]).collect();
+        let err = fit_gp(&flat, &y, 2, 1, &names, &opts, &()).unwrap_err();
+        assert!(err.to_string().contains("obs[0]"), "{err}");
+        assert!(err.to_string().contains("every GP input column"), "{err}");
         let opts = FitOptions {
             inducing: 50,
             ..Default::default()

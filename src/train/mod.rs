@@ -25,7 +25,10 @@ pub mod trainer;
 
 pub use fit::{FitOptions, OutputReport, Progress, ValidationOptions, ValidationReport};
 pub use optimize::{LbfgsOptions, Stop};
-pub use trainer::{ReferenceSource, TrainConfig, TrainOutcome, TrainReport, train};
+pub use trainer::{
+    ReferenceSource, Scoring, TrainConfig, TrainOutcome, TrainReport, score_scale, train,
+    with_scoring,
+};
 
 use crate::gp::GpError;
 use crate::model::SnapshotError;
@@ -57,7 +60,7 @@ pub enum TrainError {
         what: &'static str,
     },
     #[error(
-        "GP input column {column} ({name}) is constant in the training rows; the GP cannot use it (record more varied data)"
+        "every GP input column is constant in the training rows (column {column}, {name}, among them); record more varied data"
     )]
     ConstantInput { column: usize, name: String },
     #[error("choosing inducing points: {0}")]

@@ -9,7 +9,10 @@ use super::dataset::{GpData, gp_data, input_names, train_rows};
 use super::fit::{FitOptions, OutputReport, Progress, fit_gp};
 use crate::data::Transition;
 use crate::gp::GpModel;
-use crate::model::{LabelTransform, ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
+use crate::model::{
+    LabelTransform, ModelSnapshot, MonitorKind, ReferenceStats, ScoreKind, ScoreSettings,
+    TrainingMeta,
+};
 use crate::monitor::{LoadedModel, score_all};
 
 /// What to train.
@@ -19,6 +22,83 @@ pub struct TrainConfig {
     pub kind: MonitorKind,
     pub fit: FitOptions,
     pub label_transform: Option<LabelTransform>,
+    /// How the model will score transitions; its reference statistics are of this score.
+    pub scoring: Scoring,
+}
+
+/// How a GP model scores, and the floor under its reference spread.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scoring {
+    pub settings: ScoreSettings,
+    /// The reference spread's floor as a fraction of the score's natural scale
+    /// ([`score_scale`]); 0 for none (the paper).
+    pub floor: f64,
+}
+
+impl Scoring {
+    /// The paper's: MSE of every step, no floor.
+    pub const PAPER: Scoring = Scoring {
+        settings: ScoreSettings::PAPER,
+        floor: 0.0,
+    };
+
+    /// envdrift's default (see `docs/evaluation.md`, "Choosing the defaults", for the
+    /// measurements behind it).
+    pub const DEFAULT: Scoring = Scoring::PAPER;
+
+    pub fn describe(&self) -> String {
+        format!(
+            "{}, sigma floor {:e} of scale",
+            self.settings.describe(),
+            self.floor
+        )
+    }
+}
+
+/// The natural scale of a score, against which the reference floor is set: for the MSE, the
+/// error of a model that knows nothing (the GP's prior variance `outputscale + noise`, the
+/// targets' variance, averaged over outputs); the variance-weighed scores are already in
+/// units of the model's own uncertainty, so 1.
+pub fn score_scale(model: &GpModel, kind: ScoreKind) -> f64 {
+    match kind {
+        ScoreKind::Mse => {
+            model
+                .outputs
+                .iter()
+                .map(|g| g.kernel.outputscale + g.noise)
+                .sum::<f64>()
+                / model.outputs.len().max(1) as f64
+        }
+        ScoreKind::Ssr | ScoreKind::Nlpd => 1.0,
+    }
+}
+
+/// The snapshot scoring as `scoring` says, with reference statistics recomputed from `rows`
+/// (a reference run of the training environment). Lets one fitted GP be compared under every
+/// score without refitting.
+pub fn with_scoring(
+    snapshot: &ModelSnapshot,
+    scoring: Scoring,
+    rows: &[Transition],
+) -> Result<ModelSnapshot, TrainError> {
+    if !(scoring.floor.is_finite() && scoring.floor >= 0.0) {
+        return Err(TrainError::Invalid(format!(
+            "the reference floor must be a finite fraction >= 0, got {}",
+            scoring.floor
+        )));
+    }
+    let Some(gp) = snapshot.gp.as_ref() else {
+        return Err(TrainError::NotAGpMonitor(snapshot.kind.name()));
+    };
+    let floor = scoring.floor * score_scale(gp, scoring.settings.kind);
+    let mut s = snapshot.clone();
+    s.score = scoring.settings;
+    let loaded = LoadedModel::new(s.clone()).map_err(TrainError::Snapshot)?;
+    s.reference = reference_stats(&loaded, rows)?;
+    s.reference.sigma_floor = floor;
+    s.meta.notes.retain(|(k, _)| k != "score");
+    s.meta.notes.push(("score".into(), scoring.describe()));
+    Ok(s)
 }
 
 /// Where the reference statistics came from.
@@ -49,6 +129,9 @@ pub struct TrainReport {
     pub heldout_mse: Vec<f64>,
     pub heldout_nlpd: Vec<f64>,
     pub reference_source: ReferenceSource,
+    /// Input columns left out of the GP because they were constant in the training rows
+    /// (index into the monitor's input, and its name).
+    pub dropped_inputs: Vec<(usize, String)>,
 }
 
 #[derive(Debug, Clone)]
@@ -62,7 +145,7 @@ pub struct TrainOutcome {
 pub fn heldout_metrics(model: &GpModel, data: &GpData) -> (Vec<f64>, Vec<f64>) {
     let (d, p) = (data.input_dim, data.output_dim);
     let n = data.rows().max(1) as f64;
-    let mut scratch = vec![0.0; d];
+    let mut scratch = vec![0.0; model.feature_dim()];
     let mut mse = vec![0.0; p];
     let mut nlpd = vec![0.0; p];
     for (x, y) in data
@@ -115,6 +198,12 @@ pub fn train(
         progress,
     )?;
     let (heldout_mse, heldout_nlpd) = heldout_metrics(&model, &heldout);
+    let dropped_inputs: Vec<(usize, String)> = model
+        .standardizer
+        .dropped()
+        .into_iter()
+        .map(|c| (c, names.get(c).cloned().unwrap_or_default()))
+        .collect();
 
     let mut notes = vec![
         ("optimizer".to_string(), "lbfgs".to_string()),
@@ -160,21 +249,33 @@ pub fn train(
             }),
         ));
     }
+    if !dropped_inputs.is_empty() {
+        notes.push((
+            "dropped_inputs".into(),
+            dropped_inputs
+                .iter()
+                .map(|(c, n)| format!("{c} ({n})"))
+                .collect::<Vec<_>>()
+                .join(", "),
+        ));
+    }
     let reference_source = match reference {
         Some(_) => ReferenceSource::File,
         None => ReferenceSource::Heldout,
     };
     notes.push(("reference".into(), reference_source.name().into()));
-    let mut snapshot = ModelSnapshot {
+    let snapshot = ModelSnapshot {
         kind: cfg.kind,
         obs_dim: all.obs_dim,
         action_dim: all.action_dim,
         gp: Some(model),
         label_transform: cfg.label_transform,
+        score: crate::model::ScoreSettings::PAPER,
         // Provisional: replaced below by the statistics of the model's own reference scores.
         reference: ReferenceStats {
             mu: 0.0,
             sigma: 1.0,
+            sigma_floor: 0.0,
             n: 0,
             sample: Vec::new(),
         },
@@ -190,9 +291,8 @@ pub fn train(
             notes,
         },
     };
-    let loaded = LoadedModel::new(snapshot.clone()).map_err(TrainError::Snapshot)?;
     let ref_rows = reference.unwrap_or(&data[n_train..]);
-    snapshot.reference = reference_stats(&loaded, ref_rows)?;
+    let snapshot = with_scoring(&snapshot, cfg.scoring, ref_rows)?;
     Ok(TrainOutcome {
         snapshot,
         report: TrainReport {
@@ -203,6 +303,7 @@ pub fn train(
             heldout_mse,
             heldout_nlpd,
             reference_source,
+            dropped_inputs,
         },
     })
 }
