@@ -39,6 +39,7 @@ pub mod eval;
 pub mod gp;
 pub mod model;
 pub mod monitor;
+pub mod report;
 pub mod sim;
 pub mod train;
 
