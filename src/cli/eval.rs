@@ -2,6 +2,7 @@ use std::process::ExitCode;
 
 use std::path::PathBuf;
 
+use anyhow::Context;
 use envdrift::detect::DetectorSpec;
 use envdrift::eval::{
     DataSource, EvalReport, LabelChoice, ProtocolConfig, ProtocolProgress, RecordingSource,
@@ -12,6 +13,8 @@ use envdrift::train::{FitOptions, LbfgsOptions};
 
 /// The paper's published results (Table III), for side-by-side comparison.
 const PUBLISHED: &str = include_str!("../../tests/data/published/published-summary.csv");
+/// The paper's raw results, 30 runs per cell, for its ranks and critical differences.
+const PUBLISHED_RUNS: &str = include_str!("../../tests/data/published/published-runs.csv");
 
 /// Run the paper's experiment: train GPAction and GPState, then score drifting production
 /// runs with every detector and method, and compare with the published results. Runs come
@@ -73,6 +76,10 @@ pub struct Args {
     pub jobs: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Write the report (tables as CSV and Markdown, ranks, figures, index.html) to this
+    /// folder.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
     /// Print the whole report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -151,6 +158,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             seed: args.seed,
         }));
     }
+    if let Some(dir) = &args.report {
+        // Fail now, not after an hour of evaluation, if the report cannot be written there.
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the report folder {}", dir.display()))?;
+    }
     let mut reports = Vec::with_capacity(sources.len());
     for source in &sources {
         eprintln!("== {}", source.describe());
@@ -159,6 +171,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             print_tables(&report);
         }
         reports.push(report);
+    }
+    if let Some(dir) = &args.report {
+        let written = envdrift::report::write_report(&reports, PUBLISHED, PUBLISHED_RUNS, dir)
+            .with_context(|| format!("writing the report to {}", dir.display()))?;
+        eprintln!(
+            "report: {} ({written} files)",
+            dir.join("index.html").display()
+        );
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&reports)?);

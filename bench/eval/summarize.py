@@ -1,0 +1,53 @@
+"""Summarise `envdrift eval --json` output per variant: false alarms, delay, detections and AUC
+of GPAction (and GPState), averaged over detectors, to compare scoring and detection variants.
+
+    python3 bench/eval/summarize.py results.json [more.json ...]
+
+Prints one Markdown table per environment: per variant, per method (GPAction, GPState), the
+mean false alarms F (alarms before the drift), mean delay D, runs detected, the AUC, and the
+average rank on the normalised score S (among the 4 methods, within that variant). Also
+`F/kstep`: false alarms per 1,000 undrifted steps, the worst over the detectors.
+"""
+import json
+import sys
+
+
+def main(paths):
+    for path in paths:
+        with open(path) as f:
+            reports = json.load(f)
+        if isinstance(reports, dict):
+            reports = [reports]
+        for r in reports:
+            print(f"\n### {r['env']} ({r['runs']} runs; {r['source']})\n")
+            dets = r["detectors"]
+            print("| variant | method | F mean | F max det | D mean | detected | AUC | rank S |")
+            print("|---|---|---:|---:|---:|---:|---:|---:|")
+            for v in r["variants"]:
+                name = v["variant"]["name"]
+                ranks = dict(v["average_ranks"])
+                aucs = {m: (a, s) for m, a, s in v["auc"]}
+                for method in ["GPAction", "GPState"]:
+                    fs, ds, det, runs, fmax = [], [], 0, 0, 0.0
+                    per_det = []
+                    for b in v["blocks"]:
+                        for m in b["methods"]:
+                            if m["method"] != method:
+                                continue
+                            fs.append(m["false_alarms_mean"])
+                            ds.append(m["delay_mean"])
+                            det += m["detected_runs"]
+                            runs += len(m["outcomes"])
+                            per_det.append(f"{b['detector']}={m['false_alarms_mean']:.2f}")
+                            fmax = max(fmax, m["false_alarms_mean"])
+                    a, s = aucs.get(method, (float("nan"), float("nan")))
+                    print(f"| {name} | {method} | {sum(fs)/len(fs):.2f} | {fmax:.2f} | "
+                          f"{sum(ds)/len(ds):.0f} | {det}/{runs} | {a:.3f} ± {s:.3f} | "
+                          f"{ranks.get(method, float('nan')):.2f} |")
+            print()
+            for v in r["variants"]:
+                print(f"- {v['variant']['name']}: {v['description']}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
