@@ -51,3 +51,24 @@ def main(paths):
 
 if __name__ == "__main__":
     main(sys.argv[1:])
+
+
+def per_detector(path, method="GPAction"):
+    """Per variant and detector: F, D and detected runs of one method."""
+    with open(path) as f:
+        reports = json.load(f)
+    if isinstance(reports, dict):
+        reports = [reports]
+    for r in reports:
+        print(f"\n#### {r['env']}: {method} per detector (F / D / detected)\n")
+        dets = r["detectors"]
+        print("| variant | " + " | ".join(dets) + " |")
+        print("|---|" + "---:|" * len(dets))
+        for v in r["variants"]:
+            cells = []
+            for b in v["blocks"]:
+                for m in b["methods"]:
+                    if m["method"] == method:
+                        cells.append(f"{m['false_alarms_mean']:.2f} / {m['delay_mean']:.0f} / "
+                                     f"{m['detected_runs']}")
+            print(f"| {v['variant']['name']} | " + " | ".join(cells) + " |")

@@ -358,6 +358,9 @@ impl Config {
                     ));
                 }
             }
+            m.options
+                .validate()
+                .map_err(|r| invalid(format!("{key}.options"), r))?;
             match (&m.model, &m.avg_reward) {
                 (Some(_), Some(_)) => {
                     return Err(invalid(key, "set either `model` or `avg_reward`, not both"));
@@ -625,6 +628,26 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert!(e.starts_with("monitor:"), "{e}");
         let e = err(&format!("{MINIMAL}\n[zenoh]\nmode = \"client\"\n"));
         assert!(e.starts_with("zenoh.connect:"), "{e}");
+        let with_options =
+            |o: &str| MINIMAL.replace("detector =", &format!("options = {o}\ndetector ="));
+        let e = err(&with_options("{ sign_window = 0 }"));
+        assert!(e.starts_with("monitor[0].options:"), "{e}");
+        let e = err(&with_options("{ sign_rule = \"mean\" }"));
+        assert!(e.contains("sign_rule") || e.contains("mean"), "{e}");
+        let c = parse(&with_options(
+            "{ sign_rule = \"window-mean\", sign_window = 12, reset_on_suppressed = false }",
+        ))
+        .unwrap();
+        let o = c.monitors[0].options;
+        assert_eq!(
+            (
+                o.sign_rule,
+                o.sign_window,
+                o.reset_on_suppressed,
+                o.sign_filter
+            ),
+            (crate::monitor::SignRule::WindowMean, 12, false, true)
+        );
     }
 
     #[test]

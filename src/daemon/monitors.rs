@@ -56,6 +56,9 @@ pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, String> {
         ),
         (None, None) => return Err(format!("{key}: needs `model` or `avg_reward`")),
     };
+    cfg.options
+        .validate()
+        .map_err(|e| format!("{key}.options: {e}"))?;
     let def = MonitorDef {
         name: cfg.name.clone(),
         patterns: cfg.agents.clone(),
