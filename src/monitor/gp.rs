@@ -175,4 +175,92 @@ mod tests {
         gp_example(MonitorKind::GpState, &tr, label, &mut input, &mut target);
         assert_eq!((input, target), ([1.0, 2.0, -1e-5, 0.0], [0.5, -1.0]));
     }
+
+    fn transition<'a>(
+        obs: &'a [f64],
+        action: &'a [f64],
+        next: &'a [f64],
+        end: bool,
+    ) -> TransitionRef<'a> {
+        TransitionRef {
+            obs,
+            action,
+            reward: 0.0,
+            next_obs: next,
+            terminated: false,
+            truncated: end,
+        }
+    }
+
+    fn model_with(score: ScoreSettings) -> Arc<LoadedModel> {
+        let mut s = crate::model::synthetic_snapshot(MonitorKind::GpAction, 2, 2, 8, 11).unwrap();
+        s.score = score;
+        LoadedModel::new(s).unwrap()
+    }
+
+    #[test]
+    fn the_variance_weighed_scores_follow_their_formulas() {
+        use crate::model::ScoreKind;
+        let (obs, action, next) = ([0.3, -0.2], [0.5, -1.0], [0.1, 0.4]);
+        let tr = transition(&obs, &action, &next, false);
+        let score = |kind| {
+            let m = model_with(ScoreSettings {
+                kind,
+                skip_after_reset: 0,
+            });
+            m.monitor().score(&tr).unwrap().unwrap()
+        };
+        // By hand: the GP's mean and variance at the input, output by output.
+        let m = model_with(ScoreSettings::PAPER);
+        let gp = m.snapshot.gp.as_ref().unwrap();
+        let x = [0.3, -0.2, 0.1 - 0.3, 0.4 + 0.2];
+        let mut z = [0.0; 4];
+        gp.standardizer.apply_into(&x, &mut z);
+        let (mut mse, mut ssr, mut nlpd) = (0.0, 0.0, 0.0);
+        for (j, out) in gp.outputs.iter().enumerate() {
+            let e = action[j] - out.predict_mean(&z);
+            let v = out.predict_var(&z) + out.noise;
+            mse += e * e / 2.0;
+            ssr += e * e / v / 2.0;
+            nlpd += (0.5 * (2.0 * std::f64::consts::PI * v).ln() + 0.5 * e * e / v) / 2.0;
+        }
+        for (kind, want) in [
+            (ScoreKind::Mse, mse),
+            (ScoreKind::Ssr, ssr),
+            (ScoreKind::Nlpd, nlpd),
+        ] {
+            let got = score(kind);
+            assert!(
+                (got - want).abs() <= 1e-12 * want.abs().max(1.0),
+                "{kind:?}: {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn skips_the_first_steps_of_every_episode() {
+        let m = model_with(ScoreSettings {
+            kind: crate::model::ScoreKind::Mse,
+            skip_after_reset: 2,
+        });
+        let mut mon = m.monitor();
+        let (o, a) = ([0.1, 0.2], [0.0, 0.0]);
+        // Episode of 4 steps (the last truncated), then a new one: None, None, score, score,
+        // then None, None, score again.
+        let ends = [false, false, false, true, false, false, false];
+        let scored: Vec<bool> = ends
+            .iter()
+            .map(|&end| mon.score(&transition(&o, &a, &o, end)).unwrap().is_some())
+            .collect();
+        assert_eq!(scored, [false, false, true, true, false, false, true]);
+        // A rejected transition does not count as a step of the episode.
+        let mut mon = m.monitor();
+        assert!(mon.score(&transition(&[0.1], &a, &[0.1], false)).is_err());
+        assert!(mon.score(&transition(&o, &a, &o, false)).unwrap().is_none());
+        assert!(mon.score(&transition(&o, &a, &o, false)).unwrap().is_none());
+        assert!(mon.score(&transition(&o, &a, &o, false)).unwrap().is_some());
+        // reset() starts a new episode.
+        mon.reset();
+        assert!(mon.score(&transition(&o, &a, &o, false)).unwrap().is_none());
+    }
 }
