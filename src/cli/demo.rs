@@ -125,7 +125,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             ..FitOptions::default()
         },
         label_transform: None,
-        scoring: envdrift::train::Scoring::PAPER,
+        scoring: envdrift::train::Scoring::DEFAULT,
     };
     let outcome = train(&training, "simulated", Some(&reference), &cfg, &())?;
     let model_path = dir.join("gp-action.envdrift");

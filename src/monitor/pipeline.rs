@@ -83,7 +83,10 @@ impl PipelineOptions {
         seed: 0,
     };
 
-    /// envdrift's default (see `docs/evaluation.md`, "Choosing the defaults").
+    /// envdrift's default: the paper's rules. The window-mean sign rule and keeping the
+    /// detector's state after a suppressed detection shorten delays (KSWIN on the simulator:
+    /// 3477 to 1 step) but add false alarms on every environment measured (KSWIN: 0 to 4.7 per
+    /// run), so they are options; `docs/evaluation.md`, "Choosing the defaults".
     pub const DEFAULT: PipelineOptions = PipelineOptions::PAPER;
 
     pub fn validate(&self) -> Result<(), String> {

@@ -42,9 +42,14 @@ impl Scoring {
         floor: 0.0,
     };
 
-    /// envdrift's default (see `docs/evaluation.md`, "Choosing the defaults", for the
-    /// measurements behind it).
-    pub const DEFAULT: Scoring = Scoring::PAPER;
+    /// envdrift's default: the paper's MSE of every step, with the reference spread floored
+    /// at 1e-3 of the targets' variance. On the tune recordings it cut GPAction's false alarms
+    /// by a fifth (SAC Pendulum) to two thirds (the simulator's tight fit) for 4-7% more
+    /// delay; `docs/evaluation.md`, "Choosing the defaults", has the measurements.
+    pub const DEFAULT: Scoring = Scoring {
+        settings: ScoreSettings::PAPER,
+        floor: 1e-3,
+    };
 
     pub fn describe(&self) -> String {
         format!(
