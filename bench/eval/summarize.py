@@ -12,15 +12,17 @@ import json
 import sys
 
 
+def load(path):
+    """The reports of one `envdrift eval --json` file (a list; an older single object too)."""
+    with open(path) as f:
+        reports = json.load(f)
+    return [reports] if isinstance(reports, dict) else reports
+
+
 def main(paths):
     for path in paths:
-        with open(path) as f:
-            reports = json.load(f)
-        if isinstance(reports, dict):
-            reports = [reports]
-        for r in reports:
+        for r in load(path):
             print(f"\n### {r['env']} ({r['runs']} runs; {r['source']})\n")
-            dets = r["detectors"]
             print("| variant | method | F mean | F max det | D mean | detected | AUC | rank S |")
             print("|---|---|---:|---:|---:|---:|---:|---:|")
             for v in r["variants"]:
@@ -55,11 +57,7 @@ if __name__ == "__main__":
 
 def per_detector(path, method="GPAction"):
     """Per variant and detector: F, D and detected runs of one method."""
-    with open(path) as f:
-        reports = json.load(f)
-    if isinstance(reports, dict):
-        reports = [reports]
-    for r in reports:
+    for r in load(path):
         print(f"\n#### {r['env']}: {method} per detector (F / D / detected)\n")
         dets = r["detectors"]
         print("| variant | " + " | ".join(dets) + " |")
