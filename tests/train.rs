@@ -66,6 +66,22 @@ fn config(kind: MonitorKind) -> TrainConfig {
     }
 }
 
+/// `envdrift replay` of a trained model on a transition file exits 0.
+fn replay_succeeds(model: &std::path::Path, data: &std::path::Path, detector: &str) {
+    let replay = Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .args(["replay", "--detector", detector, "--model"])
+        .arg(model)
+        .arg("--data")
+        .arg(data)
+        .output()
+        .unwrap();
+    assert!(
+        replay.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+}
+
 fn variance(v: &[f64]) -> f64 {
     let m = v.iter().sum::<f64>() / v.len() as f64;
     v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64
@@ -259,18 +275,7 @@ fn cli_trains_a_model_that_replay_serves_and_names_bad_input() {
     assert!(snap.meta.created_unix > 0);
     assert_eq!(summary["model_id"], snap.id().unwrap());
 
-    let replay = Command::new(env!("CARGO_BIN_EXE_envdrift"))
-        .args(["replay", "--detector", "page-hinkley", "--model"])
-        .arg(&model)
-        .arg("--data")
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(
-        replay.status.success(),
-        "{}",
-        String::from_utf8_lossy(&replay.stderr)
-    );
+    replay_succeeds(&model, &data, "page-hinkley");
 
     // A constant observation column (Reacher's target never moves within an episode) does not
     // stop the fit: it is left out with a warning that names it, and the model records it.
@@ -315,18 +320,7 @@ fn cli_trains_a_model_that_replay_serves_and_names_bad_input() {
         .unwrap();
     let text = String::from_utf8_lossy(&inspect.stdout);
     assert!(text.contains("input columns 1 left out"), "{text}");
-    let replay = Command::new(env!("CARGO_BIN_EXE_envdrift"))
-        .args(["replay", "--detector", "adwin", "--model"])
-        .arg(&dropped)
-        .arg("--data")
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(
-        replay.status.success(),
-        "{}",
-        String::from_utf8_lossy(&replay.stderr)
-    );
+    replay_succeeds(&dropped, &data, "adwin");
 
     // Only a data set whose every input is constant is refused, naming a column.
     for r in &mut rows {

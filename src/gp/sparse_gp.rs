@@ -209,23 +209,12 @@ impl SparseGp {
         (self.mean + acc, (s - s * s * quad).max(0.0))
     }
 
-    /// Latent predictive variance at a standardised input (allocates one `m`-vector; meant for
+    /// Latent predictive variance at a standardised input: [`SparseGp::predict_mean_var`]'s,
+    /// with its scratch allocated here (one `m`-vector; meant for
     /// diagnostics and densities, not the per-step path). Clamped at zero against rounding.
     pub fn predict_var(&self, x: &[f64]) -> f64 {
-        let m = self.num_inducing();
-        let d = self.input_dim();
-        let k: Vec<f64> = self
-            .inducing
-            .chunks_exact(d)
-            .map(|z| self.kernel.eval(x, z))
-            .collect();
-        let b = &self.cache.var_b;
-        let mut quad = 0.0;
-        for i in 0..m {
-            let row = &b[i * m..(i + 1) * m];
-            quad += k[i] * row.iter().zip(&k).map(|(b, k)| b * k).sum::<f64>();
-        }
-        (self.kernel.outputscale - quad).max(0.0)
+        let mut kbuf = vec![0.0; self.num_inducing()];
+        self.predict_mean_var(x, &mut kbuf).1
     }
 }
 
@@ -333,17 +322,14 @@ mod tests {
     }
 
     #[test]
-    fn mean_and_variance_together_match_the_separate_paths() {
+    fn the_joint_mean_matches_the_mean_alone() {
+        // predict_var is predict_mean_var's variance; matches_exact_gp_posterior checks it
+        // against the textbook formula.
         let (gp, ..) = exact_case();
         let mut kbuf = [0.0; 4];
         for x in [[0.4, 0.2], [-1.0, 2.0], [3.0, 0.0]] {
-            let (m, v) = gp.predict_mean_var(&x, &mut kbuf);
+            let (m, _) = gp.predict_mean_var(&x, &mut kbuf);
             assert!((m - gp.predict_mean(&x)).abs() < 1e-14);
-            assert!(
-                (v - gp.predict_var(&x)).abs() < 1e-12,
-                "{v} vs {}",
-                gp.predict_var(&x)
-            );
         }
     }
 

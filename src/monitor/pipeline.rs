@@ -339,10 +339,6 @@ impl Pipeline {
         self.recent.clear();
     }
 
-    pub fn options(&self) -> &PipelineOptions {
-        &self.options
-    }
-
     pub fn model(&self) -> &Arc<LoadedModel> {
         &self.model
     }
