@@ -11,9 +11,10 @@ use std::sync::Arc;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use envdrift::daemon::agents::{AgentsView, Engine};
 use envdrift::daemon::metrics::Metrics;
-use envdrift::daemon::{Config, monitors, wire};
+use envdrift::daemon::{Config, monitors};
 use envdrift::data::Transition;
 use envdrift::model::{MonitorKind, synthetic_snapshot};
+use envdrift::wire;
 
 const AGENTS: usize = 1000;
 const EPISODE: u64 = 100;

@@ -45,6 +45,7 @@ pub mod monitor;
 pub mod report;
 pub mod sim;
 pub mod train;
+pub mod wire;
 
 #[cfg(feature = "daemon")]
 pub mod agent;

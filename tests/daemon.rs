@@ -9,11 +9,11 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use envdrift::daemon::wire::encode_binary_steps;
 use envdrift::daemon::{Config, Daemon};
 use envdrift::data::Transition;
 use envdrift::gp::{GpModel, SeArd, SparseGp, Standardizer};
 use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
+use envdrift::wire::encode_binary_steps;
 use serde_json::{Value, json};
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -333,9 +333,7 @@ async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counte
     let fast = session
         .declare_publisher("envdrift/walker-2/step")
         .congestion_control(CongestionControl::Block)
-        .encoding(Encoding::from(
-            envdrift::daemon::wire::BINARY_STEPS_ENCODING,
-        ))
+        .encoding(Encoding::from(envdrift::wire::BINARY_STEPS_ENCODING))
         .await
         .unwrap();
     let batch: Vec<Transition> = (0..64)

@@ -4,6 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# The layering (docs/architecture.md): the numeric core builds without the daemon feature, so
+# it cannot import tokio or Zenoh. Then lints, as errors, over every target.
+cargo check --no-default-features --all-targets
+cargo clippy --all-targets -- -D warnings
 cargo test --all-targets
 cargo test --doc
 
@@ -13,5 +17,5 @@ if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv && .venv/bin/pip install -q -e 'clients/python[test]'
 fi
 cargo build --bin envdrift
-ENVDRIFT_BIN="${ENVDRIFT_BIN:-$PWD/target/debug/envdrift}" PATH="$PWD/.venv/bin:$PATH" \
+ENVDRIFT_BIN="${ENVDRIFT_BIN:-${CARGO_TARGET_DIR:-$PWD/target}/debug/envdrift}" PATH="$PWD/.venv/bin:$PATH" \
     .venv/bin/python -m pytest clients/python/tests deploy/tests

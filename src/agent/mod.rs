@@ -18,8 +18,9 @@ use zenoh::bytes::Encoding;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 
-use crate::daemon::wire::BINARY_STEPS_ENCODING;
 use crate::data::{Transition, TransitionRef};
+use crate::wire::binary::{self, HEADER_LEN};
+use crate::wire::{self, ActionMsg, BINARY_STEPS_ENCODING, StateMsg, StepMsg, Topic};
 
 #[derive(Debug, thiserror::Error)]
 pub enum AgentError {
@@ -112,35 +113,6 @@ impl std::ops::AddAssign for SendStats {
     }
 }
 
-#[derive(Serialize)]
-struct StateJson<'a> {
-    t: u64,
-    obs: &'a [f64],
-    #[serde(skip_serializing_if = "Option::is_none")]
-    reward: Option<f64>,
-    terminated: bool,
-    truncated: bool,
-    episode_start: bool,
-}
-
-#[derive(Serialize)]
-struct ActionJson<'a> {
-    t: u64,
-    action: &'a [f64],
-}
-
-#[derive(Serialize)]
-struct StepJson<'a> {
-    obs: &'a [f64],
-    action: &'a [f64],
-    reward: f64,
-    next_obs: &'a [f64],
-    terminated: bool,
-    truncated: bool,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    t: Option<u64>,
-}
-
 enum Wire {
     StateAction {
         state: Publisher<'static>,
@@ -170,9 +142,6 @@ pub struct AgentPublisher {
     last_put: Option<Instant>,
 }
 
-const BINARY_HEADER: usize = 16;
-const NO_T: u64 = u64::MAX;
-
 async fn publisher(
     session: &zenoh::Session,
     key: String,
@@ -186,30 +155,9 @@ async fn publisher(
         .map_err(zerr)
 }
 
-fn valid_name(name: &str) -> bool {
-    (1..=128).contains(&name.len())
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'.' | b'-'))
-}
-
+/// The wire's step check, as a publisher error: a step the daemon would reject is not sent.
 fn check(t: Option<u64>, tr: &TransitionRef<'_>) -> Result<(), AgentError> {
-    let bad = |what: String| Err(AgentError::Step { t, what });
-    if tr.obs.is_empty() || tr.action.is_empty() {
-        return bad("obs and action must not be empty".into());
-    }
-    if tr.next_obs.len() != tr.obs.len() {
-        return bad(format!(
-            "next_obs has {} values, obs {}",
-            tr.next_obs.len(),
-            tr.obs.len()
-        ));
-    }
-    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-    if !(finite(tr.obs) && finite(tr.action) && finite(tr.next_obs) && tr.reward.is_finite()) {
-        return bad("a value is NaN or infinite (not JSON, and the daemon rejects it)".into());
-    }
-    Ok(())
+    wire::check_step(tr).map_err(|(_, what)| AgentError::Step { t, what })
 }
 
 impl AgentPublisher {
@@ -220,19 +168,20 @@ impl AgentPublisher {
         agent: &str,
         mode: PublishMode,
     ) -> Result<Self, AgentError> {
-        if !valid_name(agent) {
+        if !wire::is_name(agent) {
             return Err(AgentError::AgentName(agent.to_string()));
         }
         let key_prefix = format!("{prefix}/{agent}");
+        let key = |topic| wire::key(prefix, agent, topic);
         let json = Encoding::APPLICATION_JSON;
         let wire = match mode {
             PublishMode::StateAction => Wire::StateAction {
-                state: publisher(session, format!("{key_prefix}/state"), json.clone()).await?,
-                action: publisher(session, format!("{key_prefix}/action"), json).await?,
+                state: publisher(session, key(Topic::State), json.clone()).await?,
+                action: publisher(session, key(Topic::Action), json).await?,
                 last: None,
             },
             PublishMode::StepJson => Wire::Step {
-                step: publisher(session, format!("{key_prefix}/step"), json).await?,
+                step: publisher(session, key(Topic::Step), json).await?,
             },
             PublishMode::Binary { batch } => {
                 if !(1..=PublishMode::MAX_BATCH).contains(&batch) {
@@ -243,7 +192,7 @@ impl AgentPublisher {
                 }
                 let enc = Encoding::from(BINARY_STEPS_ENCODING);
                 Wire::Binary {
-                    step: publisher(session, format!("{key_prefix}/step"), enc).await?,
+                    step: publisher(session, key(Topic::Step), enc).await?,
                     batch,
                     buf: Vec::new(),
                     count: 0,
@@ -346,34 +295,11 @@ impl AgentPublisher {
                     .as_ref()
                     .is_some_and(|(lt, lobs)| *lt == t && lobs.as_slice() == tr.obs);
                 if !continues {
-                    let msg = StateJson {
-                        t,
-                        obs: tr.obs,
-                        reward: None,
-                        terminated: false,
-                        truncated: false,
-                        episode_start: true,
-                    };
-                    out.bytes += put_json(state, &msg).await?;
+                    out.bytes += put_json(state, &StateMsg::start(t, tr.obs)).await?;
                     out.messages += 1;
                 }
-                out.bytes += put_json(
-                    action,
-                    &ActionJson {
-                        t,
-                        action: tr.action,
-                    },
-                )
-                .await?;
-                let msg = StateJson {
-                    t: next_t,
-                    obs: tr.next_obs,
-                    reward: Some(tr.reward),
-                    terminated: tr.terminated,
-                    truncated: tr.truncated,
-                    episode_start: false,
-                };
-                out.bytes += put_json(state, &msg).await?;
+                out.bytes += put_json(action, &ActionMsg::new(t, tr.action)).await?;
+                out.bytes += put_json(state, &StateMsg::next(next_t, tr)).await?;
                 out.messages += 2;
                 if tr.terminated || tr.truncated {
                     *last = None;
@@ -385,16 +311,7 @@ impl AgentPublisher {
                 }
             }
             Wire::Step { step } => {
-                let msg = StepJson {
-                    obs: tr.obs,
-                    action: tr.action,
-                    reward: tr.reward,
-                    next_obs: tr.next_obs,
-                    terminated: tr.terminated,
-                    truncated: tr.truncated,
-                    t,
-                };
-                out.bytes += put_json(step, &msg).await?;
+                out.bytes += put_json(step, &StepMsg::new(t, tr)).await?;
                 out.messages += 1;
             }
             Wire::Binary {
@@ -406,7 +323,7 @@ impl AgentPublisher {
             } => {
                 let d = (tr.obs.len(), tr.action.len());
                 let (od, ad) = *dims.get_or_insert(d);
-                if d != (od, ad) || u16::try_from(od).is_err() || u16::try_from(ad).is_err() {
+                if d != (od, ad) || binary::header_dims(od, ad).is_err() {
                     return Err(AgentError::Step {
                         t,
                         what: format!(
@@ -417,16 +334,11 @@ impl AgentPublisher {
                 }
                 if *count == 0 {
                     buf.clear();
-                    buf.reserve(BINARY_HEADER + *batch * (24 + 8 * (2 * od + ad)));
-                    buf.extend_from_slice(&[0u8; BINARY_HEADER]);
+                    buf.reserve(HEADER_LEN + *batch * binary::record_len(od, ad));
+                    // Filled in when the batch goes out and its count is known.
+                    buf.extend_from_slice(&[0u8; HEADER_LEN]);
                 }
-                buf.extend_from_slice(&t.unwrap_or(NO_T).to_le_bytes());
-                let flags = u64::from(tr.terminated) | (u64::from(tr.truncated) << 1);
-                buf.extend_from_slice(&flags.to_le_bytes());
-                buf.extend_from_slice(&tr.reward.to_le_bytes());
-                for x in tr.obs.iter().chain(tr.action).chain(tr.next_obs) {
-                    buf.extend_from_slice(&x.to_le_bytes());
-                }
+                binary::push_record(buf, t, tr);
                 *count += 1;
                 if *count < *batch {
                     // Counted when the batch goes out.
@@ -457,11 +369,11 @@ impl AgentPublisher {
         }
         let (od, ad) = dims.unwrap_or((0, 0));
         // Checked against u16 when the first step was buffered; the batch is at most MAX_BATCH.
-        let header = binary_header(*count as u32, od as u16, ad as u16);
-        if let Some(h) = buf.get_mut(..BINARY_HEADER) {
+        let header = binary::header(*count as u32, od as u16, ad as u16);
+        if let Some(h) = buf.get_mut(..HEADER_LEN) {
             h.copy_from_slice(&header);
         }
-        let cap = BINARY_HEADER + *batch * (24 + 8 * (2 * od + ad));
+        let cap = HEADER_LEN + *batch * binary::record_len(od, ad);
         let payload = std::mem::replace(buf, Vec::with_capacity(cap));
         let bytes = payload.len() as u64;
         step.put(payload).await.map_err(zerr)?;
@@ -481,21 +393,8 @@ impl AgentPublisher {
     }
 }
 
-fn binary_header(count: u32, od: u16, ad: u16) -> [u8; BINARY_HEADER] {
-    let mut h = [0u8; BINARY_HEADER];
-    h[..4].copy_from_slice(b"EDS1");
-    h[4..6].copy_from_slice(&1u16.to_le_bytes());
-    h[8..12].copy_from_slice(&count.to_le_bytes());
-    h[12..14].copy_from_slice(&od.to_le_bytes());
-    h[14..16].copy_from_slice(&ad.to_le_bytes());
-    h
-}
-
 async fn put_json(p: &Publisher<'static>, msg: &impl Serialize) -> Result<u64, AgentError> {
-    let payload = serde_json::to_vec(msg).map_err(|e| AgentError::Step {
-        t: None,
-        what: e.to_string(),
-    })?;
+    let payload = wire::encode_json(msg);
     let n = payload.len() as u64;
     p.put(payload).await.map_err(zerr)?;
     Ok(n)
@@ -504,7 +403,6 @@ async fn put_json(p: &Publisher<'static>, msg: &impl Serialize) -> Result<u64, A
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::wire::encode_binary_steps;
 
     #[test]
     fn config_is_loopback_only_without_scouting() {
@@ -525,29 +423,5 @@ mod tests {
             assert!(zenoh_client_config(&[bad.into()]).is_err(), "{bad}");
         }
         assert!(zenoh_client_config(&[]).is_err());
-    }
-
-    #[test]
-    fn header_matches_the_reference_encoder() {
-        let tr = Transition {
-            obs: vec![1.0, 2.0, 3.0],
-            action: vec![0.5],
-            reward: -1.0,
-            next_obs: vec![1.5, 2.5, 3.5],
-            terminated: false,
-            truncated: true,
-            agent: None,
-            t: Some(7),
-        };
-        let reference = encode_binary_steps(&[tr.clone(), tr]).unwrap();
-        assert_eq!(&reference[..BINARY_HEADER], &binary_header(2, 3, 1));
-    }
-
-    #[test]
-    fn names_are_checked() {
-        assert!(valid_name("pendulum-1.a_b"));
-        assert!(!valid_name(""));
-        assert!(!valid_name("a/b"));
-        assert!(!valid_name(&"x".repeat(129)));
     }
 }

@@ -2,7 +2,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use envdrift::daemon::{Config, Daemon, monitors};
+use envdrift::daemon::{self, Config, Signal, monitors};
 use tokio::signal::unix::{SignalKind, signal};
 
 /// Runs until SIGTERM or SIGINT (graceful: readiness fails, queues drain, the alarm log is
@@ -51,21 +51,20 @@ async fn serve(config: Config) -> anyhow::Result<()> {
     let mut term = signal(SignalKind::terminate()).context("SIGTERM handler")?;
     let mut int = signal(SignalKind::interrupt()).context("SIGINT handler")?;
     let mut hup = signal(SignalKind::hangup()).context("SIGHUP handler")?;
-    let daemon = Daemon::start(config).await?;
-    loop {
-        tokio::select! {
-            _ = term.recv() => { tracing::info!("SIGTERM"); break; }
-            _ = int.recv() => { tracing::info!("SIGINT"); break; }
-            _ = hup.recv() => {
-                tracing::info!("SIGHUP: reloading");
-                let report = daemon.control().reload().await;
-                if !report.ok {
-                    tracing::warn!("{}", report.summary());
-                }
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tokio::spawn(async move {
+        loop {
+            let signal = tokio::select! {
+                _ = term.recv() => { tracing::info!("SIGTERM"); Signal::Stop }
+                _ = int.recv() => { tracing::info!("SIGINT"); Signal::Stop }
+                _ = hup.recv() => { tracing::info!("SIGHUP"); Signal::Reload }
+            };
+            if tx.send(signal).await.is_err() || signal == Signal::Stop {
+                break;
             }
         }
-    }
-    daemon.shutdown().await?;
+    });
+    daemon::run(config, rx).await?;
     Ok(())
 }
 

@@ -17,9 +17,9 @@ use super::join::Joiner;
 use super::metrics::{AgentMonitor, AgentMonitorDetector, FloatGauge, Metrics};
 use super::monitors::MonitorDef;
 use super::ratelog::RateLog;
-use super::wire::{self, Sink, Topic, reason};
 use crate::data::TransitionRef;
 use crate::monitor::Pipeline;
+use crate::wire::{self, Reason, Sink, Topic};
 
 const NONE: u64 = u64::MAX;
 
@@ -183,7 +183,7 @@ impl Engine {
         }
     }
 
-    fn reject(&mut self, reason: &'static str, agent: &str, detail: &dyn std::fmt::Display) {
+    fn reject(&mut self, reason: Reason, agent: &str, detail: &dyn std::fmt::Display) {
         self.metrics.reject(reason);
         self.log.warn(reason, agent, detail);
     }
@@ -238,7 +238,7 @@ impl Engine {
         if self.agents.len() >= self.max_agents {
             let max = self.max_agents;
             self.reject(
-                reason::UNKNOWN_AGENT_LIMIT,
+                Reason::UnknownAgentLimit,
                 name,
                 &format_args!("already watching limits.max_agents = {max} agents"),
             );
@@ -252,7 +252,7 @@ impl Engine {
             .collect();
         if monitors.is_empty() {
             self.reject(
-                reason::NO_MONITOR,
+                Reason::NoMonitor,
                 name,
                 &"no monitor's `agents` pattern matches",
             );
@@ -412,7 +412,7 @@ struct AgentSink<'a> {
 }
 
 impl Sink for AgentSink<'_> {
-    fn reject(&mut self, reason: &'static str, detail: &dyn std::fmt::Display) {
+    fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display) {
         self.metrics.reject(reason);
         self.log.warn(reason, self.agent, detail);
     }
@@ -424,9 +424,9 @@ impl Sink for AgentSink<'_> {
                 && t <= last
             {
                 let r = if t == last {
-                    reason::DUPLICATE_T
+                    Reason::DuplicateT
                 } else {
-                    reason::OUT_OF_ORDER_T
+                    Reason::OutOfOrderT
                 };
                 return self.reject(r, &format_args!("step t={t} after t={last}"));
             }
@@ -535,10 +535,10 @@ detector = { kind = "adwin" }
         e.handle(&format!("envdrift/{agent}/step"), false, s.as_bytes());
     }
 
-    fn rejected(m: &Metrics, reason: &str) -> u64 {
+    fn rejected(m: &Metrics, reason: Reason) -> u64 {
         m.rejected
             .get_or_create(&super::super::metrics::Reason {
-                reason: reason.into(),
+                reason: reason.as_str().into(),
             })
             .get()
     }
@@ -558,7 +558,7 @@ detector = { kind = "adwin" }
         step(&mut e, "x-1", 0);
         step(&mut e, "y-1", 0);
         step(&mut e, "z-1", 0);
-        assert_eq!(rejected(&m, reason::UNKNOWN_AGENT_LIMIT), 1);
+        assert_eq!(rejected(&m, Reason::UnknownAgentLimit), 1);
         assert_eq!(e.agents(), 2);
         let j = view.json();
         assert_eq!(j[0].agent, "x-1");
@@ -566,7 +566,7 @@ detector = { kind = "adwin" }
         assert_eq!(j[1].monitors.len(), 1);
         assert_eq!(j[1].monitors[0].monitor, "b");
         step(&mut e, "x-1", 0);
-        assert_eq!(rejected(&m, reason::DUPLICATE_T), 1);
+        assert_eq!(rejected(&m, Reason::DuplicateT), 1);
         assert_eq!(steps(&m, "x-1", "a"), 1);
     }
 

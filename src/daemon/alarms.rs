@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::RwLock;
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -159,11 +159,6 @@ impl AlarmLog {
 
     pub fn next_seq(&self) -> u64 {
         self.next_seq
-    }
-
-    /// Size of the log in bytes (for the operations view).
-    pub fn len_bytes(&mut self) -> u64 {
-        self.file.seek(SeekFrom::End(0)).unwrap_or(0)
     }
 }
 

@@ -106,7 +106,7 @@ pub fn is_binary(sample: &Sample, binary: &Encoding) -> bool {
 }
 
 pub fn binary_encoding() -> Encoding {
-    Encoding::from(super::wire::BINARY_STEPS_ENCODING)
+    Encoding::from(crate::wire::BINARY_STEPS_ENCODING)
 }
 
 /// Publishes an alarm on `<prefix>/<agent>/alarm`, blocking under congestion rather than

@@ -9,6 +9,7 @@ use serde::Deserialize;
 
 use crate::detect::DetectorSpec;
 use crate::monitor::PipelineOptions;
+use crate::wire::{is_name, is_name_char};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -512,15 +513,6 @@ fn check_prefix(prefix: &str) -> Result<(), String> {
         }
     }
     Ok(())
-}
-
-pub(crate) fn is_name_char(c: char) -> bool {
-    c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-')
-}
-
-/// Agent and monitor names: one key segment of safe characters.
-pub(crate) fn is_name(s: &str) -> bool {
-    !s.is_empty() && s.len() <= 128 && s.chars().all(is_name_char)
 }
 
 /// `*` matches any run of characters (including none); everything else matches itself.

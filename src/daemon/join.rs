@@ -4,8 +4,8 @@
 //! one action that came before its state). What breaks the rules is reported by reason and
 //! never panics. Buffers are reused, so joining allocates nothing per step.
 
-use super::wire::{ActionMsg, Sink, StateMsg, reason};
 use crate::data::TransitionRef;
+use crate::wire::{ActionMsg, Reason, Sink, StateMsg};
 
 #[derive(Debug, Clone, Copy)]
 struct Current {
@@ -48,14 +48,6 @@ impl Joiner {
         self.early = None;
     }
 
-    /// Bytes of heap this joiner holds, for the per-agent memory budget.
-    pub fn heap_bytes(&self) -> usize {
-        8 * (self.obs.capacity()
-            + self.action.capacity()
-            + self.next_obs.capacity()
-            + self.early_action.capacity())
-    }
-
     pub fn on_state(&mut self, msg: &StateMsg, sink: &mut impl Sink) {
         let Some(cur) = self.current else {
             return self.start(msg, sink);
@@ -66,7 +58,7 @@ impl Joiner {
         }
         if msg.obs.len() != self.obs.len() {
             return sink.reject(
-                reason::WRONG_DIMENSION,
+                Reason::WrongDimension,
                 &format_args!(
                     "state t={} has {} obs values, the previous state {}",
                     msg.t,
@@ -80,16 +72,16 @@ impl Joiner {
             if msg.t <= waiting {
                 return sink.reject(
                     if msg.t == waiting || msg.t == cur.t {
-                        reason::DUPLICATE_T
+                        Reason::DuplicateT
                     } else {
-                        reason::OUT_OF_ORDER_T
+                        Reason::OutOfOrderT
                     },
                     &format_args!("state t={} while holding t={waiting}", msg.t),
                 );
             }
             // The pending state never got its action: skip that step and move on.
             sink.reject(
-                reason::MISSING_ACTION,
+                Reason::MissingAction,
                 &format_args!("no action for t={} before state t={}", cur.t, msg.t),
             );
             self.advance(waiting, p, sink);
@@ -98,16 +90,16 @@ impl Joiner {
         if msg.t <= cur.t {
             return sink.reject(
                 if msg.t == cur.t {
-                    reason::DUPLICATE_T
+                    Reason::DuplicateT
                 } else {
-                    reason::OUT_OF_ORDER_T
+                    Reason::OutOfOrderT
                 },
                 &format_args!("state t={} while holding t={}", msg.t, cur.t),
             );
         }
         if msg.t != cur.t.saturating_add(1) {
             sink.reject(
-                reason::GAP,
+                Reason::Gap,
                 &format_args!("state t={} after t={}", msg.t, cur.t),
             );
             return self.start(msg, sink);
@@ -133,7 +125,7 @@ impl Joiner {
         };
         if msg.t < cur.t {
             return sink.reject(
-                reason::OUT_OF_ORDER_T,
+                Reason::OutOfOrderT,
                 &format_args!("action t={} while holding state t={}", msg.t, cur.t),
             );
         }
@@ -142,12 +134,12 @@ impl Joiner {
         }
         if cur.ended {
             return sink.reject(
-                reason::ORPHAN_ACTION,
+                Reason::OrphanAction,
                 &format_args!("action t={} for a state that ended the episode", msg.t),
             );
         }
         if self.has_action {
-            return sink.reject(reason::DUPLICATE_T, &format_args!("action t={}", msg.t));
+            return sink.reject(Reason::DuplicateT, &format_args!("action t={}", msg.t));
         }
         self.action.clear();
         self.action.extend_from_slice(&msg.action);
@@ -162,7 +154,7 @@ impl Joiner {
     fn start(&mut self, msg: &StateMsg, sink: &mut impl Sink) {
         if self.pending.take().is_some() {
             sink.reject(
-                reason::MISSING_ACTION,
+                Reason::MissingAction,
                 &format_args!("a state waited for its action when t={} arrived", msg.t),
             );
         }
@@ -212,7 +204,7 @@ impl Joiner {
             }
             Some(e) if e < t => {
                 sink.reject(
-                    reason::ORPHAN_ACTION,
+                    Reason::OrphanAction,
                     &format_args!("action t={e}: its state never came (now at t={t})"),
                 );
                 self.early = None;
@@ -224,10 +216,10 @@ impl Joiner {
     fn store_early(&mut self, msg: &ActionMsg, sink: &mut impl Sink) {
         match self.early {
             Some(e) if e == msg.t => {
-                return sink.reject(reason::DUPLICATE_T, &format_args!("action t={e}"));
+                return sink.reject(Reason::DuplicateT, &format_args!("action t={e}"));
             }
             Some(e) => sink.reject(
-                reason::ORPHAN_ACTION,
+                Reason::OrphanAction,
                 &format_args!("action t={e}: replaced by action t={}", msg.t),
             ),
             None => {}
@@ -249,7 +241,7 @@ mod tests {
     #[derive(Default)]
     struct Rec {
         out: Vec<Joined>,
-        rejects: Vec<&'static str>,
+        rejects: Vec<Reason>,
     }
 
     impl Sink for Rec {
@@ -263,15 +255,15 @@ mod tests {
                 tr.terminated,
             ));
         }
-        fn reject(&mut self, reason: &'static str, _detail: &dyn std::fmt::Display) {
+        fn reject(&mut self, reason: Reason, _detail: &dyn std::fmt::Display) {
             self.rejects.push(reason);
         }
     }
 
-    fn st(t: u64, x: f64) -> StateMsg {
+    fn st(t: u64, x: f64) -> StateMsg<'static> {
         StateMsg {
             t,
-            obs: vec![x],
+            obs: vec![x].into(),
             reward: Some(-x),
             terminated: false,
             truncated: false,
@@ -279,7 +271,7 @@ mod tests {
         }
     }
 
-    fn start(t: u64, x: f64) -> StateMsg {
+    fn start(t: u64, x: f64) -> StateMsg<'static> {
         StateMsg {
             episode_start: true,
             reward: None,
@@ -287,13 +279,16 @@ mod tests {
         }
     }
 
-    fn act(t: u64, a: f64) -> ActionMsg {
-        ActionMsg { t, action: vec![a] }
+    fn act(t: u64, a: f64) -> ActionMsg<'static> {
+        ActionMsg {
+            t,
+            action: vec![a].into(),
+        }
     }
 
     enum M {
-        S(StateMsg),
-        A(ActionMsg),
+        S(StateMsg<'static>),
+        A(ActionMsg<'static>),
     }
 
     fn run(msgs: Vec<M>) -> Rec {
@@ -364,7 +359,7 @@ mod tests {
             M::A(act(0, 20.0)),
             M::S(st(1, 6.0)),
         ]);
-        assert_eq!(r.rejects, vec![reason::ORPHAN_ACTION]);
+        assert_eq!(r.rejects, vec![Reason::OrphanAction]);
         assert_eq!(r.out.len(), 2);
         assert!(r.out[0].5);
         assert_eq!(r.out[1], (0, vec![5.0], 20.0, -6.0, vec![6.0], false));
@@ -390,13 +385,13 @@ mod tests {
         assert_eq!(
             r.rejects,
             vec![
-                reason::DUPLICATE_T,
-                reason::DUPLICATE_T,
-                reason::OUT_OF_ORDER_T,
-                reason::OUT_OF_ORDER_T,
-                reason::GAP,
-                reason::MISSING_ACTION,
-                reason::MISSING_ACTION,
+                Reason::DuplicateT,
+                Reason::DuplicateT,
+                Reason::OutOfOrderT,
+                Reason::OutOfOrderT,
+                Reason::Gap,
+                Reason::MissingAction,
+                Reason::MissingAction,
             ]
         );
         // 0 -> 1; 5 -> 6 and 6 -> 7 have no action; 7 -> 8 has.
@@ -407,14 +402,14 @@ mod tests {
     #[test]
     fn wrong_dimension_changes_nothing() {
         let mut wide = st(1, 1.0);
-        wide.obs.push(2.0);
+        wide.obs.to_mut().push(2.0);
         let r = run(vec![
             M::S(start(0, 0.0)),
             M::A(act(0, 10.0)),
             M::S(wide),
             M::S(st(1, 1.0)),
         ]);
-        assert_eq!(r.rejects, vec![reason::WRONG_DIMENSION]);
+        assert_eq!(r.rejects, vec![Reason::WrongDimension]);
         assert_eq!(r.out.len(), 1);
     }
 
@@ -425,10 +420,7 @@ mod tests {
             M::A(act(4, 1.0)),
             M::S(start(7, 0.0)),
         ]);
-        assert_eq!(
-            r.rejects,
-            vec![reason::ORPHAN_ACTION, reason::ORPHAN_ACTION]
-        );
+        assert_eq!(r.rejects, vec![Reason::OrphanAction, Reason::OrphanAction]);
     }
 
     proptest! {
@@ -463,7 +455,7 @@ mod tests {
                 if is_state {
                     states += 1;
                     let mut s = st(t, t as f64);
-                    s.obs = vec![0.0; dim];
+                    s.obs = vec![0.0; dim].into();
                     s.episode_start = flag && t % 3 == 0;
                     s.terminated = flag && t % 3 == 1;
                     j.on_state(&s, &mut r);

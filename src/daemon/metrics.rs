@@ -181,48 +181,22 @@ impl Metrics {
         (m, r)
     }
 
-    pub fn reject(&self, reason: &str) {
+    pub fn reject(&self, reason: crate::wire::Reason) {
         self.rejected
             .get_or_create(&Reason {
-                reason: reason.to_string(),
-            })
-            .inc();
-    }
-
-    pub fn drop_message(&self, queue: &str) {
-        self.dropped
-            .get_or_create(&Queue {
-                queue: queue.to_string(),
+                reason: reason.as_str().to_string(),
             })
             .inc();
     }
 }
 
-/// Every rejection reason the daemon can count, so each series exists (at 0) from the start
-/// and `rate()` in alert rules works before the first bad message.
-const REASONS: &[&str] = &[
-    "malformed_json",
-    "malformed_binary",
-    "non_finite",
-    "non_finite_score",
-    "wrong_dimension",
-    "duplicate_t",
-    "out_of_order_t",
-    "gap",
-    "missing_action",
-    "orphan_action",
-    "invalid_agent",
-    "unknown_key",
-    "unknown_agent_limit",
-    "no_monitor",
-    "detector",
-];
-
 impl Metrics {
     fn zero_series(&self) {
-        for r in REASONS {
+        // Every reason, so each series exists (at 0) from the start and `rate()` in alert
+        // rules works before the first bad message.
+        for r in crate::wire::Reason::ALL {
             let _ = self.rejected.get_or_create(&Reason {
-                reason: (*r).to_string(),
+                reason: r.as_str().to_string(),
             });
         }
         let _ = self.dropped.get_or_create(&Queue {
@@ -287,7 +261,7 @@ mod tests {
         };
         m.steps.get_or_create(&l).inc();
         m.score.get_or_create(&l).set(1.5);
-        m.reject("malformed_json");
+        m.reject(crate::wire::Reason::MalformedJson);
         m.step_duration.0.observe(1e-6);
         assert!(m.encode(&r).contains("# TYPE envdrift_alarms counter\n"));
         let text = m.encode(&r);

@@ -23,9 +23,7 @@ pub mod monitors;
 mod ratelog;
 pub mod reload;
 pub mod systemd;
-pub mod wire;
 
-use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
@@ -33,6 +31,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use tokio::sync::mpsc as mpsc_async;
 use tokio::sync::{broadcast, oneshot, watch};
 
 pub use config::{Config, ConfigError};
@@ -377,10 +376,35 @@ impl Daemon {
     }
 }
 
-/// Runs the daemon until `shutdown` completes, then stops it gracefully.
-pub async fn run(config: Config, shutdown: impl Future<Output = ()>) -> Result<(), DaemonError> {
+/// What the process asks of a running daemon: `envdrift serve` turns SIGHUP into `Reload` and
+/// SIGTERM or SIGINT into `Stop`; tests send them directly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Signal {
+    /// Re-read the configuration file and every model (as `POST /reload`).
+    Reload,
+    /// Stop gracefully.
+    Stop,
+}
+
+/// Starts the daemon, applies each signal as it comes, and stops it gracefully on `Stop` or
+/// when every sender is gone. The one loop the binary and the tests share.
+pub async fn run(
+    config: Config,
+    mut signals: mpsc_async::Receiver<Signal>,
+) -> Result<(), DaemonError> {
     let daemon = Daemon::start(config).await?;
-    shutdown.await;
+    while let Some(signal) = signals.recv().await {
+        match signal {
+            Signal::Reload => {
+                tracing::info!("reloading");
+                let report = daemon.control().reload().await;
+                if !report.ok {
+                    tracing::warn!("{}", report.summary());
+                }
+            }
+            Signal::Stop => break,
+        }
+    }
     daemon.shutdown().await
 }
 

@@ -4,10 +4,12 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
+use crate::wire::Reason;
+
 #[derive(Debug)]
 pub struct RateLog {
     interval: Duration,
-    seen: HashMap<&'static str, (Instant, u64)>,
+    seen: HashMap<Reason, (Instant, u64)>,
 }
 
 impl RateLog {
@@ -20,21 +22,21 @@ impl RateLog {
 
     /// Logs unless this reason was logged less than an interval ago; says how many were
     /// silenced since the last line. Returns whether it logged.
-    pub fn warn(
-        &mut self,
-        reason: &'static str,
-        agent: &str,
-        detail: &dyn std::fmt::Display,
-    ) -> bool {
+    pub fn warn(&mut self, reason: Reason, agent: &str, detail: &dyn std::fmt::Display) -> bool {
         let now = Instant::now();
-        match self.seen.get_mut(reason) {
+        match self.seen.get_mut(&reason) {
             Some((last, silenced)) if now.duration_since(*last) < self.interval => {
                 *silenced += 1;
                 false
             }
             entry => {
                 let silenced = entry.map_or(0, |(_, s)| *s);
-                tracing::warn!(reason, agent, silenced, "rejected: {detail}");
+                tracing::warn!(
+                    reason = reason.as_str(),
+                    agent,
+                    silenced,
+                    "rejected: {detail}"
+                );
                 self.seen.insert(reason, (now, 0));
                 true
             }
@@ -49,11 +51,11 @@ mod tests {
     #[test]
     fn one_line_per_reason_per_interval() {
         let mut log = RateLog::new(Duration::from_secs(3600));
-        assert!(log.warn("a", "x", &"first"));
-        assert!(!log.warn("a", "x", &"second"));
-        assert!(log.warn("b", "x", &"other reason"));
+        assert!(log.warn(Reason::Gap, "x", &"first"));
+        assert!(!log.warn(Reason::Gap, "x", &"second"));
+        assert!(log.warn(Reason::NoMonitor, "x", &"other reason"));
         let mut log = RateLog::new(Duration::ZERO);
-        assert!(log.warn("a", "x", &"1"));
-        assert!(log.warn("a", "x", &"2"));
+        assert!(log.warn(Reason::Gap, "x", &"1"));
+        assert!(log.warn(Reason::Gap, "x", &"2"));
     }
 }

@@ -22,6 +22,7 @@ pub use pipeline::{
 use crate::data::TransitionRef;
 use crate::detect::DriftDirection;
 use crate::model::MonitorKind;
+use crate::wire::Reason;
 
 /// A per-agent scorer of transitions. Implementations hold only small per-agent state (scratch
 /// buffers, a reward window); the model itself is shared.
@@ -54,11 +55,11 @@ pub enum MonitorError {
 
 impl MonitorError {
     /// A short stable reason, for metrics labels and counters.
-    pub fn reason(&self) -> &'static str {
+    pub fn reason(&self) -> Reason {
         match self {
-            MonitorError::Dimension { .. } => "wrong_dimension",
-            MonitorError::NonFinite { .. } => "non_finite",
-            MonitorError::NonFiniteScore => "non_finite_score",
+            MonitorError::Dimension { .. } => Reason::WrongDimension,
+            MonitorError::NonFinite { .. } => Reason::NonFinite,
+            MonitorError::NonFiniteScore => Reason::NonFiniteScore,
         }
     }
 }

@@ -192,10 +192,10 @@ pub enum PipelineError {
 
 impl PipelineError {
     /// A short stable reason, for metrics labels and counters.
-    pub fn reason(&self) -> &'static str {
+    pub fn reason(&self) -> crate::wire::Reason {
         match self {
             PipelineError::Monitor(e) => e.reason(),
-            PipelineError::Detector(_) => "detector",
+            PipelineError::Detector(_) => crate::wire::Reason::Detector,
         }
     }
 }
@@ -556,7 +556,7 @@ mod tests {
             PipelineOptions::default(),
         );
         let err = p.step(&tr(f64::NAN, &[0.0])).unwrap_err();
-        assert_eq!(err.reason(), "non_finite");
+        assert_eq!(err.reason().as_str(), "non_finite");
         assert_eq!(p.steps(), 0);
         // Warm-up: the first step of a 2-window gives no score.
         let o = p.step(&tr(1.0, &[0.0])).unwrap();

@@ -1,4 +1,5 @@
-"""The binary step batch against docs/wire-protocol.md's reference encoder."""
+"""The binary step batch: round trips and validation (bytes against the daemon's encoder:
+test_golden.py)."""
 
 from __future__ import annotations
 
@@ -17,19 +18,6 @@ from envdrift_client.binary import (
 )
 
 
-def reference_encode(steps: List[Dict[str, Any]], obs_dim: int, action_dim: int) -> bytes:
-    # Copied from docs/wire-protocol.md ("Binary step batch"), the protocol's own example.
-    out = [struct.pack("<4sHHIHH", b"EDS1", 1, 0, len(steps), obs_dim, action_dim)]
-    for s in steps:
-        flags = int(s["terminated"]) | (int(s["truncated"]) << 1)
-        t = s.get("t", 0xFFFFFFFFFFFFFFFF)
-        out.append(struct.pack("<QQd", t, flags, s["reward"]))
-        out.append(struct.pack(f"<{obs_dim}d", *s["obs"]))
-        out.append(struct.pack(f"<{action_dim}d", *s["action"]))
-        out.append(struct.pack(f"<{obs_dim}d", *s["next_obs"]))
-    return b"".join(out)
-
-
 STEPS = [
     {"obs": [0.1, -0.2, 3.0], "action": [0.7, -1.0], "reward": -0.3,
      "next_obs": [0.12, -0.1, 2.9], "terminated": False, "truncated": False, "t": 17},
@@ -40,7 +28,6 @@ STEPS = [
 
 def test_matches_the_reference_encoder_and_round_trips() -> None:
     payload = encode_step_batch(STEPS)
-    assert payload == reference_encode(STEPS, 3, 2)
     assert len(payload) == 16 + 2 * (24 + 8 * (2 * 3 + 2))
     obs_dim, action_dim, steps = decode_step_batch(payload)
     assert (obs_dim, action_dim) == (3, 2)
