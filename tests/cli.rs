@@ -210,3 +210,63 @@ fn bad_input_names_the_problem_and_fails() {
     assert!(!out.status.success());
     assert!(stderr(&out).contains("--reference"), "{}", stderr(&out));
 }
+
+/// One AveStepRew configuration, two paths: `replay`'s flags and the daemon's `avg_reward`
+/// table (through `serve --check`, which loads monitors as `serve` does). Alarms and metrics
+/// carry the model id, so both must name the same model; and the id is the same from a
+/// reference file as from the statistics it gives.
+#[test]
+fn replay_and_serve_give_avg_reward_the_same_model_id() {
+    let dir = tempfile::tempdir().unwrap();
+    let (reference, data) = (dir.path().join("ref.jsonl"), dir.path().join("data.jsonl"));
+    reward_file(&reference, 400, usize::MAX);
+    reward_file(&data, 100, usize::MAX);
+    let replay_id = |source: &[&str]| {
+        let mut args = vec!["replay", "--monitor", "avg-reward", "--window", "10"];
+        args.extend_from_slice(source);
+        args.extend_from_slice(&[
+            "--data",
+            data.to_str().unwrap(),
+            "--detector",
+            "adwin",
+            "--json",
+        ]);
+        let out = envdrift(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+        v["model_id"].as_str().unwrap().to_string()
+    };
+    let serve_id = |avg_reward: &str| {
+        let config = dir.path().join("envdrift.toml");
+        std::fs::write(
+            &config,
+            format!(
+                "[alarms]\nlog = \"{}\"\n[[monitor]]\nname = \"reward\"\navg_reward = {avg_reward}\ndetector = {{ kind = \"adwin\" }}\n",
+                dir.path().join("alarms.jsonl").display()
+            ),
+        )
+        .unwrap();
+        let out = envdrift(&["serve", "--check", "--config", config.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        // "monitor reward: avg-reward-10 model <id> from ..."
+        let text = stdout(&out);
+        let id = text.split(" model ").nth(1).and_then(|r| r.split(' ').next());
+        id.unwrap_or_else(|| panic!("no model id in {text}"))
+            .to_string()
+    };
+    let given = replay_id(&["--mu", "-1.0", "--sigma", "0.25"]);
+    assert_eq!(given.len(), 12);
+    assert_eq!(
+        serve_id("{ window = 10, mu = -1.0, sigma = 0.25 }"),
+        given
+    );
+    let measured = replay_id(&["--reference", reference.to_str().unwrap()]);
+    assert_ne!(measured, given);
+    assert_eq!(
+        serve_id(&format!(
+            "{{ window = 10, reference = \"{}\" }}",
+            reference.display()
+        )),
+        measured
+    );
+}

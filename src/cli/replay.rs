@@ -6,10 +6,11 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use anyhow::{Context, bail};
-use envdrift::data::{TransitionReader, read_transitions};
+use envdrift::data::TransitionReader;
 use envdrift::detect::DetectorSpec;
-use envdrift::model::ReferenceStats;
-use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions, SignRule, avg_reward_reference};
+use envdrift::monitor::{
+    LoadedModel, ModelSource, Pipeline, PipelineOptions, RewardReference, SignRule,
+};
 use serde::Serialize;
 
 /// Run a monitor and a detector over a transition file, as the daemon would, and report the
@@ -92,34 +93,33 @@ struct AlarmRow {
     score: f64,
 }
 
-fn load_model(args: &Args) -> anyhow::Result<Arc<LoadedModel>> {
+/// The model's source as the flags give it: the one description the daemon's configuration
+/// also becomes, so the same AveStepRew monitor has the same model id in both.
+fn model_source(args: &Args) -> anyhow::Result<ModelSource> {
     if let Some(path) = &args.model {
-        return LoadedModel::load(path)
-            .with_context(|| format!("loading model {}", path.display()));
+        return Ok(ModelSource::File(path.clone()));
     }
     let reference = match (&args.reference, args.mu, args.sigma) {
-        (Some(path), _, _) => {
-            let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-            let rows = read_transitions(BufReader::new(file))
-                .with_context(|| format!("{}", path.display()))?;
-            avg_reward_reference(args.window, &rows).map_err(anyhow::Error::msg)?
-        }
-        (None, Some(mu), Some(sigma)) => {
-            let r = ReferenceStats {
-                mu,
-                sigma,
-                sigma_floor: 0.0,
-                n: 0,
-                sample: Vec::new(),
-            };
-            r.validate().map_err(anyhow::Error::msg)?;
-            r
-        }
+        (Some(path), _, _) => RewardReference::Run(path.clone()),
+        (None, Some(mu), Some(sigma)) => RewardReference::Given { mu, sigma },
         _ => bail!(
             "--monitor avg-reward needs reference statistics: --reference FILE, or --mu and --sigma"
         ),
     };
-    Ok(LoadedModel::avg_reward(args.window, reference)?)
+    Ok(ModelSource::AvgReward {
+        window: args.window,
+        reference,
+    })
+}
+
+fn load_model(args: &Args) -> anyhow::Result<Arc<LoadedModel>> {
+    let source = model_source(args)?;
+    source.load().map_err(|e| match &source {
+        ModelSource::File(path) => {
+            anyhow::Error::new(e).context(format!("loading model {}", path.display()))
+        }
+        ModelSource::AvgReward { .. } => anyhow::anyhow!("--{}: {e}", e.field()),
+    })
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {

@@ -21,7 +21,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     init_logging();
     let config = Config::load(&args.config)?;
     if args.check {
-        let loaded = monitors::load_all(&config.monitors).map_err(anyhow::Error::msg)?;
+        let loaded = monitors::load_all(&config.monitors)?;
         config.token()?;
         for m in &loaded {
             println!(

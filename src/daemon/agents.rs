@@ -18,6 +18,7 @@ use super::metrics::{AgentMonitor, AgentMonitorDetector, FloatGauge, Metrics};
 use super::monitors::MonitorDef;
 use super::ratelog::RateLog;
 use crate::data::TransitionRef;
+use crate::detect::DetectorError;
 use crate::monitor::Pipeline;
 use crate::wire::{self, Reason, Sink, Topic};
 
@@ -284,7 +285,7 @@ impl Engine {
         true
     }
 
-    fn make_slot(&self, agent: &str, monitor: Arc<MonitorDef>) -> Result<Slot, String> {
+    fn make_slot(&self, agent: &str, monitor: Arc<MonitorDef>) -> Result<Slot, DetectorError> {
         let pipeline = monitor.pipeline(agent)?;
         let am = AgentMonitor {
             agent: agent.to_string(),

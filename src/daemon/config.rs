@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::detect::DetectorSpec;
-use crate::monitor::PipelineOptions;
+use crate::monitor::{ModelSource, PipelineOptions, RewardReference};
 use crate::wire::{is_name, is_name_char};
 
 #[derive(Debug, thiserror::Error)]
@@ -157,17 +157,69 @@ impl Default for LimitsConfig {
     }
 }
 
+/// One `[[monitor]]`: its model's source, detector, options and the agents it watches.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "RawMonitorConfig")]
 pub struct MonitorConfig {
     pub name: String,
-    #[serde(default = "all_agents")]
     pub agents: Vec<String>,
-    pub model: Option<PathBuf>,
-    pub avg_reward: Option<AvgRewardConfig>,
+    pub source: ModelSource,
     pub detector: DetectorSpec,
-    #[serde(default)]
     pub options: PipelineOptions,
+}
+
+/// A `[[monitor]]` table as written: `model = "file"` or an `avg_reward` table.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMonitorConfig {
+    name: String,
+    #[serde(default = "all_agents")]
+    agents: Vec<String>,
+    model: Option<PathBuf>,
+    avg_reward: Option<AvgRewardConfig>,
+    detector: DetectorSpec,
+    #[serde(default)]
+    options: PipelineOptions,
+}
+
+impl TryFrom<RawMonitorConfig> for MonitorConfig {
+    type Error = String;
+
+    fn try_from(r: RawMonitorConfig) -> Result<Self, String> {
+        let name = &r.name;
+        let source = match (r.model, r.avg_reward) {
+            (Some(_), Some(_)) => {
+                return Err(format!(
+                    "monitor `{name}`: set either `model` or `avg_reward`, not both"
+                ));
+            }
+            (None, None) => {
+                return Err(format!(
+                    "monitor `{name}`: needs `model` (a model file) or `avg_reward`"
+                ));
+            }
+            (Some(path), None) => ModelSource::File(path),
+            (None, Some(a)) => ModelSource::AvgReward {
+                window: a.window,
+                reference: match (a.mu, a.sigma, a.reference) {
+                    (Some(mu), Some(sigma), None) => RewardReference::Given { mu, sigma },
+                    (None, None, Some(path)) => RewardReference::Run(path),
+                    _ => {
+                        return Err(format!(
+                            "monitor `{name}`: avg_reward: give `mu` and `sigma`, or `reference` (a transition file), not both"
+                        ));
+                    }
+                },
+            },
+        };
+        Ok(Self {
+            name: r.name,
+            agents: r.agents,
+            source,
+            detector: r.detector,
+            options: r.options,
+        })
+    }
 }
 
 fn all_agents() -> Vec<String> {
@@ -176,13 +228,13 @@ fn all_agents() -> Vec<String> {
 
 /// AveStepRew-W configured in place of a model file: the reference statistics are given, or
 /// computed from a transition file of the training environment.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct AvgRewardConfig {
-    pub window: usize,
-    pub mu: Option<f64>,
-    pub sigma: Option<f64>,
-    pub reference: Option<PathBuf>,
+struct AvgRewardConfig {
+    window: usize,
+    mu: Option<f64>,
+    sigma: Option<f64>,
+    reference: Option<PathBuf>,
 }
 
 /// Environment overrides: variable suffix (after `ENVDRIFT_`), TOML section, key, kind.
@@ -271,10 +323,7 @@ impl Config {
         }
         fix(&mut self.alarms.log);
         for m in &mut self.monitors {
-            if let Some(p) = m.model.as_mut() {
-                fix(p);
-            }
-            if let Some(p) = m.avg_reward.as_mut().and_then(|a| a.reference.as_mut()) {
+            if let Some(p) = m.source.path_mut() {
                 fix(p);
             }
         }
@@ -362,44 +411,13 @@ impl Config {
             m.options
                 .validate()
                 .map_err(|r| invalid(format!("{key}.options"), r))?;
-            match (&m.model, &m.avg_reward) {
-                (Some(_), Some(_)) => {
-                    return Err(invalid(key, "set either `model` or `avg_reward`, not both"));
-                }
-                (None, None) => {
-                    return Err(invalid(key, "needs `model` (a model file) or `avg_reward`"));
-                }
-                (None, Some(a)) => {
-                    let k = format!("{key}.avg_reward");
-                    if a.window == 0 || a.window > 1_000_000 {
-                        return Err(invalid(
-                            format!("{k}.window"),
-                            format!("must be in 1..=1000000, got {}", a.window),
-                        ));
-                    }
-                    match (a.mu, a.sigma, &a.reference) {
-                        (Some(mu), Some(sigma), None) => {
-                            if !mu.is_finite() {
-                                return Err(invalid(format!("{k}.mu"), "must be finite"));
-                            }
-                            if !(sigma.is_finite() && sigma > 0.0) {
-                                return Err(invalid(
-                                    format!("{k}.sigma"),
-                                    "must be finite and positive",
-                                ));
-                            }
-                        }
-                        (None, None, Some(_)) => {}
-                        _ => {
-                            return Err(invalid(
-                                k,
-                                "give `mu` and `sigma`, or `reference` (a transition file), not both",
-                            ));
-                        }
-                    }
-                }
-                (Some(_), None) => {}
-            }
+            m.source.validate().map_err(|e| {
+                let under = match m.source {
+                    ModelSource::File(_) => "",
+                    ModelSource::AvgReward { .. } => ".avg_reward",
+                };
+                invalid(format!("{key}{under}.{}", e.field()), e.to_string())
+            })?;
         }
         Ok(())
     }
@@ -564,8 +582,8 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert_eq!(c.monitors.len(), 2);
         assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
         assert_eq!(
-            c.monitors[0].model.as_deref(),
-            Some(Path::new(
+            c.monitors[0].source,
+            ModelSource::File(PathBuf::from(
                 "/etc/envdrift/models/pendulum-gp-action.envdrift"
             ))
         );

@@ -47,8 +47,8 @@ use monitors::MonitorDef;
 pub enum DaemonError {
     #[error(transparent)]
     Config(#[from] ConfigError),
-    #[error("{0}")]
-    Monitor(String),
+    #[error(transparent)]
+    Monitor(#[from] monitors::LoadError),
     #[error(transparent)]
     AlarmLog(#[from] alarms::AlarmLogError),
     #[error(transparent)]
@@ -198,8 +198,7 @@ impl Daemon {
         let monitor_cfgs = config.monitors.clone();
         let monitors = tokio::task::spawn_blocking(move || monitors::load_all(&monitor_cfgs))
             .await
-            .map_err(|e| DaemonError::Internal(e.to_string()))?
-            .map_err(DaemonError::Monitor)?;
+            .map_err(|e| DaemonError::Internal(e.to_string()))??;
         set_model_info(&metrics, &[], &monitors);
         for m in &monitors {
             tracing::info!(monitor = %m.name, kind = %m.kind_name(), model_id = %m.model.id, source = %m.source, detector = m.detector.name(), "monitor loaded");

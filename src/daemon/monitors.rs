@@ -3,11 +3,9 @@
 
 use std::sync::Arc;
 
-use super::config::{AvgRewardConfig, MonitorConfig, pattern_matches};
-use crate::data::read_transitions;
-use crate::detect::DetectorSpec;
-use crate::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
-use crate::monitor::{LoadedModel, Pipeline, PipelineOptions, score_all};
+use super::config::{MonitorConfig, pattern_matches};
+use crate::detect::{DetectorError, DetectorSpec};
+use crate::monitor::{LoadedModel, ModelSource, Pipeline, PipelineOptions, SourceError};
 
 /// A monitor ready to make pipelines for new agents. Shared (`Arc`) by every agent's slot.
 #[derive(Debug)]
@@ -23,6 +21,29 @@ pub struct MonitorDef {
     pub config: MonitorConfig,
 }
 
+/// Why a configured monitor could not be loaded; shown as `monitor[i] (name).key: why`.
+#[derive(Debug, thiserror::Error)]
+#[error("monitor[{index}] ({name}).{key}: {cause}")]
+pub struct LoadError {
+    pub index: usize,
+    pub name: String,
+    /// The key at fault: `model`, `avg_reward.<key>`, `options` or `detector`.
+    pub key: String,
+    /// Boxed: the snapshot error inside can be large, and loading returns this often.
+    #[source]
+    pub cause: Box<LoadCause>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoadCause {
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    #[error("{0}")]
+    Options(String),
+    #[error(transparent)]
+    Detector(#[from] DetectorError),
+}
+
 impl MonitorDef {
     pub fn matches(&self, agent: &str) -> bool {
         self.patterns.iter().any(|p| pattern_matches(p, agent))
@@ -35,94 +56,48 @@ impl MonitorDef {
     /// A fresh pipeline for one agent. Randomised detectors (KSWIN's sampling, Prob CUSUM's
     /// seed draws) get the configured seed mixed with the agent's name, so agents do not all
     /// draw the same positions, yet a restart draws them again exactly.
-    pub fn pipeline(&self, agent: &str) -> Result<Pipeline, String> {
+    pub fn pipeline(&self, agent: &str) -> Result<Pipeline, DetectorError> {
         let mut options = self.options;
         options.seed ^= fnv1a(agent.as_bytes());
-        Pipeline::new(Arc::clone(&self.model), &self.detector, options).map_err(|e| e.to_string())
+        Pipeline::new(Arc::clone(&self.model), &self.detector, options)
     }
 }
 
 /// Loads one monitor; the error says which key of `monitor[index]` and why.
-pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, String> {
-    let key = format!("monitor[{index}] ({})", cfg.name);
-    let (model, source) = match (&cfg.model, &cfg.avg_reward) {
-        (Some(path), _) => {
-            let m = LoadedModel::load(path).map_err(|e| format!("{key}.model: {e}"))?;
-            (m, path.display().to_string())
-        }
-        (None, Some(a)) => (
-            avg_reward_model(a).map_err(|e| format!("{key}.avg_reward: {e}"))?,
-            format!("avg_reward window {}", a.window),
-        ),
-        (None, None) => return Err(format!("{key}: needs `model` or `avg_reward`")),
+pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, LoadError> {
+    let err = |key: &str, cause| LoadError {
+        index,
+        name: cfg.name.clone(),
+        key: key.to_string(),
+        cause: Box::new(cause),
     };
+    let model = cfg.source.load().map_err(|e| {
+        let key = match cfg.source {
+            ModelSource::File(_) => e.field().to_string(),
+            ModelSource::AvgReward { .. } => format!("avg_reward.{}", e.field()),
+        };
+        err(&key, LoadCause::Source(e))
+    })?;
     cfg.options
         .validate()
-        .map_err(|e| format!("{key}.options: {e}"))?;
+        .map_err(|e| err("options", LoadCause::Options(e)))?;
     let def = MonitorDef {
         name: cfg.name.clone(),
         patterns: cfg.agents.clone(),
         model,
         detector: cfg.detector.clone(),
         options: cfg.options,
-        source,
+        source: cfg.source.describe(),
         config: cfg.clone(),
     };
     // Build one pipeline now so a bad detector parameter fails at start, not at the first step.
     def.pipeline("")
-        .map_err(|e| format!("{key}.detector: {e}"))?;
+        .map_err(|e| err("detector", LoadCause::Detector(e)))?;
     Ok(def)
 }
 
-/// AveStepRew-W needs no GP: a snapshot with the window and reference statistics, given or
-/// scored from a reference transition file.
-fn avg_reward_model(a: &AvgRewardConfig) -> Result<Arc<LoadedModel>, String> {
-    let kind = MonitorKind::AvgReward { window: a.window };
-    let snapshot = |reference| ModelSnapshot {
-        kind,
-        obs_dim: 1,
-        action_dim: 1,
-        gp: None,
-        label_transform: None,
-        score: crate::model::ScoreSettings::PAPER,
-        reference,
-        meta: TrainingMeta {
-            created_by: format!("envdrift {} (config)", env!("CARGO_PKG_VERSION")),
-            ..Default::default()
-        },
-    };
-    let reference = match (a.mu, a.sigma, &a.reference) {
-        (Some(mu), Some(sigma), None) => ReferenceStats {
-            mu,
-            sigma,
-            sigma_floor: 0.0,
-            n: 0,
-            sample: Vec::new(),
-        },
-        (None, None, Some(path)) => {
-            let f = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-            let trs = read_transitions(std::io::BufReader::new(f))
-                .map_err(|e| format!("{}: {e}", path.display()))?;
-            // Score with placeholder statistics; only the raw scores are used.
-            let probe = LoadedModel::new(snapshot(ReferenceStats {
-                mu: 0.0,
-                sigma: 1.0,
-                sigma_floor: 0.0,
-                n: 0,
-                sample: Vec::new(),
-            }))
-            .map_err(|e| e.to_string())?;
-            let scores = score_all(&probe, trs.iter().map(|t| t.as_ref()))
-                .map_err(|(i, e)| format!("{}: transition {i}: {e}", path.display()))?;
-            ReferenceStats::from_scores(&scores).map_err(|e| format!("{}: {e}", path.display()))?
-        }
-        _ => return Err("give `mu` and `sigma`, or `reference`".into()),
-    };
-    LoadedModel::new(snapshot(reference)).map_err(|e| e.to_string())
-}
-
 /// Loads every configured monitor; stops at the first error.
-pub fn load_all(cfgs: &[MonitorConfig]) -> Result<Vec<Arc<MonitorDef>>, String> {
+pub fn load_all(cfgs: &[MonitorConfig]) -> Result<Vec<Arc<MonitorDef>>, LoadError> {
     cfgs.iter()
         .enumerate()
         .map(|(i, c)| load(i, c).map(Arc::new))

@@ -107,7 +107,7 @@ pub fn plan(
                     result: "failed",
                     model_id: previous_model_id.clone(),
                     previous_model_id,
-                    error: Some(e),
+                    error: Some(e.to_string()),
                 });
             }
         }

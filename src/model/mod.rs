@@ -11,7 +11,7 @@ mod snapshot;
 mod synthetic;
 mod v1;
 
-pub use reference::ReferenceStats;
+pub use reference::{GivenStatsError, ReferenceStats};
 pub use score::{ScoreKind, ScoreSettings};
 pub use snapshot::{FORMAT_VERSION, MAGIC, SnapshotError};
 pub use synthetic::synthetic_snapshot;
@@ -268,8 +268,10 @@ impl ModelSnapshot {
         snapshot::load(path)
     }
 
-    /// A short stable identifier: the first 12 hex digits of the payload's SHA-256, as shown in
-    /// alarms and metrics, so an alarm names the exact model that raised it.
+    /// A short stable identifier of the model's content: the first 12 hex digits of the SHA-256
+    /// of the payload with the creation time and writer blanked, as shown in alarms and
+    /// metrics, so an alarm names the exact model that raised it, and the same model written
+    /// twice has one id.
     pub fn id(&self) -> Result<String, SnapshotError> {
         snapshot::model_id(self)
     }

@@ -19,7 +19,47 @@ pub struct ReferenceStats {
     pub sample: Vec<f64>,
 }
 
+/// Why given reference statistics (`mu`, `sigma` from a configuration or the command line)
+/// cannot normalise scores. [`GivenStatsError::field`] names the value at fault, so each edge
+/// can point at its own key or flag.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum GivenStatsError {
+    #[error("must be finite, got {0}")]
+    Mu(f64),
+    #[error("must be finite and positive, got {0}")]
+    Sigma(f64),
+}
+
+impl GivenStatsError {
+    /// `mu` or `sigma`.
+    pub fn field(&self) -> &'static str {
+        match self {
+            GivenStatsError::Mu(_) => "mu",
+            GivenStatsError::Sigma(_) => "sigma",
+        }
+    }
+}
+
 impl ReferenceStats {
+    /// Statistics stated rather than measured: no floor, no sample (so Prob CUSUM has no
+    /// reference values to seed from). `mu` must be finite, `sigma` finite and positive: the
+    /// rules every edge that accepts them applies through this one constructor.
+    pub fn given(mu: f64, sigma: f64) -> Result<Self, GivenStatsError> {
+        if !mu.is_finite() {
+            return Err(GivenStatsError::Mu(mu));
+        }
+        if !(sigma.is_finite() && sigma > 0.0) {
+            return Err(GivenStatsError::Sigma(sigma));
+        }
+        Ok(Self {
+            mu,
+            sigma,
+            sigma_floor: 0.0,
+            n: 0,
+            sample: Vec::new(),
+        })
+    }
+
     /// Mean, sample standard deviation and the scores themselves as the sample. At least two
     /// finite scores with some spread are needed.
     pub fn from_scores(scores: &[f64]) -> Result<Self, String> {
@@ -91,6 +131,23 @@ mod tests {
         assert!(ReferenceStats::from_scores(&[1.0, 1.0]).is_err());
         assert!(ReferenceStats::from_scores(&[1.0]).is_err());
         assert!(ReferenceStats::from_scores(&[1.0, f64::INFINITY]).is_err());
+    }
+
+    #[test]
+    fn given_statistics_follow_one_rule() {
+        let r = ReferenceStats::given(0.5, 2.0).unwrap();
+        assert_eq!((r.mu, r.sigma, r.n, r.sample.len()), (0.5, 2.0, 0, 0));
+        assert!(r.validate().is_ok());
+        assert_eq!(
+            ReferenceStats::given(f64::NAN, 1.0).unwrap_err().field(),
+            "mu"
+        );
+        for sigma in [0.0, -1.0, f64::INFINITY] {
+            assert_eq!(
+                ReferenceStats::given(0.0, sigma).unwrap_err(),
+                GivenStatsError::Sigma(sigma)
+            );
+        }
     }
 
     #[test]

@@ -123,8 +123,15 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
     Ok(snapshot)
 }
 
+/// The id names the model's content: what it computes and what it was fitted from. When and by
+/// which build it was written (`meta.created_unix`, `meta.created_by`) are left out, so a refit
+/// of the same data with the same seed, or the same AveStepRew monitor built by `replay` and by
+/// the daemon, has one id.
 pub(super) fn model_id(snapshot: &ModelSnapshot) -> Result<String, SnapshotError> {
-    let digest = Sha256::digest(payload(snapshot)?);
+    let mut content = snapshot.clone();
+    content.meta.created_unix = 0;
+    content.meta.created_by.clear();
+    let digest = Sha256::digest(payload(&content)?);
     Ok(digest.iter().take(6).map(|b| format!("{b:02x}")).collect())
 }
 
@@ -219,6 +226,22 @@ mod tests {
             .predict_mean_into(&x, &mut scratch, &mut b);
         assert_eq!(a[0].to_bits(), b[0].to_bits());
         assert_eq!(s.id().unwrap().len(), 12);
+    }
+
+    #[test]
+    fn the_id_names_the_content_not_the_writing() {
+        let s = sample_snapshot();
+        let mut later = s.clone();
+        later.meta.created_unix += 3600;
+        later.meta.created_by = "envdrift 9.9.9".into();
+        assert_ne!(later.to_bytes().unwrap(), s.to_bytes().unwrap());
+        assert_eq!(later.id().unwrap(), s.id().unwrap());
+        let mut other = s.clone();
+        other.reference.mu += 1e-9;
+        assert_ne!(other.id().unwrap(), s.id().unwrap());
+        let mut other = s.clone();
+        other.meta.seed += 1;
+        assert_ne!(other.id().unwrap(), s.id().unwrap());
     }
 
     #[test]

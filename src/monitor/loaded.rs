@@ -27,7 +27,9 @@ impl LoadedModel {
     }
 
     /// An AveStepRew-`window` monitor, which needs no trained model: only the reference
-    /// statistics of the windowed mean reward (see [`avg_reward_reference`]).
+    /// statistics of the windowed mean reward (see [`avg_reward_reference`]). The one
+    /// constructor `replay`, the daemon and evaluation share (through
+    /// [`super::ModelSource`]), so one configuration has one model id everywhere.
     pub fn avg_reward(
         window: usize,
         reference: ReferenceStats,

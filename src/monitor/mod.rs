@@ -11,6 +11,7 @@ mod avg_reward;
 mod gp;
 mod loaded;
 mod pipeline;
+mod source;
 
 pub use avg_reward::AvgRewardMonitor;
 pub use gp::{GpMonitor, gp_example};
@@ -18,6 +19,7 @@ pub use loaded::{LoadedModel, avg_reward_reference};
 pub use pipeline::{
     MAX_SIGN_WINDOW, Pipeline, PipelineError, PipelineOptions, SignRule, StepOutcome,
 };
+pub use source::{MAX_WINDOW, ModelSource, RewardReference, SourceError};
 
 use crate::data::TransitionRef;
 use crate::detect::DriftDirection;
