@@ -250,16 +250,16 @@ fn replay_and_serve_give_avg_reward_the_same_model_id() {
         assert!(out.status.success(), "{}", stderr(&out));
         // "monitor reward: avg-reward-10 model <id> from ..."
         let text = stdout(&out);
-        let id = text.split(" model ").nth(1).and_then(|r| r.split(' ').next());
+        let id = text
+            .split(" model ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next());
         id.unwrap_or_else(|| panic!("no model id in {text}"))
             .to_string()
     };
     let given = replay_id(&["--mu", "-1.0", "--sigma", "0.25"]);
     assert_eq!(given.len(), 12);
-    assert_eq!(
-        serve_id("{ window = 10, mu = -1.0, sigma = 0.25 }"),
-        given
-    );
+    assert_eq!(serve_id("{ window = 10, mu = -1.0, sigma = 0.25 }"), given);
     let measured = replay_id(&["--reference", reference.to_str().unwrap()]);
     assert_ne!(measured, given);
     assert_eq!(

@@ -8,7 +8,32 @@
 //! drift is reported. The floating-point operations are done in river's order: the detection
 //! indices depend on it (`tests/conformance.rs` checks them exactly).
 
-use super::{AdwinParams, Detector, DetectorError};
+use serde::{Deserialize, Serialize};
+
+use super::{Detector, DetectorError};
+
+/// ADWIN's parameters, by river's names and with river's defaults; checked by [`Adwin::new`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdwinParams {
+    pub delta: f64,
+    pub clock: u64,
+    pub max_buckets: usize,
+    pub min_window_length: u64,
+    pub grace_period: u64,
+}
+
+impl Default for AdwinParams {
+    fn default() -> Self {
+        Self {
+            delta: 0.002,
+            clock: 32,
+            max_buckets: 5,
+            min_window_length: 5,
+            grace_period: 10,
+        }
+    }
+}
 
 const NAME: &str = "adwin";
 

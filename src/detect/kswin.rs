@@ -15,7 +15,31 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
 use super::ks::{KsWorkspace, ks_2samp_sorted};
-use super::{Detector, DetectorError, KswinParams};
+use serde::{Deserialize, Serialize};
+
+use super::{Detector, DetectorError};
+
+/// KSWIN's parameters, by river's names and with river's defaults; checked by [`Kswin::new`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KswinParams {
+    pub alpha: f64,
+    pub window_size: usize,
+    pub stat_size: usize,
+    /// `None`: the context's seed.
+    pub seed: Option<u64>,
+}
+
+impl Default for KswinParams {
+    fn default() -> Self {
+        Self {
+            alpha: 0.005,
+            window_size: 100,
+            stat_size: 30,
+            seed: None,
+        }
+    }
+}
 
 const NAME: &str = "kswin";
 

@@ -12,14 +12,11 @@ mod page_hinkley;
 mod prob_cusum;
 mod spec;
 
-pub use adwin::Adwin;
-pub use kswin::Kswin;
-pub use page_hinkley::PageHinkley;
-pub use prob_cusum::ProbCusum;
-pub use spec::{
-    AdwinParams, Alternative, DetectorSpec, KswinParams, PageHinkleyMode, PageHinkleyParams,
-    ProbCusumParams,
-};
+pub use adwin::{Adwin, AdwinParams};
+pub use kswin::{Kswin, KswinParams};
+pub use page_hinkley::{PageHinkley, PageHinkleyMode, PageHinkleyParams};
+pub use prob_cusum::{Alternative, ProbCusum, ProbCusumParams};
+pub use spec::DetectorSpec;
 
 use std::sync::Arc;
 

@@ -5,9 +5,54 @@
 //! its running extreme. Every arithmetic step is written in river's order, so detection
 //! indices reproduce river's bit for bit (`tests/conformance.rs`).
 
-use super::{Detector, DetectorError, PageHinkleyMode, PageHinkleyParams};
+use serde::{Deserialize, Serialize};
+
+use super::{Detector, DetectorError};
 
 const NAME: &str = "page-hinkley";
+
+/// Which way Page-Hinkley watches the mean move (river's `mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PageHinkleyMode {
+    Up,
+    Down,
+    Both,
+}
+
+/// Page-Hinkley's parameters, by river's names and with river's defaults; checked by
+/// [`PageHinkley::new`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PageHinkleyParams {
+    pub min_instances: u64,
+    pub delta: f64,
+    pub threshold: f64,
+    pub alpha: f64,
+    /// `None`: follow the monitor's drift direction, or river's `both` when there is none.
+    pub mode: Option<PageHinkleyMode>,
+}
+
+impl Default for PageHinkleyParams {
+    fn default() -> Self {
+        Self {
+            min_instances: 30,
+            delta: 0.005,
+            threshold: 50.0,
+            alpha: 1.0 - 1e-4,
+            mode: None,
+        }
+    }
+}
+
+/// river's spelling of a Page-Hinkley mode.
+fn mode_name(mode: PageHinkleyMode) -> &'static str {
+    match mode {
+        PageHinkleyMode::Up => "up",
+        PageHinkleyMode::Down => "down",
+        PageHinkleyMode::Both => "both",
+    }
+}
 
 /// A running Page-Hinkley test.
 #[derive(Debug, Clone)]
@@ -132,7 +177,7 @@ impl Detector for PageHinkley {
             ("delta", self.delta.to_string()),
             ("threshold", self.threshold.to_string()),
             ("alpha", self.alpha.to_string()),
-            ("mode", super::spec::mode_name(self.mode).to_string()),
+            ("mode", mode_name(self.mode).to_string()),
         ]
     }
 }

@@ -20,7 +20,59 @@ use std::sync::Arc;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 
-use super::{Alternative, Detector, DetectorError, ProbCusumParams};
+use serde::{Deserialize, Serialize};
+
+use super::{Detector, DetectorError};
+
+/// The tail Prob CUSUM tests (`greater`: the score rises under drift).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Alternative {
+    Greater,
+    Less,
+    #[serde(alias = "two_sided")]
+    TwoSided,
+}
+
+/// Prob CUSUM's parameters (the authors' defaults); checked by [`ProbCusum::new`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProbCusumParams {
+    pub p_limit: f64,
+    /// Reference mean of the values fed in (0 for normalised scores).
+    pub mu: f64,
+    /// Reference standard deviation of the values fed in (1 for normalised scores).
+    pub sigma: f64,
+    /// How many reference values seed the running sum, drawn without replacement, at start
+    /// and after every alarm (the authors used 200).
+    pub seed_size: usize,
+    /// `None`: follow the monitor's drift direction, or `greater` when there is none.
+    pub alternative: Option<Alternative>,
+    /// `None`: the context's seed.
+    pub seed: Option<u64>,
+}
+
+impl Default for ProbCusumParams {
+    fn default() -> Self {
+        Self {
+            p_limit: 0.05,
+            mu: 0.0,
+            sigma: 1.0,
+            seed_size: 200,
+            alternative: None,
+            seed: None,
+        }
+    }
+}
+
+/// The CLI spelling of a Prob CUSUM alternative.
+fn alternative_name(alt: Alternative) -> &'static str {
+    match alt {
+        Alternative::Greater => "greater",
+        Alternative::Less => "less",
+        Alternative::TwoSided => "two-sided",
+    }
+}
 
 const NAME: &str = "prob-cusum";
 
@@ -197,7 +249,7 @@ impl Detector for ProbCusum {
             ("seed_size", self.seed_size.to_string()),
             (
                 "alternative",
-                super::spec::alternative_name(self.alternative).to_string(),
+                alternative_name(self.alternative).to_string(),
             ),
             ("seed", self.seed.to_string()),
         ]

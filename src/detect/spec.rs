@@ -1,12 +1,18 @@
 use serde::{Deserialize, Serialize};
 
 use super::{
-    Adwin, Detector, DetectorContext, DetectorError, DriftDirection, Kswin, PageHinkley, ProbCusum,
+    Adwin, AdwinParams, Alternative, Detector, DetectorContext, DetectorError, DriftDirection,
+    Kswin, KswinParams, PageHinkley, PageHinkleyMode, PageHinkleyParams, ProbCusum,
+    ProbCusumParams,
 };
 
 /// A detector and its parameters, by river's names and with river's defaults.
 ///
-/// In TOML: `detector = { kind = "adwin", delta = 0.002 }`.
+/// In TOML: `detector = { kind = "adwin", delta = 0.002 }`; on the command line:
+/// `--detector adwin --param delta=0.002`. Both go through serde into the detector's own
+/// parameter struct (beside the detector, with its defaults, `deny_unknown_fields`), so adding
+/// a detector is a variant here, an arm in [`DetectorSpec::name`], [`DetectorSpec::default_for`]
+/// and [`DetectorSpec::build`], and its own file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum DetectorSpec {
@@ -14,118 +20,6 @@ pub enum DetectorSpec {
     Adwin(AdwinParams),
     Kswin(KswinParams),
     ProbCusum(ProbCusumParams),
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum PageHinkleyMode {
-    Up,
-    Down,
-    Both,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Alternative {
-    Greater,
-    Less,
-    TwoSided,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PageHinkleyParams {
-    pub min_instances: u64,
-    pub delta: f64,
-    pub threshold: f64,
-    pub alpha: f64,
-    /// `None`: follow the monitor's drift direction, or river's `both` when there is none.
-    pub mode: Option<PageHinkleyMode>,
-}
-
-impl Default for PageHinkleyParams {
-    fn default() -> Self {
-        Self {
-            min_instances: 30,
-            delta: 0.005,
-            threshold: 50.0,
-            alpha: 1.0 - 1e-4,
-            mode: None,
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct AdwinParams {
-    pub delta: f64,
-    pub clock: u64,
-    pub max_buckets: usize,
-    pub min_window_length: u64,
-    pub grace_period: u64,
-}
-
-impl Default for AdwinParams {
-    fn default() -> Self {
-        Self {
-            delta: 0.002,
-            clock: 32,
-            max_buckets: 5,
-            min_window_length: 5,
-            grace_period: 10,
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct KswinParams {
-    pub alpha: f64,
-    pub window_size: usize,
-    pub stat_size: usize,
-    /// `None`: the context's seed.
-    pub seed: Option<u64>,
-}
-
-impl Default for KswinParams {
-    fn default() -> Self {
-        Self {
-            alpha: 0.005,
-            window_size: 100,
-            stat_size: 30,
-            seed: None,
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ProbCusumParams {
-    pub p_limit: f64,
-    /// Reference mean of the values fed in (0 for normalised scores).
-    pub mu: f64,
-    /// Reference standard deviation of the values fed in (1 for normalised scores).
-    pub sigma: f64,
-    /// How many reference values seed the running sum, drawn without replacement, at start
-    /// and after every alarm (the authors used 200).
-    pub seed_size: usize,
-    /// `None`: follow the monitor's drift direction, or `greater` when there is none.
-    pub alternative: Option<Alternative>,
-    /// `None`: the context's seed.
-    pub seed: Option<u64>,
-}
-
-impl Default for ProbCusumParams {
-    fn default() -> Self {
-        Self {
-            p_limit: 0.05,
-            mu: 0.0,
-            sigma: 1.0,
-            seed_size: 200,
-            alternative: None,
-            seed: None,
-        }
-    }
 }
 
 impl DetectorSpec {
@@ -150,88 +44,43 @@ impl DetectorSpec {
         })
     }
 
-    /// A detector by CLI name with `NAME=VALUE` overrides, for example `delta=0.05`.
+    /// A detector by CLI name with `NAME=VALUE` overrides, for example `delta=0.05`. The
+    /// pairs become the same table the configuration file gives (`auto` or an empty value:
+    /// unset, so the detector follows the monitor) and are read by the same serde path.
     pub fn parse(name: &str, params: &[(String, String)]) -> Result<Self, DetectorError> {
-        let mut spec = Self::default_for(name)?;
+        let default = Self::default_for(name)?;
+        let detector = default.name();
+        let mut table = serde_json::Map::new();
+        table.insert("kind".into(), detector.into());
+        // One pair at a time, so an error names the pair at fault.
         for (key, value) in params {
-            spec.set(key, value)?;
+            let mut one = table.clone();
+            one.insert(key.clone(), text_value(value));
+            if let Err(e) = serde_json::from_value::<Self>(one.clone().into()) {
+                let known = param_names(&default);
+                return Err(if known.iter().any(|k| k == key) {
+                    DetectorError::BadValue {
+                        detector,
+                        name: key.clone(),
+                        value: value.clone(),
+                        reason: e.to_string(),
+                    }
+                } else {
+                    DetectorError::UnknownParam {
+                        detector,
+                        name: key.clone(),
+                        known: known.join(", "),
+                    }
+                });
+            }
+            table = one;
         }
-        Ok(spec)
-    }
-
-    /// Sets one parameter from its text form, by river's name (`delta=0.05`, `mode=up`).
-    pub fn set(&mut self, key: &str, value: &str) -> Result<(), DetectorError> {
-        let detector = self.name();
-        let known = |names: &[&str]| DetectorError::UnknownParam {
+        serde_json::from_value(table.into()).map_err(|e| DetectorError::BadValue {
             detector,
-            name: key.to_string(),
-            known: names.join(", "),
-        };
-        match self {
-            DetectorSpec::PageHinkley(p) => match key {
-                "min_instances" => p.min_instances = parse(detector, key, value)?,
-                "delta" => p.delta = parse(detector, key, value)?,
-                "threshold" => p.threshold = parse(detector, key, value)?,
-                "alpha" => p.alpha = parse(detector, key, value)?,
-                "mode" => {
-                    p.mode = match value {
-                        "up" => Some(PageHinkleyMode::Up),
-                        "down" => Some(PageHinkleyMode::Down),
-                        "both" => Some(PageHinkleyMode::Both),
-                        "auto" | "" => None,
-                        _ => {
-                            return Err(bad(
-                                detector,
-                                key,
-                                value,
-                                "expected up, down, both or auto",
-                            ));
-                        }
-                    }
-                }
-                _ => return Err(known(PAGE_HINKLEY_PARAMS)),
-            },
-            DetectorSpec::Adwin(p) => match key {
-                "delta" => p.delta = parse(detector, key, value)?,
-                "clock" => p.clock = parse(detector, key, value)?,
-                "max_buckets" => p.max_buckets = parse(detector, key, value)?,
-                "min_window_length" => p.min_window_length = parse(detector, key, value)?,
-                "grace_period" => p.grace_period = parse(detector, key, value)?,
-                _ => return Err(known(ADWIN_PARAMS)),
-            },
-            DetectorSpec::Kswin(p) => match key {
-                "alpha" => p.alpha = parse(detector, key, value)?,
-                "window_size" => p.window_size = parse(detector, key, value)?,
-                "stat_size" => p.stat_size = parse(detector, key, value)?,
-                "seed" => p.seed = Some(parse(detector, key, value)?),
-                _ => return Err(known(KSWIN_PARAMS)),
-            },
-            DetectorSpec::ProbCusum(p) => match key {
-                "p_limit" => p.p_limit = parse(detector, key, value)?,
-                "mu" => p.mu = parse(detector, key, value)?,
-                "sigma" => p.sigma = parse(detector, key, value)?,
-                "seed_size" => p.seed_size = parse(detector, key, value)?,
-                "alternative" => {
-                    p.alternative = match value {
-                        "greater" => Some(Alternative::Greater),
-                        "less" => Some(Alternative::Less),
-                        "two-sided" | "two_sided" => Some(Alternative::TwoSided),
-                        "auto" | "" => None,
-                        _ => {
-                            return Err(bad(
-                                detector,
-                                key,
-                                value,
-                                "expected greater, less, two-sided or auto",
-                            ));
-                        }
-                    }
-                }
-                "seed" => p.seed = Some(parse(detector, key, value)?),
-                _ => return Err(known(PROB_CUSUM_PARAMS)),
-            },
-        }
-        Ok(())
+            name: String::new(),
+            value: String::new(),
+            reason: e.to_string(),
+        })
     }
 
     /// Checks the parameters and makes the running detector. Directions left unset follow
@@ -262,65 +111,34 @@ impl DetectorSpec {
             }
         })
     }
+}
 
-    /// The parameter names this detector takes, river's spelling.
-    pub fn param_names(&self) -> &'static [&'static str] {
-        match self {
-            DetectorSpec::PageHinkley(_) => PAGE_HINKLEY_PARAMS,
-            DetectorSpec::Adwin(_) => ADWIN_PARAMS,
-            DetectorSpec::Kswin(_) => KSWIN_PARAMS,
-            DetectorSpec::ProbCusum(_) => PROB_CUSUM_PARAMS,
-        }
+/// The parameter names a detector takes (river's spelling): its parameter struct's fields,
+/// read off its serialisation, so there is no second list to keep in step.
+fn param_names(spec: &DetectorSpec) -> Vec<String> {
+    match serde_json::to_value(spec) {
+        Ok(serde_json::Value::Object(m)) => m.keys().filter(|k| *k != "kind").cloned().collect(),
+        _ => Vec::new(),
     }
 }
 
-const PAGE_HINKLEY_PARAMS: &[&str] = &["min_instances", "delta", "threshold", "alpha", "mode"];
-const ADWIN_PARAMS: &[&str] = &[
-    "delta",
-    "clock",
-    "max_buckets",
-    "min_window_length",
-    "grace_period",
-];
-const KSWIN_PARAMS: &[&str] = &["alpha", "window_size", "stat_size", "seed"];
-const PROB_CUSUM_PARAMS: &[&str] = &["p_limit", "mu", "sigma", "seed_size", "alternative", "seed"];
-
-/// river's spelling of a Page-Hinkley mode.
-pub(super) fn mode_name(mode: PageHinkleyMode) -> &'static str {
-    match mode {
-        PageHinkleyMode::Up => "up",
-        PageHinkleyMode::Down => "down",
-        PageHinkleyMode::Both => "both",
+/// A `--param` value as the JSON a configuration table would hold: a number when it reads as
+/// one, null for `auto` or nothing (unset), text otherwise.
+fn text_value(text: &str) -> serde_json::Value {
+    let t = text.trim();
+    if t.is_empty() || t == "auto" {
+        return serde_json::Value::Null;
     }
-}
-
-/// The CLI spelling of a Prob CUSUM alternative.
-pub(super) fn alternative_name(alt: Alternative) -> &'static str {
-    match alt {
-        Alternative::Greater => "greater",
-        Alternative::Less => "less",
-        Alternative::TwoSided => "two-sided",
+    if let Ok(u) = t.parse::<u64>() {
+        return u.into();
     }
-}
-
-fn bad(detector: &'static str, name: &str, value: &str, reason: &str) -> DetectorError {
-    DetectorError::BadValue {
-        detector,
-        name: name.to_string(),
-        value: value.to_string(),
-        reason: reason.to_string(),
+    if let Ok(i) = t.parse::<i64>() {
+        return i.into();
     }
-}
-
-fn parse<T>(detector: &'static str, name: &str, value: &str) -> Result<T, DetectorError>
-where
-    T: std::str::FromStr,
-    T::Err: std::fmt::Display,
-{
-    value
-        .trim()
-        .parse::<T>()
-        .map_err(|e| bad(detector, name, value, &e.to_string()))
+    if let Some(n) = t.parse::<f64>().ok().and_then(serde_json::Number::from_f64) {
+        return n.into();
+    }
+    t.into()
 }
 
 #[cfg(test)]
@@ -426,6 +244,41 @@ mod tests {
                 .unwrap();
             assert_eq!(d.name(), name);
         }
+    }
+
+    #[test]
+    fn params_and_the_config_table_read_the_same() {
+        let from_params = DetectorSpec::parse(
+            "prob_cusum",
+            &kv(&[
+                ("p_limit", "0.01"),
+                ("seed_size", "50"),
+                ("alternative", "two_sided"),
+                ("seed", " 9 "),
+            ]),
+        )
+        .unwrap();
+        let from_table: DetectorSpec = serde_json::from_str(
+            r#"{"kind":"prob-cusum","p_limit":0.01,"seed_size":50,"alternative":"two-sided","seed":9}"#,
+        )
+        .unwrap();
+        assert_eq!(from_params, from_table);
+        let auto = DetectorSpec::parse("ph", &kv(&[("mode", "auto"), ("threshold", "7")])).unwrap();
+        assert_eq!(
+            auto,
+            DetectorSpec::PageHinkley(PageHinkleyParams {
+                threshold: 7.0,
+                ..Default::default()
+            })
+        );
+        // A field of the struct is a known name; a misspelling lists them all.
+        let err = DetectorSpec::parse("kswin", &kv(&[("windowsize", "5")])).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "kswin: unknown parameter `windowsize` (known: alpha, seed, stat_size, window_size)"
+        );
+        let err = DetectorSpec::parse("kswin", &kv(&[("window_size", "-5")])).unwrap_err();
+        assert!(matches!(err, DetectorError::BadValue { ref name, .. } if name == "window_size"));
     }
 
     #[test]
