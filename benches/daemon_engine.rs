@@ -9,9 +9,10 @@
 use std::sync::Arc;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use envdrift::daemon::agents::{AgentsView, Engine};
+use envdrift::daemon::engine::Engine;
 use envdrift::daemon::metrics::Metrics;
-use envdrift::daemon::{Config, monitors};
+use envdrift::daemon::view::AgentsView;
+use envdrift::daemon::{Config, monitor_def};
 use envdrift::data::Transition;
 use envdrift::model::{MonitorKind, synthetic_snapshot};
 use envdrift::wire;
@@ -60,7 +61,7 @@ detector = { kind = "page-hinkley" }
         Vec::<(String, String)>::new(),
     )
     .expect("config");
-    let defs = monitors::load_all(&config.monitors).expect("monitors");
+    let defs = monitor_def::load_all(&config.monitors).expect("monitors");
     let (tx, rx) = std::sync::mpsc::sync_channel(1024);
     let drain = std::thread::spawn(move || rx.iter().count());
     let (metrics, registry) = Metrics::new();

@@ -48,6 +48,6 @@ pub mod train;
 pub mod wire;
 
 #[cfg(feature = "daemon")]
-pub mod agent;
-#[cfg(feature = "daemon")]
 pub mod daemon;
+#[cfg(feature = "daemon")]
+pub mod publisher;

@@ -698,9 +698,10 @@ fn net_heap() -> isize {
 /// AveStepRew-100 monitor per agent, after every buffer has reached its working size.
 #[test]
 fn an_agent_costs_less_than_16_kib_beyond_the_shared_models() {
-    use envdrift::daemon::agents::{AgentsView, Engine};
+    use envdrift::daemon::engine::Engine;
     use envdrift::daemon::metrics::Metrics;
-    use envdrift::daemon::monitors;
+    use envdrift::daemon::monitor_def;
+    use envdrift::daemon::view::AgentsView;
     use std::sync::Arc;
 
     let dir = tempfile::tempdir().unwrap();
@@ -718,7 +719,7 @@ avg_reward = { window = 100, mu = 0.0, sigma = 1.0 }
 detector = { kind = "page-hinkley" }
 "#;
     let config = parse(text, Some(&dir.path().join("envdrift.toml")));
-    let defs = monitors::load_all(&config.monitors).unwrap();
+    let defs = monitor_def::load_all(&config.monitors).unwrap();
     let (alarm_tx, alarm_rx) = std::sync::mpsc::sync_channel(1024);
     let drain = std::thread::spawn(move || alarm_rx.iter().count());
     let (metrics, _registry) = Metrics::new();

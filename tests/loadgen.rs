@@ -9,9 +9,9 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use envdrift::agent::loadgen::{self, LoadgenConfig};
-use envdrift::agent::{PublishMode, zenoh_client_config};
 use envdrift::daemon::{Config, Daemon};
+use envdrift::publisher::loadgen::{self, LoadgenConfig};
+use envdrift::publisher::{PublishMode, zenoh_client_config};
 use envdrift::sim::{EnvKind, EnvParams, Rollout};
 
 const WAIT: Duration = Duration::from_secs(60);

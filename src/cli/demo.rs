@@ -9,12 +9,12 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use envdrift::agent::{AgentPublisher, PublishMode, zenoh_client_config};
 use envdrift::daemon::{Config, Daemon};
 use envdrift::data::Transition;
 use envdrift::detect::DetectorSpec;
 use envdrift::eval::run_outcome;
 use envdrift::model::MonitorKind;
+use envdrift::publisher::{AgentPublisher, PublishMode, zenoh_client_config};
 use envdrift::sim::{EnvKind, EnvParams, Rollout};
 use envdrift::train::{FitOptions, TrainConfig, train};
 use indicatif::{ProgressBar, ProgressStyle};

@@ -2,8 +2,8 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use envdrift::agent::loadgen::{self, LoadgenConfig, LoadgenReport};
-use envdrift::agent::{PublishMode, zenoh_client_config};
+use envdrift::publisher::loadgen::{self, LoadgenConfig, LoadgenReport};
+use envdrift::publisher::{PublishMode, zenoh_client_config};
 use envdrift::sim::{EnvKind, EnvParams};
 
 /// Publish simulated agents to a running daemon and report what was sent (a load test).

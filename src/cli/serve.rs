@@ -2,7 +2,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use envdrift::daemon::{self, Config, Signal, monitors};
+use envdrift::daemon::{self, Config, Signal, monitor_def};
 use tokio::signal::unix::{SignalKind, signal};
 
 /// Runs until SIGTERM or SIGINT (graceful: readiness fails, queues drain, the alarm log is
@@ -21,7 +21,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     init_logging();
     let config = Config::load(&args.config)?;
     if args.check {
-        let loaded = monitors::load_all(&config.monitors)?;
+        let loaded = monitor_def::load_all(&config.monitors)?;
         config.token()?;
         for m in &loaded {
             println!(

@@ -29,8 +29,35 @@ pub struct Alarm {
     pub time_unix_ms: u64,
 }
 
+impl Alarm {
+    /// The alarm `outcome` raises for `agent` on the monitor `slot` shows, stamped now; `seq`
+    /// is assigned by the log.
+    pub fn raised(
+        agent: &str,
+        slot: &super::view::SlotView,
+        outcome: &crate::monitor::StepOutcome,
+        t: Option<u64>,
+    ) -> Self {
+        let (time, time_unix_ms) = now();
+        Self {
+            seq: 0,
+            agent: agent.to_string(),
+            monitor: slot.monitor.clone(),
+            kind: slot.kind.clone(),
+            detector: slot.detector.clone(),
+            model_id: slot.model_id.clone(),
+            step: outcome.step,
+            t,
+            score: outcome.score.unwrap_or(f64::NAN),
+            raw_score: outcome.raw.unwrap_or(f64::NAN),
+            time,
+            time_unix_ms,
+        }
+    }
+}
+
 /// The time fields of an alarm raised now.
-pub fn now() -> (String, u64) {
+fn now() -> (String, u64) {
     let now = SystemTime::now();
     let ms = now
         .duration_since(UNIX_EPOCH)

@@ -422,6 +422,30 @@ impl Config {
         Ok(())
     }
 
+    /// Sections a running daemon reads only at start (sockets, the alarm log, queue sizes):
+    /// the one list of them. Sets each to `running`'s and returns the names of those that
+    /// differed, which a reload reports as needing a restart.
+    pub fn keep_restart_only(&mut self, running: &Config) -> Vec<&'static str> {
+        fn keep<T: PartialEq + Clone>(
+            name: &'static str,
+            new: &mut T,
+            running: &T,
+            changed: &mut Vec<&'static str>,
+        ) {
+            if new != running {
+                changed.push(name);
+                *new = running.clone();
+            }
+        }
+        let mut changed = Vec::new();
+        keep("zenoh", &mut self.zenoh, &running.zenoh, &mut changed);
+        keep("bus", &mut self.bus, &running.bus, &mut changed);
+        keep("http", &mut self.http, &running.http, &mut changed);
+        keep("alarms", &mut self.alarms, &running.alarms, &mut changed);
+        keep("limits", &mut self.limits, &running.limits, &mut changed);
+        changed
+    }
+
     /// The bearer token for state-changing endpoints, read from `token_file` when set.
     pub fn token(&self) -> Result<Option<String>, ConfigError> {
         if let Some(path) = &self.http.token_file {
@@ -614,6 +638,22 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert!(e.contains("bind"), "{e}");
         let e = err(&MINIMAL.replace("threshold", "treshold"));
         assert!(e.contains("treshold"), "{e}");
+    }
+
+    #[test]
+    fn restart_only_sections_are_kept_and_named() {
+        let running = parse(MINIMAL).unwrap();
+        let mut new = parse(&format!(
+            "{}\n[limits]\nmax_agents = 7\n[bus]\nprefix = \"other\"\n",
+            MINIMAL.replace("window = 10", "window = 11")
+        ))
+        .unwrap();
+        let changed = new.keep_restart_only(&running);
+        assert_eq!(changed, vec!["bus", "limits"]);
+        assert_eq!((&new.limits, &new.bus), (&running.limits, &running.bus));
+        // Monitors are not restart-only: the new ones stay.
+        assert_ne!(new.monitors, running.monitors);
+        assert!(new.keep_restart_only(&running).is_empty());
     }
 
     #[test]

@@ -22,9 +22,9 @@ use tokio::sync::{broadcast, watch};
 use tokio_stream::wrappers::BroadcastStream;
 
 use super::Control;
-use super::agents::AgentsView;
 use super::alarms::{self, Alarm, AlarmStore};
 use super::metrics::Metrics;
+use super::view::AgentsView;
 
 #[derive(Clone)]
 pub struct AppState {

@@ -12,43 +12,47 @@
 //! never waits on disk (alarms go to their own thread), and an alarm is on disk before it is
 //! published anywhere.
 
-pub mod agents;
 pub mod alarms;
 pub mod bus;
 pub mod config;
+pub mod control;
+pub mod engine;
 pub mod http;
 pub mod join;
 pub mod metrics;
-pub mod monitors;
+pub mod monitor_def;
 mod ratelog;
 pub mod reload;
 pub mod systemd;
+pub mod view;
 
 use std::net::SocketAddr;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
-use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use tokio::sync::mpsc as mpsc_async;
-use tokio::sync::{broadcast, oneshot, watch};
+use tokio::sync::{broadcast, watch};
 
 pub use config::{Config, ConfigError};
+pub use control::{Control, ReloadError};
 pub use reload::ReloadReport;
 
-use agents::{AgentsView, Command, Engine};
 use alarms::{Alarm, AlarmLog, AlarmStore};
 use bus::Inbound;
-use metrics::{Metrics, ModelInfo};
-use monitors::MonitorDef;
+use control::set_model_info;
+use engine::{Command, Engine};
+use metrics::Metrics;
+use view::AgentsView;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonError {
     #[error(transparent)]
     Config(#[from] ConfigError),
     #[error(transparent)]
-    Monitor(#[from] monitors::LoadError),
+    Monitor(#[from] monitor_def::LoadError),
     #[error(transparent)]
     AlarmLog(#[from] alarms::AlarmLogError),
     #[error(transparent)]
@@ -61,115 +65,6 @@ pub enum DaemonError {
     },
     #[error("internal: {0}")]
     Internal(String),
-}
-
-/// What reset and reload need, shared by HTTP handlers and the signal loop.
-pub struct Control {
-    commands: Mutex<mpsc::Sender<Command>>,
-    state: tokio::sync::Mutex<(Config, Vec<Arc<MonitorDef>>)>,
-    metrics: Metrics,
-}
-
-impl Control {
-    /// Fresh detectors for one agent. `None` when the daemon is stopping.
-    pub async fn reset(&self, agent: String) -> Option<bool> {
-        let (reply, rx) = oneshot::channel();
-        self.send(Command::Reset { agent, reply })?;
-        rx.await.ok()
-    }
-
-    fn send(&self, cmd: Command) -> Option<()> {
-        let tx = self.commands.lock().unwrap_or_else(|p| p.into_inner());
-        tx.send(cmd).ok()
-    }
-
-    /// Re-reads the configuration file the daemon was started with, and every model.
-    pub async fn reload(&self) -> ReloadReport {
-        let source = self.state.lock().await.0.source.clone();
-        let new = match source {
-            Some(path) => match tokio::task::spawn_blocking(move || Config::load(&path)).await {
-                Ok(r) => r.map_err(|e| e.to_string()),
-                Err(e) => Err(e.to_string()),
-            },
-            None => Err("the daemon was started without a configuration file".into()),
-        };
-        self.reload_with(new).await
-    }
-
-    /// Applies a new configuration (or reports why there is none).
-    pub async fn reload_with(&self, new: Result<Config, String>) -> ReloadReport {
-        systemd::reloading();
-        let mut state = self.state.lock().await;
-        let report = match new {
-            Err(e) => {
-                tracing::error!(error = %e, "reload: configuration not applied");
-                ReloadReport::failed(e)
-            }
-            Ok(new) => {
-                let (old_config, old) = (state.0.clone(), state.1.clone());
-                let planned = {
-                    let new = new.clone();
-                    tokio::task::spawn_blocking(move || reload::plan(&old_config, &old, &new)).await
-                };
-                match planned {
-                    Err(e) => ReloadReport::failed(format!("reload task failed: {e}")),
-                    Ok((monitors, report)) => {
-                        let (reply, rx) = oneshot::channel();
-                        let sent = self.send(Command::Swap {
-                            monitors: monitors.clone(),
-                            reply,
-                        });
-                        if sent.is_none() || rx.await.is_err() {
-                            ReloadReport::failed("the daemon is stopping".into())
-                        } else {
-                            set_model_info(&self.metrics, &state.1, &monitors);
-                            let mut kept = new;
-                            // Restart-only sections stay as they run.
-                            kept.zenoh = state.0.zenoh.clone();
-                            kept.bus = state.0.bus.clone();
-                            kept.http = state.0.http.clone();
-                            kept.alarms = state.0.alarms.clone();
-                            kept.limits = state.0.limits.clone();
-                            *state = (kept, monitors);
-                            report
-                        }
-                    }
-                }
-            }
-        };
-        let result = match (&report.error, report.ok) {
-            (Some(_), _) => "failed",
-            (None, true) => "ok",
-            (None, false) => "partial",
-        };
-        self.metrics
-            .reloads
-            .get_or_create(&metrics::ReloadResult {
-                result: result.into(),
-            })
-            .inc();
-        let summary = report.summary();
-        tracing::info!("{summary}");
-        systemd::reloaded(&summary);
-        report
-    }
-}
-
-fn model_labels(m: &MonitorDef) -> ModelInfo {
-    ModelInfo {
-        monitor: m.name.clone(),
-        model_id: m.model.id.clone(),
-        kind: m.kind_name(),
-    }
-}
-
-fn set_model_info(metrics: &Metrics, old: &[Arc<MonitorDef>], new: &[Arc<MonitorDef>]) {
-    for m in old {
-        metrics.model_info.remove(&model_labels(m));
-    }
-    for m in new {
-        metrics.model_info.get_or_create(&model_labels(m)).set(1);
-    }
 }
 
 /// A running daemon. Dropping it without [`Daemon::shutdown`] leaves threads to die with the
@@ -196,7 +91,7 @@ impl Daemon {
         let (metrics, registry) = Metrics::new();
         let token = config.token()?.map(Arc::<str>::from);
         let monitor_cfgs = config.monitors.clone();
-        let monitors = tokio::task::spawn_blocking(move || monitors::load_all(&monitor_cfgs))
+        let monitors = tokio::task::spawn_blocking(move || monitor_def::load_all(&monitor_cfgs))
             .await
             .map_err(|e| DaemonError::Internal(e.to_string()))??;
         set_model_info(&metrics, &[], &monitors);
@@ -268,11 +163,12 @@ impl Daemon {
 
         let subscribers = bus::subscribe(&session, &prefix, ingest.clone(), &metrics).await?;
 
-        let control = Arc::new(Control {
-            commands: Mutex::new(cmd_tx),
-            state: tokio::sync::Mutex::new((config.clone(), monitors)),
-            metrics: metrics.clone(),
-        });
+        let control = Arc::new(Control::new(
+            cmd_tx,
+            config.clone(),
+            monitors,
+            metrics.clone(),
+        ));
         let ready = Arc::new(AtomicBool::new(false));
         let (stop_tx, stop_rx) = watch::channel(false);
         let app = http::router(http::AppState {
@@ -329,7 +225,7 @@ impl Daemon {
     }
 
     /// What `/agents` shows: per agent and monitor, steps, alarms and the last score.
-    pub fn agents(&self) -> Vec<agents::AgentJson> {
+    pub fn agents(&self) -> Vec<view::AgentJson> {
         self.view.json()
     }
 

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use super::config::Config;
-use super::monitors::{self, MonitorDef};
+use super::monitor_def::{self, MonitorDef};
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct MonitorReport {
@@ -68,18 +68,22 @@ impl ReloadReport {
     }
 }
 
-/// The new monitor set and the report. Blocking (reads model files).
-pub fn plan(
-    old_config: &Config,
-    old: &[Arc<MonitorDef>],
-    new: &Config,
-) -> (Vec<Arc<MonitorDef>>, ReloadReport) {
+/// What a reload makes of a new configuration: the monitors to swap in, the configuration to
+/// keep (the new one with the restart-only sections as they run) and the report.
+pub struct Plan {
+    pub monitors: Vec<Arc<MonitorDef>>,
+    pub config: Config,
+    pub report: ReloadReport,
+}
+
+/// Plans a reload from the running configuration and monitors. Blocking (reads model files).
+pub fn plan(running: &Config, old: &[Arc<MonitorDef>], mut new: Config) -> Plan {
     let mut out = Vec::new();
     let mut reports = Vec::new();
     for (i, cfg) in new.monitors.iter().enumerate() {
         let previous = old.iter().find(|m| m.name == cfg.name);
         let previous_model_id = previous.map(|m| m.model.id.clone());
-        match monitors::load(i, cfg) {
+        match monitor_def::load(i, cfg) {
             Ok(def) => {
                 let (result, def) = match previous {
                     Some(p) if p.config == *cfg && p.model.id == def.model.id => {
@@ -123,30 +127,16 @@ pub fn plan(
             });
         }
     }
-    let mut needs_restart = Vec::new();
-    if old_config.zenoh != new.zenoh {
-        needs_restart.push("zenoh");
-    }
-    if old_config.bus != new.bus {
-        needs_restart.push("bus");
-    }
-    if old_config.http != new.http {
-        needs_restart.push("http");
-    }
-    if old_config.alarms != new.alarms {
-        needs_restart.push("alarms");
-    }
-    if old_config.limits != new.limits {
-        needs_restart.push("limits");
-    }
+    let needs_restart = new.keep_restart_only(running);
     let ok = reports.iter().all(|r| r.result != "failed");
-    (
-        out,
-        ReloadReport {
+    Plan {
+        monitors: out,
+        config: new,
+        report: ReloadReport {
             ok,
             error: None,
             monitors: reports,
             needs_restart,
         },
-    )
+    }
 }

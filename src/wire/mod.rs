@@ -1,7 +1,7 @@
 //! The wire protocol (`docs/wire-protocol.md`), in one place: the key expressions and the name
 //! rule, the JSON state/action/step messages (one set of types that both the publisher
 //! serialises and the daemon deserialises), the step check, the binary step batch's encoder
-//! and decoder, and the rejection reasons. The daemon decodes with it; `envdrift::agent` (the
+//! and decoder, and the rejection reasons. The daemon decodes with it; `envdrift::publisher` (the
 //! publisher behind `loadgen` and `demo`) encodes with it; the Python client's tests check
 //! their bytes against `tests/data/wire/golden.json`, which this module's tests pin. A
 //! protocol change touches this folder and that file.

@@ -3,116 +3,22 @@
 //! every metric handle an agent needs is resolved when it appears, so a step only bumps
 //! atomics. Alarms leave through a channel to the alarm writer.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::SyncSender;
-use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
-use prometheus_client::metrics::counter::Counter;
-use serde::Serialize;
-
-use super::alarms::{self, Alarm};
+use super::alarms::Alarm;
 use super::join::Joiner;
-use super::metrics::{AgentMonitor, AgentMonitorDetector, FloatGauge, Metrics};
-use super::monitors::MonitorDef;
+use super::metrics::{AgentMonitor, AgentMonitorDetector, Metrics};
+use super::monitor_def::MonitorDef;
 use super::ratelog::RateLog;
+use super::view::{AgentsView, NONE, SlotView};
 use crate::data::TransitionRef;
 use crate::detect::DetectorError;
 use crate::monitor::Pipeline;
 use crate::wire::{self, Reason, Sink, Topic};
-
-const NONE: u64 = u64::MAX;
-
-/// What `/agents` shows of one agent x monitor; the counters are the Prometheus series.
-#[derive(Debug)]
-pub struct SlotView {
-    pub monitor: String,
-    pub kind: String,
-    pub detector: String,
-    pub model_id: String,
-    pub steps: Counter,
-    pub alarms: Counter,
-    pub suppressed: Counter,
-    pub score: FloatGauge,
-    /// f64 bits of the last normalised score, `NONE` before the first.
-    last_score: AtomicU64,
-    last_t: AtomicU64,
-}
-
-#[derive(Debug, Serialize)]
-pub struct SlotJson {
-    pub monitor: String,
-    pub kind: String,
-    pub detector: String,
-    pub model_id: String,
-    pub steps: u64,
-    pub alarms: u64,
-    pub suppressed: u64,
-    pub last_score: Option<f64>,
-    pub last_t: Option<u64>,
-}
-
-impl SlotView {
-    pub fn json(&self) -> SlotJson {
-        let bits = self.last_score.load(Ordering::Relaxed);
-        let t = self.last_t.load(Ordering::Relaxed);
-        SlotJson {
-            monitor: self.monitor.clone(),
-            kind: self.kind.clone(),
-            detector: self.detector.clone(),
-            model_id: self.model_id.clone(),
-            steps: self.steps.get(),
-            alarms: self.alarms.get(),
-            suppressed: self.suppressed.get(),
-            last_score: (bits != NONE).then(|| f64::from_bits(bits)),
-            last_t: (t != NONE).then_some(t),
-        }
-    }
-}
-
-/// The agents and their monitors, as the HTTP side sees them. Written only when an agent
-/// appears or a reload changes its monitors.
-#[derive(Debug, Default)]
-pub struct AgentsView {
-    map: RwLock<BTreeMap<String, Vec<Arc<SlotView>>>>,
-}
-
-#[derive(Debug, Serialize)]
-pub struct AgentJson {
-    pub agent: String,
-    pub monitors: Vec<SlotJson>,
-}
-
-impl AgentsView {
-    pub fn json(&self) -> Vec<AgentJson> {
-        let map = self.map.read().unwrap_or_else(|p| p.into_inner());
-        map.iter()
-            .map(|(agent, slots)| AgentJson {
-                agent: agent.clone(),
-                monitors: slots.iter().map(|s| s.json()).collect(),
-            })
-            .collect()
-    }
-
-    pub fn len(&self) -> usize {
-        self.map.read().map(|m| m.len()).unwrap_or(0)
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    fn set(&self, agent: &str, slots: Vec<Arc<SlotView>>) {
-        let mut map = self.map.write().unwrap_or_else(|p| p.into_inner());
-        map.insert(agent.to_string(), slots);
-    }
-
-    fn remove(&self, agent: &str) {
-        let mut map = self.map.write().unwrap_or_else(|p| p.into_inner());
-        map.remove(agent);
-    }
-}
 
 /// A request from the HTTP side or a reload, answered on a oneshot channel.
 #[derive(Debug)]
@@ -457,21 +363,7 @@ impl Sink for AgentSink<'_> {
                     }
                     if o.alarm {
                         v.alarms.inc();
-                        let (time, time_unix_ms) = alarms::now();
-                        let alarm = Alarm {
-                            seq: 0,
-                            agent: self.agent.to_string(),
-                            monitor: v.monitor.clone(),
-                            kind: v.kind.clone(),
-                            detector: v.detector.clone(),
-                            model_id: v.model_id.clone(),
-                            step: o.step,
-                            t,
-                            score: o.score.unwrap_or(f64::NAN),
-                            raw_score: o.raw.unwrap_or(f64::NAN),
-                            time,
-                            time_unix_ms,
-                        };
+                        let alarm = Alarm::raised(self.agent, v, &o, t);
                         tracing::info!(agent = %alarm.agent, monitor = %alarm.monitor, step = alarm.step, score = alarm.score, "alarm");
                         // Blocks when the writer is behind: alarms are never dropped.
                         if self.alarms.send(alarm).is_err() {
@@ -496,11 +388,11 @@ impl Sink for AgentSink<'_> {
 mod tests {
     use super::*;
     use crate::daemon::config::Config;
-    use crate::daemon::monitors;
+    use crate::daemon::monitor_def;
 
     fn defs(text: &str) -> Vec<Arc<MonitorDef>> {
         let c = Config::from_toml(text, None, Vec::new()).unwrap();
-        monitors::load_all(&c.monitors).unwrap()
+        monitor_def::load_all(&c.monitors).unwrap()
     }
 
     const TWO: &str = r#"

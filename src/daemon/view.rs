@@ -1,0 +1,105 @@
+//! What `/agents` serves: per agent and monitor, the counts and the last score. The engine
+//! writes it (when an agent appears, is reset or a reload changes its monitors) and bumps its
+//! counters; the HTTP side only reads.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, RwLock};
+
+use prometheus_client::metrics::counter::Counter;
+use serde::Serialize;
+
+use super::metrics::FloatGauge;
+
+/// The stored value of "none yet" in the atomics below.
+pub(super) const NONE: u64 = u64::MAX;
+
+/// What `/agents` shows of one agent x monitor; the counters are the Prometheus series.
+#[derive(Debug)]
+pub struct SlotView {
+    pub monitor: String,
+    pub kind: String,
+    pub detector: String,
+    pub model_id: String,
+    pub steps: Counter,
+    pub alarms: Counter,
+    pub suppressed: Counter,
+    pub score: FloatGauge,
+    /// f64 bits of the last normalised score, `NONE` before the first.
+    pub(super) last_score: AtomicU64,
+    pub(super) last_t: AtomicU64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct SlotJson {
+    pub monitor: String,
+    pub kind: String,
+    pub detector: String,
+    pub model_id: String,
+    pub steps: u64,
+    pub alarms: u64,
+    pub suppressed: u64,
+    pub last_score: Option<f64>,
+    pub last_t: Option<u64>,
+}
+
+impl SlotView {
+    pub fn json(&self) -> SlotJson {
+        let bits = self.last_score.load(Ordering::Relaxed);
+        let t = self.last_t.load(Ordering::Relaxed);
+        SlotJson {
+            monitor: self.monitor.clone(),
+            kind: self.kind.clone(),
+            detector: self.detector.clone(),
+            model_id: self.model_id.clone(),
+            steps: self.steps.get(),
+            alarms: self.alarms.get(),
+            suppressed: self.suppressed.get(),
+            last_score: (bits != NONE).then(|| f64::from_bits(bits)),
+            last_t: (t != NONE).then_some(t),
+        }
+    }
+}
+
+/// The agents and their monitors, as the HTTP side sees them. Written only when an agent
+/// appears or a reload changes its monitors.
+#[derive(Debug, Default)]
+pub struct AgentsView {
+    map: RwLock<BTreeMap<String, Vec<Arc<SlotView>>>>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct AgentJson {
+    pub agent: String,
+    pub monitors: Vec<SlotJson>,
+}
+
+impl AgentsView {
+    pub fn json(&self) -> Vec<AgentJson> {
+        let map = self.map.read().unwrap_or_else(|p| p.into_inner());
+        map.iter()
+            .map(|(agent, slots)| AgentJson {
+                agent: agent.clone(),
+                monitors: slots.iter().map(|s| s.json()).collect(),
+            })
+            .collect()
+    }
+
+    pub fn len(&self) -> usize {
+        self.map.read().map(|m| m.len()).unwrap_or(0)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub(super) fn set(&self, agent: &str, slots: Vec<Arc<SlotView>>) {
+        let mut map = self.map.write().unwrap_or_else(|p| p.into_inner());
+        map.insert(agent.to_string(), slots);
+    }
+
+    pub(super) fn remove(&self, agent: &str) {
+        let mut map = self.map.write().unwrap_or_else(|p| p.into_inner());
+        map.remove(agent);
+    }
+}
