@@ -4,11 +4,14 @@
 
 #![cfg(feature = "daemon")]
 
+mod common;
+
 use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use common::{WAIT, free_port, get_json, http, metric, parse, wait_until};
 use envdrift::daemon::{Config, Daemon};
 use envdrift::data::Transition;
 use envdrift::gp::{GpModel, SeArd, SparseGp, Standardizer};
@@ -18,55 +21,6 @@ use serde_json::{Value, json};
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
-
-const WAIT: Duration = Duration::from_secs(60);
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// A minimal HTTP/1.1 client (one request per connection), enough for loopback tests.
-fn http(method: &str, addr: SocketAddr, path: &str, token: Option<&str>) -> (u16, String) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(WAIT)).unwrap();
-    let auth = token.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Content-Length: 0\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut raw = Vec::new();
-    s.read_to_end(&mut raw).unwrap();
-    let text = String::from_utf8_lossy(&raw).into_owned();
-    let (head, body) = text.split_once("\r\n\r\n").unwrap();
-    let status: u16 = head.split(' ').nth(1).unwrap().parse().unwrap();
-    let body = if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        dechunk(body)
-    } else {
-        body.to_string()
-    };
-    (status, body)
-}
-
-fn dechunk(mut body: &str) -> String {
-    let mut out = String::new();
-    while let Some((size, rest)) = body.split_once("\r\n") {
-        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
-        if n == 0 {
-            break;
-        }
-        out.push_str(&rest[..n]);
-        body = &rest[n + 2..];
-    }
-    out
-}
 
 /// Opens a server-sent-event stream, returns once the response head is in, and reads in a
 /// thread until the first event is complete.
@@ -101,59 +55,19 @@ fn sse_client(addr: SocketAddr, path: &str) -> std::thread::JoinHandle<String> {
     })
 }
 
-fn get_json(addr: SocketAddr, path: &str) -> Value {
-    let (status, body) = http("GET", addr, path, None);
-    assert_eq!(status, 200, "{path}: {body}");
-    serde_json::from_str(&body).unwrap()
-}
-
-/// The value of the first sample line of `/metrics` starting with `series`.
-fn metric(addr: SocketAddr, series: &str) -> Option<f64> {
-    let (_, text) = http("GET", addr, "/metrics", None);
-    text.lines()
-        .find(|l| l.starts_with(series))
-        .and_then(|l| l.rsplit(' ').next())
-        .and_then(|v| v.parse().ok())
-}
-
-fn wait_until(what: &str, mut f: impl FnMut() -> bool) {
-    let deadline = Instant::now() + WAIT;
-    while !f() {
-        assert!(Instant::now() < deadline, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
+/// The daemon configuration most tests use: at most 4 agents, an AveStepRew monitor `reward`
+/// for `walker-*`, then `extra_monitor`.
 fn config_text(zport: u16, dir: &Path, extra_monitor: &str, token: Option<&str>) -> String {
-    let token = token.map_or(String::new(), |t| format!("token = \"{t}\"\n"));
-    format!(
+    let monitors = format!(
         r#"
-[zenoh]
-mode = "peer"
-listen = ["tcp/127.0.0.1:{zport}"]
-
-[http]
-listen = "127.0.0.1:0"
-{token}
-[alarms]
-log = "{}"
-
-[limits]
-max_agents = 4
-
 [[monitor]]
 name = "reward"
 agents = ["walker-*"]
 avg_reward = {{ window = 10, mu = 0.0, sigma = 1.0 }}
 detector = {{ kind = "page-hinkley" }}
-{extra_monitor}
-"#,
-        dir.join("alarms.jsonl").display()
-    )
-}
-
-fn parse(text: &str, path: Option<&Path>) -> Config {
-    Config::from_toml(text, path, Vec::<(String, String)>::new()).unwrap()
+{extra_monitor}"#
+    );
+    common::config_text(zport, dir, 4, token, &monitors)
 }
 
 async fn client(zport: u16) -> zenoh::Session {
@@ -225,55 +139,75 @@ fn noise(i: u64) -> f64 {
     ((i.wrapping_mul(2654435761) % 1000) as f64 / 1000.0 - 0.5) * 3.4
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counted() {
+/// A daemon started in process on fresh loopback ports (the `reward` monitor of
+/// [`config_text`]) and a client session connected to it.
+struct Running {
+    dir: tempfile::TempDir,
+    config: Config,
+    daemon: Daemon,
+    addr: SocketAddr,
+    session: zenoh::Session,
+}
+
+async fn running() -> Running {
     let dir = tempfile::tempdir().unwrap();
     let zport = free_port();
     let config = parse(&config_text(zport, dir.path(), "", None), None);
     let daemon = Daemon::start(config.clone()).await.unwrap();
     let addr = daemon.http_addr();
-    assert_eq!(http("GET", addr, "/livez", None).0, 200);
-    assert_eq!(http("GET", addr, "/readyz", None).0, 200);
-
     let session = client(zport).await;
-    let alarms = session
-        .declare_subscriber("envdrift/*/alarm")
-        .await
-        .unwrap();
-    let mut agent = Agent::new(&session, "walker-1").await;
+    Running {
+        dir,
+        config,
+        daemon,
+        addr,
+        session,
+    }
+}
 
-    // Bad input of every kind, interleaved with a healthy stream.
+impl Running {
+    async fn stop(self) {
+        self.session.close().await.unwrap();
+        self.daemon.shutdown().await.unwrap();
+    }
+}
+
+/// 300 healthy steps, then 200 whose rewards are 3 standard deviations lower: enough for the
+/// `reward` monitor's Page-Hinkley to fire.
+fn healthy_then_drift(agent: &mut Agent, before_drift: impl FnOnce()) {
     agent.start();
-    for i in 0..100 {
+    for i in 0..300 {
         agent.step(noise(i));
     }
-    agent.state.put("{not json").wait().unwrap();
-    agent
-        .state
-        .put(r#"{"t": 101, "obs": [NaN, 0], "reward": 0}"#)
-        .wait()
-        .unwrap();
-    agent.put_state(json!({"t": 101, "obs": [1.0, 2.0, 3.0], "reward": 0.0}));
-    agent.put_state(json!({"t": 100, "obs": [1.0, 2.0], "reward": 0.0}));
-    agent.put_state(json!({"t": 50, "obs": [1.0, 2.0], "reward": 0.0}));
-    agent.put_action(json!({"t": 3, "action": [0.0]}));
-    agent.put_action(json!({"t": "x", "action": [0.0]}));
-    session.put("envdrift/bad name/state", "{}").wait().unwrap();
-    session
-        .put(
-            "envdrift/stranger/state",
-            r#"{"t":0,"obs":[1],"episode_start":true}"#,
-        )
-        .wait()
-        .unwrap();
-    for i in 100..300 {
-        agent.step(noise(i));
-    }
-    let sse = sse_client(addr, "/alarms/stream?agent=walker-1");
-    // The environment drifts: rewards drop by 3 standard deviations.
+    before_drift();
     for i in 300..500 {
         agent.step(noise(i) - 3.0);
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_started_daemon_is_live_and_ready() {
+    let r = running().await;
+    assert_eq!(http("GET", r.addr, "/livez", None).0, 200);
+    assert_eq!(http("GET", r.addr, "/readyz", None).0, 200);
+    assert_eq!(metric(r.addr, "envdrift_up"), Some(1.0));
+    r.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn drift_raises_one_alarm_seen_on_zenoh_sse_http_and_metrics() {
+    let r = running().await;
+    let addr = r.addr;
+    let alarms = r
+        .session
+        .declare_subscriber("envdrift/*/alarm")
+        .await
+        .unwrap();
+    let mut agent = Agent::new(&r.session, "walker-1").await;
+    let mut sse = None;
+    healthy_then_drift(&mut agent, || {
+        sse = Some(sse_client(addr, "/alarms/stream?agent=walker-1"));
+    });
 
     let sample = tokio::time::timeout(WAIT, alarms.recv_async())
         .await
@@ -290,7 +224,7 @@ async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counte
     assert!(alarm["score"].as_f64().unwrap() < 0.0, "{alarm}");
     assert!(alarm["time"].as_str().unwrap().ends_with('Z'), "{alarm}");
 
-    let streamed = sse.join().unwrap();
+    let streamed = sse.unwrap().join().unwrap();
     let data = streamed
         .lines()
         .find_map(|l| l.strip_prefix("data: "))
@@ -307,9 +241,54 @@ async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counte
     wait_until("the alarm metric", || {
         metric(addr, series).is_some_and(|v| v >= 1.0)
     });
-    // Every healthy step was scored despite the garbage around it.
     let steps = r#"envdrift_steps_total{agent="walker-1",monitor="reward"}"#;
     wait_until("all steps scored", || metric(addr, steps) == Some(500.0));
+    let agents = get_json(addr, "/agents");
+    let m = &agents["agents"][0]["monitors"][0];
+    assert_eq!(agents["agents"][0]["agent"], "walker-1");
+    assert_eq!(m["steps"], 500);
+    assert!(m["alarms"].as_u64().unwrap() >= 1);
+    assert_eq!(metric(addr, "envdrift_active_agents"), Some(1.0));
+    r.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_is_counted_by_reason_and_the_healthy_steps_around_it_are_scored() {
+    let r = running().await;
+    let addr = r.addr;
+    let mut agent = Agent::new(&r.session, "walker-1").await;
+    // Bad input of every kind, interleaved with a healthy stream.
+    agent.start();
+    for i in 0..100 {
+        agent.step(noise(i));
+    }
+    agent.state.put("{not json").wait().unwrap();
+    agent
+        .state
+        .put(r#"{"t": 101, "obs": [NaN, 0], "reward": 0}"#)
+        .wait()
+        .unwrap();
+    agent.put_state(json!({"t": 101, "obs": [1.0, 2.0, 3.0], "reward": 0.0}));
+    agent.put_state(json!({"t": 100, "obs": [1.0, 2.0], "reward": 0.0}));
+    agent.put_state(json!({"t": 50, "obs": [1.0, 2.0], "reward": 0.0}));
+    agent.put_action(json!({"t": 3, "action": [0.0]}));
+    agent.put_action(json!({"t": "x", "action": [0.0]}));
+    r.session
+        .put("envdrift/bad name/state", "{}")
+        .wait()
+        .unwrap();
+    r.session
+        .put(
+            "envdrift/stranger/state",
+            r#"{"t":0,"obs":[1],"episode_start":true}"#,
+        )
+        .wait()
+        .unwrap();
+    for i in 100..300 {
+        agent.step(noise(i));
+    }
+    let steps = r#"envdrift_steps_total{agent="walker-1",monitor="reward"}"#;
+    wait_until("all steps scored", || metric(addr, steps) == Some(300.0));
     for (reason, n) in [
         ("malformed_json", 2.0),
         ("non_finite", 1.0),
@@ -318,24 +297,30 @@ async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counte
         ("out_of_order_t", 2.0),
         ("invalid_agent", 1.0),
         ("no_monitor", 1.0),
+        ("malformed_binary", 0.0),
     ] {
         let s = format!("envdrift_rejected_messages_total{{reason=\"{reason}\"}}");
         assert_eq!(metric(addr, &s), Some(n), "{s}");
     }
-    let agents = get_json(addr, "/agents");
-    let m = &agents["agents"][0]["monitors"][0];
-    assert_eq!(agents["agents"][0]["agent"], "walker-1");
-    assert_eq!(m["steps"], 500);
-    assert!(m["alarms"].as_u64().unwrap() >= 1);
-    assert!(metric(addr, "envdrift_active_agents") == Some(1.0));
+    r.stop().await;
+}
 
-    // A second agent publishes binary batches of whole steps.
-    let fast = session
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn binary_batches_are_scored_and_a_malformed_one_is_counted() {
+    let r = running().await;
+    let addr = r.addr;
+    let fast = r
+        .session
         .declare_publisher("envdrift/walker-2/step")
         .congestion_control(CongestionControl::Block)
         .encoding(Encoding::from(envdrift::wire::BINARY_STEPS_ENCODING))
         .await
         .unwrap();
+    let deadline = Instant::now() + WAIT;
+    while !fast.matching_status().await.unwrap().matching() {
+        assert!(Instant::now() < deadline, "the daemon never subscribed");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     let batch: Vec<Transition> = (0..64)
         .map(|i| Transition {
             obs: vec![0.0, 1.0],
@@ -352,23 +337,35 @@ async fn drift_raises_an_alarm_on_zenoh_http_and_metrics_and_bad_input_is_counte
         .wait()
         .unwrap();
     fast.put(vec![1u8, 2, 3]).wait().unwrap();
-    let steps2 = r#"envdrift_steps_total{agent="walker-2",monitor="reward"}"#;
-    wait_until("binary steps scored", || metric(addr, steps2) == Some(64.0));
+    let steps = r#"envdrift_steps_total{agent="walker-2",monitor="reward"}"#;
+    wait_until("binary steps scored", || metric(addr, steps) == Some(64.0));
     wait_until("malformed binary counted", || {
         metric(
             addr,
             r#"envdrift_rejected_messages_total{reason="malformed_binary"}"#,
         ) == Some(1.0)
     });
+    r.stop().await;
+}
 
-    let alarms_before: Value = get_json(addr, "/alarms");
-    session.close().await.unwrap();
-    daemon.shutdown().await.unwrap();
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restart_serves_the_logged_alarms() {
+    let r = running().await;
+    let mut agent = Agent::new(&r.session, "walker-1").await;
+    healthy_then_drift(&mut agent, || {});
+    let series =
+        r#"envdrift_alarms_total{agent="walker-1",monitor="reward",detector="page-hinkley"}"#;
+    wait_until("an alarm", || {
+        metric(r.addr, series).is_some_and(|v| v >= 1.0)
+    });
+    let alarms_before: Value = get_json(r.addr, "/alarms");
+    let (dir, config) = (r.dir, r.config);
+    r.session.close().await.unwrap();
+    r.daemon.shutdown().await.unwrap();
 
-    // A restart serves the same alarms from the log and numbers new ones after them.
+    // The same alarms from the log, and the log holds exactly them.
     let daemon = Daemon::start(config).await.unwrap();
-    let addr = daemon.http_addr();
-    let alarms_after = get_json(addr, "/alarms");
+    let alarms_after = get_json(daemon.http_addr(), "/alarms");
     assert_eq!(alarms_after["alarms"], alarms_before["alarms"]);
     assert!(!alarms_after["alarms"].as_array().unwrap().is_empty());
     let log = std::fs::read_to_string(dir.path().join("alarms.jsonl")).unwrap();

@@ -4,46 +4,17 @@
 //! measured latency. Nothing asserts a duration.
 #![cfg(feature = "daemon")]
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+mod common;
+
 use std::path::Path;
 use std::time::{Duration, Instant};
+
+use common::{WAIT, config_text, free_port, metrics, parse, sum};
 
 use envdrift::daemon::{Config, Daemon};
 use envdrift::publisher::loadgen::{self, LoadgenConfig};
 use envdrift::publisher::{PublishMode, zenoh_client_config};
 use envdrift::sim::{EnvKind, EnvParams, Rollout};
-
-const WAIT: Duration = Duration::from_secs(60);
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn metrics(addr: SocketAddr) -> String {
-    let mut s = TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(WAIT)).unwrap();
-    write!(
-        s,
-        "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut raw = String::new();
-    s.read_to_string(&mut raw).unwrap();
-    raw
-}
-
-/// The sum of every sample of `family` whose labels contain `filter`.
-fn sum(text: &str, family: &str, filter: &str) -> f64 {
-    text.lines()
-        .filter(|l| l.starts_with(&format!("{family}{{")) && l.contains(filter))
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
-}
 
 /// Mean and standard deviation of windowed mean rewards of undrifted pendulum runs: the
 /// reference an AvgReward monitor is configured with (computed, not guessed).
@@ -66,30 +37,16 @@ fn reward_reference(window: usize) -> (f64, f64) {
 
 fn config(zport: u16, dir: &Path) -> Config {
     let (mu, sigma) = reward_reference(10);
-    let text = format!(
+    let monitor = format!(
         r#"
-[zenoh]
-mode = "peer"
-listen = ["tcp/127.0.0.1:{zport}"]
-
-[http]
-listen = "127.0.0.1:0"
-
-[alarms]
-log = "{}"
-
-[limits]
-max_agents = 16
-
 [[monitor]]
 name = "reward"
 agents = ["pendulum-*"]
 avg_reward = {{ window = 10, mu = {mu}, sigma = {sigma} }}
 detector = {{ kind = "page-hinkley" }}
-"#,
-        dir.join("alarms.jsonl").display()
+"#
     );
-    Config::from_toml(&text, None, Vec::<(String, String)>::new()).unwrap()
+    parse(&config_text(zport, dir, 16, None, &monitor), None)
 }
 
 fn load(mode: PublishMode, name: &str, drift_at: Option<u64>) -> LoadgenConfig {

@@ -6,6 +6,8 @@ use std::sync::Arc;
 use anyhow::{Context, bail};
 use envdrift::detect::{DetectorContext, DetectorSpec, DriftDirection};
 
+use super::choices::Direction;
+
 /// Run a drift detector over one number per line on stdin.
 ///
 /// Prints the 0-based index of each value at which the detector fired, one per line, and
@@ -24,20 +26,12 @@ pub struct Args {
     /// The drift direction that Page-Hinkley's `mode` and Prob CUSUM's `alternative`
     /// follow when not given: `up` or `down`. Without it, river's defaults (`both`,
     /// `greater`).
-    #[arg(long, value_parser = parse_direction)]
-    pub direction: Option<DriftDirection>,
+    #[arg(long, value_enum)]
+    pub direction: Option<Direction>,
     /// Seed for KSWIN's draws and Prob CUSUM's reference draws, unless a `seed` parameter
     /// is given.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-}
-
-fn parse_direction(s: &str) -> Result<DriftDirection, String> {
-    match s {
-        "up" => Ok(DriftDirection::Up),
-        "down" => Ok(DriftDirection::Down),
-        _ => Err(format!("expected up or down, got `{s}`")),
-    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -47,7 +41,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         None => None,
     };
     let ctx = DetectorContext {
-        direction: args.direction,
+        direction: args.direction.map(DriftDirection::from),
         reference,
         seed: args.seed,
     };

@@ -11,6 +11,8 @@ use envdrift::eval::{
 use envdrift::sim::{EnvKind, EnvParams};
 use envdrift::train::{FitOptions, LbfgsOptions};
 
+use super::choices::LabelTransformArg;
+
 /// The paper's published results (Table III), for side-by-side comparison.
 const PUBLISHED: &str = include_str!("../../tests/data/published/published-summary.csv");
 /// The paper's raw results, 30 runs per cell, for its ranks and critical differences.
@@ -69,8 +71,8 @@ pub struct Args {
     pub variants: Vec<String>,
     /// Label cleaning: auto (as the recording says, else recognised from the data), none, or
     /// lunar-lander.
-    #[arg(long, default_value = "auto")]
-    pub label_transform: String,
+    #[arg(long, value_enum, default_value_t = LabelTransformArg::Auto)]
+    pub label_transform: LabelTransformArg,
     /// Models evaluated in parallel (default: the available cores).
     #[arg(long)]
     pub jobs: Option<usize>,
@@ -113,10 +115,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if names.windows(2).any(|w| w[0] == w[1]) {
         anyhow::bail!("two --variant options share a name");
     }
-    let label = match args.label_transform.as_str() {
-        "auto" => LabelChoice::Auto,
-        "none" => LabelChoice::Fixed(None),
-        other => LabelChoice::Fixed(Some(other.parse().map_err(anyhow::Error::msg)?)),
+    let label = match args.label_transform.fixed() {
+        Some(fixed) => LabelChoice::Fixed(fixed),
+        None => LabelChoice::Auto,
     };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let cfg = ProtocolConfig {

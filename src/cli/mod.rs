@@ -2,12 +2,14 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod choices;
 mod detect;
 mod eval;
 mod inspect;
 mod replay;
 mod sim;
 mod train;
+mod train_report;
 
 #[cfg(feature = "daemon")]
 mod demo;

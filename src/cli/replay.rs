@@ -13,6 +13,8 @@ use envdrift::monitor::{
 };
 use serde::Serialize;
 
+use super::choices::ModelFreeMonitor;
+
 /// Run a monitor and a detector over a transition file, as the daemon would, and report the
 /// alarms. Agents in a file with an `agent` field each get their own pipeline.
 #[derive(Debug, clap::Args)]
@@ -21,8 +23,8 @@ pub struct Args {
     #[arg(long, required_unless_present = "monitor", conflicts_with = "monitor")]
     pub model: Option<PathBuf>,
     /// A monitor that needs no model: `avg-reward` (AveStepRew).
-    #[arg(long, value_parser = ["avg-reward"])]
-    pub monitor: Option<String>,
+    #[arg(long, value_enum)]
+    pub monitor: Option<ModelFreeMonitor>,
     /// AveStepRew window, in steps.
     #[arg(long, default_value_t = 100)]
     pub window: usize,

@@ -11,7 +11,9 @@ use envdrift::train::{
     FitOptions, LbfgsOptions, Progress, Scoring, TrainConfig, ValidationOptions, train,
 };
 use indicatif::{ProgressBar, ProgressStyle};
-use serde_json::json;
+
+use super::choices::{GpMonitor, LabelTransformArg};
+use super::train_report::{Run, TrainSummary};
 
 /// Fit a GPAction or GPState model from a transition file (the paper's offline stage).
 #[derive(Debug, clap::Args)]
@@ -20,8 +22,8 @@ pub struct Args {
     #[arg(long)]
     pub data: PathBuf,
     /// `action` (GPAction, the paper's method) or `state` (GPState, the baseline).
-    #[arg(long, value_parser = ["action", "state"])]
-    pub monitor: String,
+    #[arg(long, value_enum)]
+    pub monitor: GpMonitor,
     /// Where to write the model snapshot.
     #[arg(long)]
     pub out: PathBuf,
@@ -61,8 +63,8 @@ pub struct Args {
     /// Clean recorded actions before use: `auto` recognises the environments that need it
     /// from the data (LunarLander's dead-zone engines: the paper's transform) and says so;
     /// `none`; or `lunar-lander`. The choice is stored in the model, which then applies it.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "none", "lunar-lander"])]
-    pub label_transform: String,
+    #[arg(long, value_enum, default_value_t = LabelTransformArg::Auto)]
+    pub label_transform: LabelTransformArg,
     /// The score: `mse` (the paper's squared error), `ssr` (the squared error over the GP's
     /// predictive variance) or `nlpd` (negative log predictive density). Default: envdrift's
     /// (docs/evaluation.md, "Choosing the defaults").
@@ -115,17 +117,14 @@ impl Progress for Bar {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let kind = match args.monitor.as_str() {
-        "action" => MonitorKind::GpAction,
-        _ => MonitorKind::GpState,
-    };
+    let kind = MonitorKind::from(args.monitor);
     if !(args.tol.is_finite() && args.tol >= 0.0) {
         anyhow::bail!("--tol must be a non-negative number, got {}", args.tol);
     }
     let (rows, bytes) = read_file(&args.data)?;
-    let label_transform = match args.label_transform.as_str() {
-        "none" => None,
-        "auto" => {
+    let label_transform = match args.label_transform.fixed() {
+        Some(fixed) => fixed,
+        None => {
             let t = LabelTransform::recognise(rows.iter().map(Transition::as_ref));
             if let Some(t) = t {
                 eprintln!(
@@ -135,11 +134,6 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
             t
         }
-        other => Some(
-            other
-                .parse::<LabelTransform>()
-                .map_err(anyhow::Error::msg)?,
-        ),
     };
     let mut scoring = if args.paper_score {
         Scoring::PAPER
@@ -237,56 +231,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let r = &outcome.report;
     let reference = &outcome.snapshot.reference;
     if args.json {
-        let outputs: Vec<_> = r
-            .outputs
-            .iter()
-            .enumerate()
-            .map(|(j, o)| {
-                json!({
-                    "output": j,
-                    "heldout_mse": r.heldout_mse.get(j),
-                    "heldout_nlpd": r.heldout_nlpd.get(j),
-                    "noise": o.noise,
-                    "outputscale": o.outputscale,
-                    "lengthscales": o.lengthscales,
-                    "iterations": o.iterations,
-                    "evaluations": o.evaluations,
-                    "stop": o.stop.name(),
-                    "bound_per_row": o.bound_per_row,
-                    "validation": o.validation.as_ref().map(|v| json!({
-                        "rows": v.rows,
-                        "best_iteration": v.best_iteration,
-                        "best_mse": v.best_mse,
-                        "checks": v.checks,
-                    })),
-                })
-            })
-            .collect();
-        let summary = json!({
-            "model": args.out.display().to_string(),
-            "model_id": id,
-            "monitor": kind.name(),
-            "rows": r.rows,
-            "train_rows": r.train_rows,
-            "heldout_rows": r.heldout_rows,
-            "inducing": cfg.fit.inducing,
-            "seed": cfg.fit.seed,
-            "threads": cfg.fit.threads,
-            "seconds": seconds,
-            "outputs": outputs,
-            "reference": {
-                "source": r.reference_source.name(),
-                "n": reference.n,
-                "mu": reference.mu,
-                "sigma": reference.sigma,
-                "sigma_floor": reference.sigma_floor,
+        let summary = TrainSummary::new(
+            &outcome,
+            Run {
+                model: args.out.display().to_string(),
+                model_id: &id,
+                kind,
+                fit: &cfg.fit,
+                seconds,
             },
-            "score": outcome.snapshot.score.kind.name(),
-            "skip_after_reset": outcome.snapshot.score.skip_after_reset,
-            "label_transform": outcome.snapshot.label_transform.map(|t| t.name()),
-            "dropped_inputs": r.dropped_inputs.iter().map(|(c, n)| json!({"column": c, "name": n})).collect::<Vec<_>>(),
-        });
-        println!("{summary}");
+        );
+        println!("{}", serde_json::to_string(&summary)?);
     } else {
         println!(
             "trained {} on {} rows ({} fitted, {} held out), {} inducing points, seed {}, in {:.1} s",
