@@ -24,11 +24,14 @@
 //! - [`report`]: the evaluation as a report a person reads: Table II and III beside the
 //!   published values, ranks with Friedman and Nemenyi, CD diagrams and score figures (SVG),
 //!   one index.html.
+//! - [`wire`]: the wire protocol: keys, the JSON messages, the binary step batch, the step
+//!   check and the rejection reasons. One module for the daemon and every publisher.
 //!
 //! The daemon layer (feature `daemon`, on by default) depends on the core, never the reverse:
 //!
-//! - `daemon`: `run(config, shutdown)`: Zenoh ingest, HTTP endpoints, Prometheus metrics, the
+//! - `daemon`: `run(config, signals)`: Zenoh ingest, HTTP endpoints, Prometheus metrics, the
 //!   durable alarm log and systemd integration.
+//! - `publisher`: the agent side of the protocol (`loadgen` and `demo` publish with it).
 //!
 //! ```text
 //! Zenoh sample -> wire decode -> join (state t + action t + state t+1) -> Pipeline
