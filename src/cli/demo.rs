@@ -17,6 +17,7 @@ use envdrift::model::MonitorKind;
 use envdrift::publisher::{AgentPublisher, PublishMode, zenoh_client_config};
 use envdrift::sim::{EnvKind, EnvParams, Rollout};
 use envdrift::train::{FitOptions, TrainConfig, train};
+use envdrift::wire::{self, Topic};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Simulate, train, serve and catch a drift, all in one go, with nothing to configure.
@@ -209,7 +210,7 @@ async fn drive_agent(
     let subscriber = {
         let alarms = Arc::clone(&alarms);
         session
-            .declare_subscriber(format!("envdrift/{AGENT}/alarm"))
+            .declare_subscriber(wire::key("envdrift", AGENT, Topic::Alarm))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
                 if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&bytes)

@@ -13,6 +13,7 @@ use zenoh::sample::Sample;
 use super::alarms::Alarm;
 use super::config::ZenohConfig;
 use super::metrics::Metrics;
+use crate::wire::{self, Topic};
 
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
@@ -77,8 +78,8 @@ pub async fn subscribe(
     let dropped = metrics.dropped.get_or_create_owned(&super::metrics::Queue {
         queue: "ingest".into(),
     });
-    for topic in ["state", "action", "step"] {
-        let key = format!("{prefix}/*/{topic}");
+    for topic in [Topic::State, Topic::Action, Topic::Step] {
+        let key = wire::key(prefix, "*", topic);
         let q = queue.clone();
         let dropped = dropped.clone();
         let sub = session
@@ -106,13 +107,13 @@ pub fn is_binary(sample: &Sample, binary: &Encoding) -> bool {
 }
 
 pub fn binary_encoding() -> Encoding {
-    Encoding::from(crate::wire::BINARY_STEPS_ENCODING)
+    Encoding::from(wire::BINARY_STEPS_ENCODING)
 }
 
 /// Publishes an alarm on `<prefix>/<agent>/alarm`, blocking under congestion rather than
 /// dropping it. Runs on the alarm writer's thread.
 pub fn publish_alarm(session: &zenoh::Session, prefix: &str, alarm: &Alarm) {
-    let key = format!("{prefix}/{}/alarm", alarm.agent);
+    let key = wire::key(prefix, &alarm.agent, Topic::Alarm);
     let payload = match serde_json::to_vec(alarm) {
         Ok(p) => p,
         Err(e) => return tracing::error!(error = %e, "cannot encode an alarm"),

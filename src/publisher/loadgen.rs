@@ -14,6 +14,7 @@ use serde::Serialize;
 
 use super::{AgentError, AgentPublisher, PublishMode, SendStats, zerr};
 use crate::sim::{EnvParams, Rollout};
+use crate::wire::{self, Topic};
 
 /// Put times kept per agent to match alarms against; an alarm for an older step counts as
 /// unmatched (alarms normally arrive within milliseconds).
@@ -163,7 +164,7 @@ pub async fn run(
     }
     let (tx, rx) = mpsc::channel::<Received>();
     let _alarm_sub = if cfg.watch_alarms {
-        let key = format!("{}/*/alarm", cfg.prefix);
+        let key = wire::key(&cfg.prefix, "*", Topic::Alarm);
         Some(
             session
                 .declare_subscriber(&key)
