@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use common::{WAIT, free_port, get_json, http, metric, parse, wait_until};
-use envdrift::daemon::{Config, Daemon};
+use envdrift::daemon::{self, Config, Daemon, Signal};
 use envdrift::data::Transition;
 use envdrift::gp::{GpModel, SeArd, SparseGp, Standardizer};
 use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
@@ -353,10 +353,20 @@ async fn a_restart_serves_the_logged_alarms() {
     let r = running().await;
     let mut agent = Agent::new(&r.session, "walker-1").await;
     healthy_then_drift(&mut agent, || {});
+    // Every step processed, so no alarm is still on its way when the snapshot is taken.
+    let steps = r#"envdrift_steps_total{agent="walker-1",monitor="reward"}"#;
+    wait_until("all steps scored", || metric(r.addr, steps) == Some(500.0));
     let series =
         r#"envdrift_alarms_total{agent="walker-1",monitor="reward",detector="page-hinkley"}"#;
     wait_until("an alarm", || {
         metric(r.addr, series).is_some_and(|v| v >= 1.0)
+    });
+    // ... and every alarm raised through the writer (logged, then served).
+    let raised = metric(r.addr, series).unwrap_or(0.0) as usize;
+    wait_until("the alarms logged", || {
+        get_json(r.addr, "/alarms")["alarms"]
+            .as_array()
+            .is_some_and(|a| a.len() == raised)
     });
     let alarms_before: Value = get_json(r.addr, "/alarms");
     let (dir, config) = (r.dir, r.config);
@@ -374,6 +384,32 @@ async fn a_restart_serves_the_logged_alarms() {
         alarms_before["alarms"].as_array().unwrap().len()
     );
     daemon.shutdown().await.unwrap();
+}
+
+/// `daemon::run`, the loop `envdrift serve` runs: it starts the daemon, applies a reload
+/// (which, without a configuration file, fails and changes nothing) and stops on `Stop`, with
+/// the alarm log created and the daemon's port released.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn run_applies_signals_and_stops_on_stop() {
+    let dir = tempfile::tempdir().unwrap();
+    let zport = free_port();
+    let config = parse(&config_text(zport, dir.path(), "", None), None);
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tx.send(Signal::Reload).await.unwrap();
+    tx.send(Signal::Stop).await.unwrap();
+    tokio::time::timeout(WAIT, daemon::run(config, rx))
+        .await
+        .expect("run did not stop")
+        .unwrap();
+    assert!(dir.path().join("alarms.jsonl").exists());
+    // The Zenoh port is free again: a second daemon can take it.
+    let config = parse(&config_text(zport, dir.path(), "", None), None);
+    let (tx, rx) = tokio::sync::mpsc::channel(1);
+    drop(tx);
+    tokio::time::timeout(WAIT, daemon::run(config, rx))
+        .await
+        .expect("run did not stop when its senders were gone")
+        .unwrap();
 }
 
 /// A small GPAction model for agents with 2-D observations and 1-D actions: input
