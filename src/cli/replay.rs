@@ -143,7 +143,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some(r) = args.reset_on_suppressed {
         options.reset_on_suppressed = r;
     }
-    options.validate().map_err(anyhow::Error::msg)?;
+    options.validate()?;
     // Fail on a bad detector before reading any data.
     Pipeline::new(Arc::clone(&model), &spec, options)?;
 

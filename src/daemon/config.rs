@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::detect::DetectorSpec;
-use crate::monitor::{ModelSource, PipelineOptions, RewardReference};
+use crate::monitor::{ModelSource, PipelineOptions, RewardReference, SourceError};
 use crate::wire::{is_name, is_name_char};
 
 #[derive(Debug, thiserror::Error)]
@@ -410,13 +410,12 @@ impl Config {
             }
             m.options
                 .validate()
-                .map_err(|r| invalid(format!("{key}.options"), r))?;
+                .map_err(|e| invalid(format!("{key}.options"), e.to_string()))?;
             m.source.validate().map_err(|e| {
-                let under = match m.source {
-                    ModelSource::File(_) => "",
-                    ModelSource::AvgReward { .. } => ".avg_reward",
-                };
-                invalid(format!("{key}{under}.{}", e.field()), e.to_string())
+                invalid(
+                    format!("{key}.{}", source_key(&m.source, &e)),
+                    e.to_string(),
+                )
             })?;
         }
         Ok(())
@@ -555,6 +554,14 @@ fn check_prefix(prefix: &str) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// The key under `[[monitor]]` a model-source error is about: `model`, or `avg_reward.<key>`.
+pub(crate) fn source_key(source: &ModelSource, e: &SourceError) -> String {
+    match source {
+        ModelSource::File(_) => e.field().to_string(),
+        ModelSource::AvgReward { .. } => format!("avg_reward.{}", e.field()),
+    }
 }
 
 /// `*` matches any run of characters (including none); everything else matches itself.

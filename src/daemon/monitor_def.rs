@@ -3,9 +3,9 @@
 
 use std::sync::Arc;
 
-use super::config::{MonitorConfig, pattern_matches};
+use super::config::{MonitorConfig, pattern_matches, source_key};
 use crate::detect::{DetectorError, DetectorSpec};
-use crate::monitor::{LoadedModel, ModelSource, Pipeline, PipelineOptions, SourceError};
+use crate::monitor::{LoadedModel, OptionsError, Pipeline, PipelineOptions, SourceError};
 
 /// A monitor ready to make pipelines for new agents. Shared (`Arc`) by every agent's slot.
 #[derive(Debug)]
@@ -38,8 +38,8 @@ pub struct LoadError {
 pub enum LoadCause {
     #[error(transparent)]
     Source(#[from] SourceError),
-    #[error("{0}")]
-    Options(String),
+    #[error(transparent)]
+    Options(#[from] OptionsError),
     #[error(transparent)]
     Detector(#[from] DetectorError),
 }
@@ -71,13 +71,10 @@ pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, LoadError> 
         key: key.to_string(),
         cause: Box::new(cause),
     };
-    let model = cfg.source.load().map_err(|e| {
-        let key = match cfg.source {
-            ModelSource::File(_) => e.field().to_string(),
-            ModelSource::AvgReward { .. } => format!("avg_reward.{}", e.field()),
-        };
-        err(&key, LoadCause::Source(e))
-    })?;
+    let model = cfg
+        .source
+        .load()
+        .map_err(|e| err(&source_key(&cfg.source, &e), LoadCause::Source(e)))?;
     cfg.options
         .validate()
         .map_err(|e| err("options", LoadCause::Options(e)))?;

@@ -17,7 +17,7 @@ pub use avg_reward::AvgRewardMonitor;
 pub use gp::{GpMonitor, gp_example};
 pub use loaded::{LoadedModel, avg_reward_reference};
 pub use pipeline::{
-    MAX_SIGN_WINDOW, Pipeline, PipelineError, PipelineOptions, SignRule, StepOutcome,
+    MAX_SIGN_WINDOW, OptionsError, Pipeline, PipelineError, PipelineOptions, SignRule, StepOutcome,
 };
 pub use source::{MAX_WINDOW, ModelSource, RewardReference, SourceError};
 

@@ -89,12 +89,9 @@ impl PipelineOptions {
     /// run), so they are options; `docs/evaluation.md`, "Choosing the defaults".
     pub const DEFAULT: PipelineOptions = PipelineOptions::PAPER;
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), OptionsError> {
         if self.sign_window == 0 || self.sign_window > MAX_SIGN_WINDOW {
-            return Err(format!(
-                "sign_window must be between 1 and {MAX_SIGN_WINDOW}, got {}",
-                self.sign_window
-            ));
+            return Err(OptionsError::SignWindow(self.sign_window));
         }
         Ok(())
     }
@@ -182,6 +179,13 @@ pub struct StepOutcome {
     pub suppressed: bool,
 }
 
+/// Pipeline options that cannot run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum OptionsError {
+    #[error("sign_window must be between 1 and {MAX_SIGN_WINDOW}, got {0}")]
+    SignWindow(usize),
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
     #[error(transparent)]
@@ -227,13 +231,11 @@ impl Pipeline {
         spec: &DetectorSpec,
         options: PipelineOptions,
     ) -> Result<Self, DetectorError> {
-        options
-            .validate()
-            .map_err(|reason| DetectorError::Invalid {
-                detector: "pipeline",
-                name: "sign_window",
-                reason,
-            })?;
+        options.validate().map_err(|e| DetectorError::Invalid {
+            detector: "pipeline",
+            name: "sign_window",
+            reason: e.to_string(),
+        })?;
         let monitor = model.monitor();
         let direction = monitor.direction();
         let ctx = DetectorContext {
