@@ -32,6 +32,8 @@ struct Summary<'a> {
     label_transform: Option<&'static str>,
     score: &'static str,
     skip_after_reset: u32,
+    /// 0, or the fraction of the score's scale above which it counts logarithmically.
+    score_compress: f64,
     reference: ReferenceSummary,
     meta: &'a envdrift::model::TrainingMeta,
 }
@@ -95,6 +97,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         label_transform: snap.label_transform.map(|t| t.name()),
         score: snap.score.kind.name(),
         skip_after_reset: snap.score.skip_after_reset,
+        score_compress: snap.score.compress,
         reference: ReferenceSummary {
             mu: snap.reference.mu,
             sigma: snap.reference.sigma,
@@ -138,8 +141,14 @@ fn print_text(s: &Summary<'_>) {
             );
         }
         println!(
-            "score      {} (first {} steps of each episode not scored)",
-            s.score, s.skip_after_reset
+            "score      {} (first {} steps of each episode not scored){}",
+            s.score,
+            s.skip_after_reset,
+            if s.score_compress > 0.0 {
+                format!(", compressed above {:e} of scale", s.score_compress)
+            } else {
+                String::new()
+            }
         );
     }
     for (i, o) in s.gp_outputs.iter().enumerate() {

@@ -63,8 +63,12 @@ pub struct Args {
     /// river's). Default: envdrift's.
     #[arg(long)]
     pub reset_on_suppressed: Option<bool>,
+    /// Steps after an alarm during which further detections are held back (counted, not
+    /// raised); 0 raises every one (the paper). Default: envdrift's.
+    #[arg(long)]
+    pub alarm_holdoff: Option<u64>,
     /// The paper's detection rules exactly (current-value sign filter, every detection
-    /// resets); the flags above then refine them.
+    /// resets, no holdoff); the flags above then refine them.
     #[arg(long)]
     pub paper_rules: bool,
     /// Write every step's scores as CSV (agent, step, raw, score, alarm) to this file.
@@ -83,6 +87,7 @@ struct Report {
     steps: u64,
     alarms: Vec<AlarmRow>,
     suppressed: u64,
+    held: u64,
 }
 
 #[derive(Serialize)]
@@ -142,6 +147,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     if let Some(r) = args.reset_on_suppressed {
         options.reset_on_suppressed = r;
+    }
+    if let Some(h) = args.alarm_holdoff {
+        options.alarm_holdoff = h;
     }
     options.validate()?;
     // Fail on a bad detector before reading any data.
@@ -210,6 +218,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         detector: spec.name().to_string(),
         steps: pipelines.values().map(Pipeline::steps).sum(),
         suppressed: pipelines.values().map(Pipeline::suppressed).sum(),
+        held: pipelines.values().map(Pipeline::held).sum(),
         alarms,
     };
     if args.json {
@@ -222,10 +231,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         eprintln!(
-            "{} steps, {} alarms ({} detections suppressed by the sign filter); monitor {}, detector {}, model {}",
+            "{} steps, {} alarms ({} detections suppressed by the sign filter, {} held back by the alarm holdoff); monitor {}, detector {}, model {}",
             report.steps,
             report.alarms.len(),
             report.suppressed,
+            report.held,
             report.monitor,
             report.detector,
             report.model_id

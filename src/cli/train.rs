@@ -77,8 +77,13 @@ pub struct Args {
     /// targets' variance for mse, 1 for ssr and nlpd); 0 for none. Default: envdrift's.
     #[arg(long)]
     pub reference_floor: Option<f64>,
-    /// The paper's scoring exactly (mse, every step, no floor); other score flags then refine
-    /// it.
+    /// Scores above this fraction of the score's natural scale count logarithmically
+    /// (`ln(1 + s / (c * scale))`), so the few steps a model cannot explain do not set the
+    /// reference spread; 0 for none (the paper). Not with `--score nlpd`. Default: envdrift's.
+    #[arg(long)]
+    pub score_compress: Option<f64>,
+    /// The paper's scoring exactly (mse, every step, no floor, no compression); other score
+    /// flags then refine it.
     #[arg(long)]
     pub paper_score: bool,
     /// Print a JSON summary instead of text.
@@ -146,6 +151,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some(k) = args.skip_after_reset {
         scoring.settings.skip_after_reset = k;
     }
+    if let Some(c) = args.score_compress {
+        scoring.settings.compress = c;
+    }
+    scoring
+        .settings
+        .validate()
+        .map_err(|e| anyhow::anyhow!("--score-compress: {e}"))?;
     if let Some(f) = args.reference_floor {
         if !(f.is_finite() && f >= 0.0) {
             anyhow::bail!("--reference-floor must be a number >= 0, got {f}");

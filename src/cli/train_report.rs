@@ -22,6 +22,7 @@ pub struct TrainSummary<'a> {
     seconds: f64,
     seed: u64,
     skip_after_reset: u32,
+    score_compress: f64,
     threads: usize,
     train_rows: usize,
 }
@@ -123,6 +124,7 @@ impl<'a> TrainSummary<'a> {
             seconds: run.seconds,
             seed: run.fit.seed,
             skip_after_reset: s.score.skip_after_reset,
+            score_compress: s.score.compress,
             threads: run.fit.threads,
             train_rows: r.train_rows,
         }

@@ -72,7 +72,8 @@ impl Variant {
     /// (`NAME:base=envdrift,...` starts from envdrift's). Keys: `score` (mse, ssr, nlpd),
     /// `floor` (fraction of the score's scale), `skip` (steps after a reset), `sign`
     /// (current, window-mean, off), `window` (the window mean's length), `reset` (true, false:
-    /// whether a suppressed detection resets the detector).
+    /// whether a suppressed detection resets the detector), `compress` (the score's
+    /// compression, a fraction of its scale; 0 for none), `hold` (the alarm holdoff, steps).
     pub fn parse(spec: &str) -> Result<Self, String> {
         match spec {
             "paper" => return Ok(Self::paper()),
@@ -118,6 +119,18 @@ impl Variant {
                         .filter(|f| f.is_finite() && *f >= 0.0)
                         .ok_or_else(|| bad(format!("`{val}` is not a number >= 0")))?
                 }
+                "compress" => {
+                    v.scoring.settings.compress = val
+                        .parse::<f64>()
+                        .ok()
+                        .filter(|f| f.is_finite() && *f >= 0.0)
+                        .ok_or_else(|| bad(format!("`{val}` is not a number >= 0")))?
+                }
+                "hold" => {
+                    v.options.alarm_holdoff = val
+                        .parse()
+                        .map_err(|_| bad(format!("`{val}` is not a step count")))?
+                }
                 "skip" => {
                     v.scoring.settings.skip_after_reset = val
                         .parse()
@@ -142,13 +155,15 @@ impl Variant {
                 }
                 _ => {
                     return Err(format!(
-                        "variant `{name}`: unknown key `{k}` (known: base, score, floor, skip, sign, window, reset)"
+                        "variant `{name}`: unknown key `{k}` (known: base, score, floor, compress, skip, sign, window, reset, hold)"
                     ));
                 }
             }
         }
         v.options
             .validate()
+            .map_err(|e| e.to_string())
+            .and_then(|()| v.scoring.settings.validate())
             .map_err(|e| format!("variant `{name}`: {e}"))?;
         Ok(v)
     }
@@ -802,7 +817,15 @@ mod tests {
             (10, false)
         );
         assert!(!Variant::parse("y:sign=off").unwrap().options.sign_filter);
+        let c = Variant::parse("c:compress=0.1,hold=100").unwrap();
+        assert_eq!(
+            (c.scoring.settings.compress, c.options.alarm_holdoff),
+            (0.1, 100)
+        );
         for bad in [
+            "x:compress=-1",
+            "x:compress=0.1,score=nlpd",
+            "x:hold=-3",
             "nope",
             "x:score=rmse",
             "x:floor=-1",

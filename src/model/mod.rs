@@ -10,6 +10,7 @@ mod score;
 mod snapshot;
 mod synthetic;
 mod v1;
+mod v2;
 
 pub use reference::{GivenStatsError, ReferenceStats};
 pub use score::{ScoreKind, ScoreSettings};
@@ -247,6 +248,7 @@ impl ModelSnapshot {
                 "avg-reward window must be at least 1".into(),
             ));
         }
+        self.score.validate().map_err(SnapshotError::Invalid)?;
         self.reference.validate().map_err(SnapshotError::Invalid)
     }
 

@@ -3,7 +3,7 @@
 //! ```text
 //! offset  size  field
 //! 0       8     magic  b"ENVDRIFT"
-//! 8       4     format version, u32 little-endian (this build writes 2, reads 1 and 2)
+//! 8       4     format version, u32 little-endian (this build writes 3, reads 1 to 3)
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      32    SHA-256 of the payload
 //! 52      ...   payload: the ModelSnapshot, bincode 2 (standard config) via serde
@@ -21,9 +21,9 @@ use super::ModelSnapshot;
 use crate::gp::GpError;
 
 pub const MAGIC: &[u8; 8] = b"ENVDRIFT";
-pub const FORMAT_VERSION: u32 = 2;
-/// Older versions this build still reads, converting them on load (`v1.rs`).
-pub const READS_VERSIONS: [u32; 2] = [1, 2];
+pub const FORMAT_VERSION: u32 = 3;
+/// Older versions this build still reads, converting them on load (`v1.rs`, `v2.rs`).
+pub const READS_VERSIONS: [u32; 3] = [1, 2, 3];
 const HEADER_LEN: usize = 8 + 4 + 8 + 32;
 
 #[derive(Debug, thiserror::Error)]
@@ -37,7 +37,7 @@ pub enum SnapshotError {
     #[error("not an envdrift model file (bad magic bytes)")]
     BadMagic,
     #[error(
-        "model format version {found} is not supported (this build reads versions 1 and {FORMAT_VERSION})"
+        "model format version {found} is not supported (this build reads versions 1 to {FORMAT_VERSION})"
     )]
     UnsupportedVersion { found: u32 },
     #[error("model file is truncated: expected {expected} bytes, found {found}")]
@@ -104,14 +104,16 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
     if Sha256::digest(body).as_slice() != &bytes[20..52] {
         return Err(SnapshotError::Checksum);
     }
-    let (snapshot, used): (ModelSnapshot, usize) = if version == 1 {
-        let (old, used): (super::v1::SnapshotV1, usize) =
-            bincode::serde::decode_from_slice(body, bincode::config::standard())
-                .map_err(|e| SnapshotError::Decode(e.to_string()))?;
-        (old.upgrade()?, used)
-    } else {
-        bincode::serde::decode_from_slice(body, bincode::config::standard())
-            .map_err(|e| SnapshotError::Decode(e.to_string()))?
+    let (snapshot, used): (ModelSnapshot, usize) = match version {
+        1 => {
+            let (old, used): (super::v1::SnapshotV1, usize) = decode_payload(body)?;
+            (old.upgrade()?, used)
+        }
+        2 => {
+            let (old, used): (super::v2::SnapshotV2, usize) = decode_payload(body)?;
+            (old.upgrade(), used)
+        }
+        _ => decode_payload(body)?,
     };
     if used != body.len() {
         return Err(SnapshotError::Decode(format!(
@@ -121,6 +123,13 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
     }
     snapshot.validate()?;
     Ok(snapshot)
+}
+
+fn decode_payload<T: serde::de::DeserializeOwned>(
+    body: &[u8],
+) -> Result<(T, usize), SnapshotError> {
+    bincode::serde::decode_from_slice(body, bincode::config::standard())
+        .map_err(|e| SnapshotError::Decode(e.to_string()))
 }
 
 /// The id names the model's content: what it computes and what it was fitted from. When and by
@@ -315,6 +324,37 @@ mod tests {
             ModelSnapshot::from_bytes(&bytes),
             Err(SnapshotError::Checksum)
         ));
+    }
+
+    fn file_of_version(version: u32, body: &[u8]) -> Vec<u8> {
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend_from_slice(&version.to_le_bytes());
+        bytes.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(&Sha256::digest(body));
+        bytes.extend_from_slice(body);
+        bytes
+    }
+
+    #[test]
+    fn reads_format_version_2_without_compression() {
+        let mut s = sample_snapshot();
+        s.score.skip_after_reset = 3;
+        s.score.kind = crate::model::ScoreKind::Ssr;
+        let bytes = file_of_version(2, &crate::model::v2::encode_v2_payload(&s));
+        let back = ModelSnapshot::from_bytes(&bytes).unwrap();
+        assert_eq!(back, s, "a v2 file upgrades to the same snapshot");
+        assert_eq!(back.score.compress, 0.0);
+    }
+
+    #[test]
+    fn keeps_the_compression_and_refuses_a_bad_one() {
+        let mut s = sample_snapshot();
+        s.score.compress = 0.1;
+        let back = ModelSnapshot::from_bytes(&s.to_bytes().unwrap()).unwrap();
+        assert_eq!(back.score.compress, 0.1);
+        s.score.compress = -1.0;
+        let err = s.to_bytes().unwrap_err();
+        assert!(err.to_string().contains("score compression"), "{err}");
     }
 
     #[test]

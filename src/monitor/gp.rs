@@ -58,6 +58,9 @@ pub struct GpMonitor {
     predicted: Vec<f64>,
     variance: Vec<f64>,
     target: Vec<f64>,
+    /// Where the score's compression starts, in the score's units (0: off); from the model's
+    /// settings and scale, once.
+    compress_at: f64,
     /// Transitions seen since the episode began (saturating).
     episode_step: u32,
 }
@@ -70,6 +73,8 @@ impl GpMonitor {
         let kind = s.kind;
         let (din, dout) = kind.gp_dims(s.obs_dim, s.action_dim).unwrap_or((0, 0));
         let m = s.gp.as_ref().map_or(0, |g| g.max_inducing());
+        let scale = s.gp.as_ref().map_or(1.0, |g| s.score.kind.natural_scale(g));
+        let compress_at = s.score.compress_at(scale);
         Self {
             kind,
             settings: s.score,
@@ -80,6 +85,7 @@ impl GpMonitor {
             predicted: vec![0.0; dout],
             variance: vec![0.0; dout],
             target: vec![0.0; dout],
+            compress_at,
             episode_step: 0,
         }
     }
@@ -139,6 +145,7 @@ impl Monitor for GpMonitor {
             gp.predict_mean_into(&self.input, &mut self.scratch, &mut self.predicted);
             mse(&self.target, &self.predicted)
         };
+        let score = ScoreSettings::compressed(score, self.compress_at);
         if score.is_finite() {
             self.episode_step = next;
             Ok(Some(score))
@@ -206,7 +213,7 @@ mod tests {
         let score = |kind| {
             let m = model_with(ScoreSettings {
                 kind,
-                skip_after_reset: 0,
+                ..ScoreSettings::PAPER
             });
             m.monitor().score(&tr).unwrap().unwrap()
         };
@@ -238,10 +245,26 @@ mod tests {
     }
 
     #[test]
+    fn compression_applies_to_the_mean_error_at_the_models_scale() {
+        let (obs, action, next) = ([0.3, -0.2], [0.5, -1.0], [0.1, 0.4]);
+        let tr = transition(&obs, &action, &next, false);
+        let plain = model_with(ScoreSettings::PAPER);
+        let mse = plain.monitor().score(&tr).unwrap().unwrap();
+        let compressed = model_with(ScoreSettings {
+            compress: 0.05,
+            ..ScoreSettings::PAPER
+        });
+        let gp = compressed.snapshot.gp.as_ref().unwrap();
+        let at = 0.05 * crate::model::ScoreKind::Mse.natural_scale(gp);
+        let got = compressed.monitor().score(&tr).unwrap().unwrap();
+        assert!(((mse / at).ln_1p() - got).abs() < 1e-12, "{got} vs {mse}");
+    }
+
+    #[test]
     fn skips_the_first_steps_of_every_episode() {
         let m = model_with(ScoreSettings {
-            kind: crate::model::ScoreKind::Mse,
             skip_after_reset: 2,
+            ..ScoreSettings::PAPER
         });
         let mut mon = m.monitor();
         let (o, a) = ([0.1, 0.2], [0.0, 0.0]);

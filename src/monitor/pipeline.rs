@@ -45,6 +45,10 @@ impl std::str::FromStr for SignRule {
 /// The longest `sign_window` accepted; the window is allocated once per pipeline.
 pub const MAX_SIGN_WINDOW: usize = 100_000;
 
+/// The longest `alarm_holdoff` accepted: beyond about a day of steps at 10 Hz, a holdoff
+/// would silence a monitor rather than merge its bursts.
+pub const MAX_ALARM_HOLDOFF: u64 = 1_000_000;
+
 /// How a pipeline turns detections into alarms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -63,6 +67,13 @@ pub struct PipelineOptions {
     /// detector's evidence, so a drift whose first detection fell on the wrong side is
     /// detected again at once rather than after a full refill of the detector's window.
     pub reset_on_suppressed: bool,
+    /// Steps after an alarm during which further detections are held back rather than raised
+    /// (0: every detection is an alarm, as in the paper). Prob CUSUM re-seeds after each
+    /// alarm and fires again within a few steps while the stream stays high, so one unusual
+    /// stretch became up to ten alarms (LunarLander: 8.6 per 3,000 undrifted steps, in bursts
+    /// within single episodes). An operator wants one alarm per incident. Held detections
+    /// reset the detector as alarms do and are counted.
+    pub alarm_holdoff: u64,
     /// Seed for randomised detectors (KSWIN, Prob CUSUM's reference draws).
     pub seed: u64,
 }
@@ -80,6 +91,7 @@ impl PipelineOptions {
         sign_rule: SignRule::Current,
         sign_window: 30,
         reset_on_suppressed: true,
+        alarm_holdoff: 0,
         seed: 0,
     };
 
@@ -90,6 +102,9 @@ impl PipelineOptions {
     pub const DEFAULT: PipelineOptions = PipelineOptions::PAPER;
 
     pub fn validate(&self) -> Result<(), OptionsError> {
+        if self.alarm_holdoff > MAX_ALARM_HOLDOFF {
+            return Err(OptionsError::AlarmHoldoff(self.alarm_holdoff));
+        }
         if self.sign_window == 0 || self.sign_window > MAX_SIGN_WINDOW {
             return Err(OptionsError::SignWindow(self.sign_window));
         }
@@ -109,7 +124,14 @@ impl PipelineOptions {
         } else {
             "suppressed detections keep the detector's state"
         };
-        format!("{rule}, {reset}")
+        if self.alarm_holdoff > 0 {
+            format!(
+                "{rule}, {reset}, {} steps between alarms",
+                self.alarm_holdoff
+            )
+        } else {
+            format!("{rule}, {reset}")
+        }
     }
 }
 
@@ -177,6 +199,8 @@ pub struct StepOutcome {
     pub alarm: bool,
     /// The detector fired but the sign filter dropped it.
     pub suppressed: bool,
+    /// The detector fired on the drift's side, within the alarm holdoff of the last alarm.
+    pub held: bool,
 }
 
 /// Pipeline options that cannot run.
@@ -184,6 +208,8 @@ pub struct StepOutcome {
 pub enum OptionsError {
     #[error("sign_window must be between 1 and {MAX_SIGN_WINDOW}, got {0}")]
     SignWindow(usize),
+    #[error("alarm_holdoff must be at most {MAX_ALARM_HOLDOFF} steps, got {0}")]
+    AlarmHoldoff(u64),
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -218,6 +244,9 @@ pub struct Pipeline {
     episodes: u64,
     alarms: u64,
     suppressed: u64,
+    held: u64,
+    /// The step of the last alarm, for the holdoff.
+    last_alarm: Option<u64>,
     last_raw: Option<f64>,
     last_score: Option<f64>,
 }
@@ -266,6 +295,8 @@ impl Pipeline {
             episodes: 0,
             alarms: 0,
             suppressed: 0,
+            held: 0,
+            last_alarm: None,
             last_raw: None,
             last_score: None,
         }
@@ -294,6 +325,8 @@ impl Pipeline {
         let score = raw.map(|s| r.normalise(s));
         let mut alarm = false;
         let mut suppressed = false;
+        let mut held = false;
+        let step = self.steps;
         if let Some(z) = score {
             let fired = self.detector.update(z)?;
             self.recent.push(z);
@@ -306,21 +339,27 @@ impl Pipeline {
                     DriftDirection::Up => seen > 0.0,
                     DriftDirection::Down => seen < 0.0,
                 };
-                if right_side || !self.options.sign_filter {
-                    alarm = true;
-                    self.alarms += 1;
-                } else {
+                let holding = self
+                    .last_alarm
+                    .is_some_and(|last| step - last <= self.options.alarm_holdoff);
+                if self.options.sign_filter && !right_side {
                     suppressed = true;
                     self.suppressed += 1;
                     if !self.options.reset_on_suppressed {
                         self.detector.cancel_reset();
                     }
+                } else if holding {
+                    held = true;
+                    self.held += 1;
+                } else {
+                    alarm = true;
+                    self.alarms += 1;
+                    self.last_alarm = Some(step);
                 }
             }
             self.last_score = Some(z);
             self.last_raw = raw;
         }
-        let step = self.steps;
         self.steps += 1;
         if episode_end {
             self.episodes += 1;
@@ -331,6 +370,7 @@ impl Pipeline {
             score,
             alarm,
             suppressed,
+            held,
         })
     }
 
@@ -339,6 +379,7 @@ impl Pipeline {
         self.detector.reset();
         self.monitor.reset();
         self.recent.clear();
+        self.last_alarm = None;
     }
 
     pub fn model(&self) -> &Arc<LoadedModel> {
@@ -367,6 +408,11 @@ impl Pipeline {
 
     pub fn suppressed(&self) -> u64 {
         self.suppressed
+    }
+
+    /// Detections held back by the alarm holdoff.
+    pub fn held(&self) -> u64 {
+        self.held
     }
 
     pub fn last_score(&self) -> Option<f64> {
@@ -545,6 +591,55 @@ mod tests {
         // The alarm's reset always happens; the suppressed detection's only when asked.
         assert!(resets(true).contains("resets: 2"), "{}", resets(true));
         assert!(resets(false).contains("resets: 1"), "{}", resets(false));
+    }
+
+    #[test]
+    fn the_holdoff_merges_a_burst_into_one_alarm() {
+        // Threshold 2 on a reward monitor (drift down): every -3 is a detection on the
+        // drift's side. With a holdoff of 3 steps, an alarm at step 0 holds back the
+        // detections at steps 1-3; step 4 alarms again; +3 (wrong side) is still suppressed.
+        let run = |alarm_holdoff| {
+            let model = reward_model(1);
+            let monitor = model.monitor();
+            let options = PipelineOptions {
+                alarm_holdoff,
+                ..PipelineOptions::PAPER
+            };
+            let mut p = Pipeline::from_parts(model, monitor, Box::new(Threshold(2.0)), options);
+            let marks: String = [-3.0, -3.0, 3.0, -3.0, -3.0, 0.0, -3.0]
+                .iter()
+                .map(|&r| {
+                    let o = p.step(&tr(r, &[0.0])).unwrap();
+                    match (o.alarm, o.suppressed, o.held) {
+                        (true, false, false) => 'A',
+                        (false, true, false) => 's',
+                        (false, false, true) => 'h',
+                        (false, false, false) => '.',
+                        _ => '?',
+                    }
+                })
+                .collect();
+            (marks, p.alarms(), p.held(), p.suppressed())
+        };
+        assert_eq!(run(0), ("AAsAA.A".to_string(), 5, 0, 1));
+        assert_eq!(run(3), ("AhshA.h".to_string(), 2, 3, 1));
+        // A fresh detector forgets the last alarm.
+        let model = reward_model(1);
+        let monitor = model.monitor();
+        let options = PipelineOptions {
+            alarm_holdoff: 100,
+            ..PipelineOptions::PAPER
+        };
+        let mut p = Pipeline::from_parts(model, monitor, Box::new(Threshold(2.0)), options);
+        assert!(p.step(&tr(-3.0, &[0.0])).unwrap().alarm);
+        assert!(p.step(&tr(-3.0, &[0.0])).unwrap().held);
+        p.reset_detector();
+        assert!(p.step(&tr(-3.0, &[0.0])).unwrap().alarm);
+        let too_long = PipelineOptions {
+            alarm_holdoff: MAX_ALARM_HOLDOFF + 1,
+            ..PipelineOptions::PAPER
+        };
+        assert!(too_long.validate().unwrap_err().to_string().contains("alarm_holdoff"));
     }
 
     #[test]

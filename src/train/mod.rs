@@ -26,8 +26,7 @@ pub mod trainer;
 pub use fit::{FitOptions, OutputReport, Progress, ValidationOptions, ValidationReport};
 pub use optimize::{LbfgsOptions, Stop};
 pub use trainer::{
-    ReferenceSource, Scoring, TrainConfig, TrainOutcome, TrainReport, score_scale, train,
-    with_scoring,
+    ReferenceSource, Scoring, TrainConfig, TrainOutcome, TrainReport, train, with_scoring,
 };
 
 use crate::gp::GpError;

@@ -10,8 +10,7 @@ use super::fit::{FitOptions, OutputReport, Progress, fit_gp};
 use crate::data::Transition;
 use crate::gp::GpModel;
 use crate::model::{
-    LabelTransform, ModelSnapshot, MonitorKind, ReferenceStats, ScoreKind, ScoreSettings,
-    TrainingMeta,
+    LabelTransform, ModelSnapshot, MonitorKind, ReferenceStats, ScoreSettings, TrainingMeta,
 };
 use crate::monitor::{LoadedModel, score_all};
 
@@ -31,7 +30,8 @@ pub struct TrainConfig {
 pub struct Scoring {
     pub settings: ScoreSettings,
     /// The reference spread's floor as a fraction of the score's natural scale
-    /// ([`score_scale`]); 0 for none (the paper).
+    /// ([`crate::model::ScoreKind::natural_scale`]); 0 for none (the paper). With compression, the floor is
+    /// the compressed score of an error of that size.
     pub floor: f64,
 }
 
@@ -60,24 +60,6 @@ impl Scoring {
     }
 }
 
-/// The natural scale of a score, against which the reference floor is set: for the MSE, the
-/// error of a model that knows nothing (the GP's prior variance `outputscale + noise`, the
-/// targets' variance, averaged over outputs); the variance-weighed scores are already in
-/// units of the model's own uncertainty, so 1.
-pub fn score_scale(model: &GpModel, kind: ScoreKind) -> f64 {
-    match kind {
-        ScoreKind::Mse => {
-            model
-                .outputs
-                .iter()
-                .map(|g| g.kernel.outputscale + g.noise)
-                .sum::<f64>()
-                / model.outputs.len().max(1) as f64
-        }
-        ScoreKind::Ssr | ScoreKind::Nlpd => 1.0,
-    }
-}
-
 /// The snapshot scoring as `scoring` says, with reference statistics recomputed from `rows`
 /// (a reference run of the training environment). Lets one fitted GP be compared under every
 /// score without refitting.
@@ -95,7 +77,11 @@ pub fn with_scoring(
     let Some(gp) = snapshot.gp.as_ref() else {
         return Err(TrainError::NotAGpMonitor(snapshot.kind.name()));
     };
-    let floor = scoring.floor * score_scale(gp, scoring.settings.kind);
+    scoring.settings.validate().map_err(TrainError::Invalid)?;
+    // The floor is an error of `floor * scale`; with compression, that error's score.
+    let scale = scoring.settings.kind.natural_scale(gp);
+    let floor =
+        ScoreSettings::compressed(scoring.floor * scale, scoring.settings.compress_at(scale));
     let mut s = snapshot.clone();
     s.score = scoring.settings;
     let loaded = LoadedModel::new(s.clone()).map_err(TrainError::Snapshot)?;
