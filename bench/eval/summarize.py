@@ -2,6 +2,7 @@
 of GPAction (and GPState), averaged over detectors, to compare scoring and detection variants.
 
     python3 bench/eval/summarize.py results.json [more.json ...]
+    python3 bench/eval/summarize.py --per-detector results.json [more.json ...]
 
 Prints one Markdown table per environment: per variant, per method (GPAction, GPState), the
 mean false alarms F (alarms before the drift), mean delay D, runs detected, the AUC, and the
@@ -51,22 +52,32 @@ def main(paths):
                 print(f"- {v['variant']['name']}: {v['description']}")
 
 
+def per_detector(paths, method="GPAction"):
+    """Per variant and detector: "F / D" of one method, their mean over the detectors, the AUC
+    and the method's average rank on S (the tables of docs/evaluation.md)."""
+    for path in paths:
+        for r in load(path):
+            dets = r["detectors"]
+            print(f"\n{r['env']} ({method})\n")
+            print("| variant | " + " | ".join(dets) + " | mean | AUC | rank S |")
+            print("|---|" + "---:|" * (len(dets) + 3))
+            for v in r["variants"]:
+                cells, fs, ds = [], [], []
+                for b in v["blocks"]:
+                    for m in b["methods"]:
+                        if m["method"] == method:
+                            cells.append(f"{m['false_alarms_mean']:.2f} / {m['delay_mean']:.0f}")
+                            fs.append(m["false_alarms_mean"])
+                            ds.append(m["delay_mean"])
+                auc = {m: a for m, a, _ in v["auc"]}[method]
+                rank = dict(v["average_ranks"])[method]
+                print(f"| {v['variant']['name']} | " + " | ".join(cells)
+                      + f" | {sum(fs) / len(fs):.2f} / {sum(ds) / len(ds):.0f} | {auc:.3f}"
+                      f" | {rank:.2f} |")
+
+
 if __name__ == "__main__":
-    main(sys.argv[1:])
-
-
-def per_detector(path, method="GPAction"):
-    """Per variant and detector: F, D and detected runs of one method."""
-    for r in load(path):
-        print(f"\n#### {r['env']}: {method} per detector (F / D / detected)\n")
-        dets = r["detectors"]
-        print("| variant | " + " | ".join(dets) + " |")
-        print("|---|" + "---:|" * len(dets))
-        for v in r["variants"]:
-            cells = []
-            for b in v["blocks"]:
-                for m in b["methods"]:
-                    if m["method"] == method:
-                        cells.append(f"{m['false_alarms_mean']:.2f} / {m['delay_mean']:.0f} / "
-                                     f"{m['detected_runs']}")
-            print(f"| {v['variant']['name']} | " + " | ".join(cells) + " |")
+    if sys.argv[1:2] == ["--per-detector"]:
+        per_detector(sys.argv[2:])
+    else:
+        main(sys.argv[1:])

@@ -29,6 +29,7 @@ DAEMON_METRICS = {
     "envdrift_steps_total",
     "envdrift_alarms_total",
     "envdrift_suppressed_detections_total",
+    "envdrift_held_detections_total",
     "envdrift_score",
     "envdrift_rejected_messages_total",
     "envdrift_dropped_messages_total",

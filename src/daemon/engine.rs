@@ -211,6 +211,7 @@ impl Engine {
             steps: self.metrics.steps.get_or_create_owned(&am),
             alarms: self.metrics.alarms.get_or_create_owned(&amd),
             suppressed: self.metrics.suppressed.get_or_create_owned(&am),
+            held: self.metrics.held.get_or_create_owned(&am),
             score: self.metrics.score.get_or_create_owned(&am),
             last_score: AtomicU64::new(NONE),
             last_t: AtomicU64::new(NONE),
@@ -229,6 +230,7 @@ impl Engine {
         };
         self.metrics.steps.remove(&am);
         self.metrics.suppressed.remove(&am);
+        self.metrics.held.remove(&am);
         self.metrics.score.remove(&am);
         self.metrics.alarms.remove(&AgentMonitorDetector {
             agent: agent.to_string(),
@@ -360,6 +362,9 @@ impl Sink for AgentSink<'_> {
                     }
                     if o.suppressed {
                         v.suppressed.inc();
+                    }
+                    if o.held {
+                        v.held.inc();
                     }
                     if o.alarm {
                         v.alarms.inc();

@@ -60,6 +60,10 @@ const HELP: &[(&str, &str)] = &[
         "Detections dropped by the sign filter, per agent and monitor",
     ),
     (
+        "envdrift_held_detections",
+        "Detections held back by the alarm holdoff (within alarm_holdoff steps of an alarm), per agent and monitor",
+    ),
+    (
         "envdrift_score",
         "Last normalised score the detector saw, per agent and monitor",
     ),
@@ -106,6 +110,7 @@ pub struct Metrics {
     pub steps: Family<AgentMonitor, Counter>,
     pub alarms: Family<AgentMonitorDetector, Counter>,
     pub suppressed: Family<AgentMonitor, Counter>,
+    pub held: Family<AgentMonitor, Counter>,
     pub score: Family<AgentMonitor, FloatGauge>,
     pub rejected: Family<Reason, Counter>,
     pub dropped: Family<Queue, Counter>,
@@ -139,6 +144,11 @@ impl Metrics {
             "envdrift_suppressed_detections",
             help("envdrift_suppressed_detections"),
             m.suppressed.clone(),
+        );
+        r.register(
+            "envdrift_held_detections",
+            help("envdrift_held_detections"),
+            m.held.clone(),
         );
         r.register("envdrift_score", help("envdrift_score"), m.score.clone());
         r.register(
@@ -216,6 +226,7 @@ impl Metrics {
                 "counter",
                 self.suppressed.is_empty(),
             ),
+            ("envdrift_held_detections", "counter", self.held.is_empty()),
             ("envdrift_score", "gauge", self.score.is_empty()),
             ("envdrift_model_info", "gauge", self.model_info.is_empty()),
             ("envdrift_reloads", "counter", self.reloads.is_empty()),

@@ -24,6 +24,7 @@ pub struct SlotView {
     pub steps: Counter,
     pub alarms: Counter,
     pub suppressed: Counter,
+    pub held: Counter,
     pub score: FloatGauge,
     /// f64 bits of the last normalised score, `NONE` before the first.
     pub(super) last_score: AtomicU64,
@@ -39,6 +40,7 @@ pub struct SlotJson {
     pub steps: u64,
     pub alarms: u64,
     pub suppressed: u64,
+    pub held: u64,
     pub last_score: Option<f64>,
     pub last_t: Option<u64>,
 }
@@ -55,6 +57,7 @@ impl SlotView {
             steps: self.steps.get(),
             alarms: self.alarms.get(),
             suppressed: self.suppressed.get(),
+            held: self.held.get(),
             last_score: (bits != NONE).then(|| f64::from_bits(bits)),
             last_t: (t != NONE).then_some(t),
         }

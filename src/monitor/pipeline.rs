@@ -95,11 +95,16 @@ impl PipelineOptions {
         seed: 0,
     };
 
-    /// envdrift's default: the paper's rules. The window-mean sign rule and keeping the
+    /// envdrift's default: the paper's rules with 100 steps between alarms. The holdoff cut
+    /// Prob CUSUM's false alarms on LunarLander from 6.47 to 1.30 per 3,000 undrifted steps
+    /// (tune recordings) at the same delay. The window-mean sign rule and keeping the
     /// detector's state after a suppressed detection shorten delays (KSWIN on the simulator:
     /// 3477 to 1 step) but add false alarms on every environment measured (KSWIN: 0 to 4.7 per
     /// run), so they are options; `docs/evaluation.md`, "Choosing the defaults".
-    pub const DEFAULT: PipelineOptions = PipelineOptions::PAPER;
+    pub const DEFAULT: PipelineOptions = PipelineOptions {
+        alarm_holdoff: 100,
+        ..PipelineOptions::PAPER
+    };
 
     pub fn validate(&self) -> Result<(), OptionsError> {
         if self.alarm_holdoff > MAX_ALARM_HOLDOFF {

@@ -42,12 +42,16 @@ impl Scoring {
         floor: 0.0,
     };
 
-    /// envdrift's default: the paper's MSE of every step, with the reference spread floored
-    /// at 1e-3 of the targets' variance. On the tune recordings it cut GPAction's false alarms
-    /// by a fifth (SAC Pendulum) to two thirds (the simulator's tight fit) for 4-7% more
-    /// delay; `docs/evaluation.md`, "Choosing the defaults", has the measurements.
+    /// envdrift's default: the MSE of every step, compressed above the targets' variance
+    /// (`ln(1 + mse / scale)`), with the reference spread floored at 1e-3 of that variance.
+    /// On the tune recordings of all four environments, with the alarm holdoff, it had fewer
+    /// false alarms than the paper's scoring and shorter delays (SAC Pendulum: 0.65 against
+    /// 0.73 per run, 110 steps against 410); `docs/evaluation.md`, "Choosing the defaults".
     pub const DEFAULT: Scoring = Scoring {
-        settings: ScoreSettings::PAPER,
+        settings: ScoreSettings {
+            compress: 1.0,
+            ..ScoreSettings::PAPER
+        },
         floor: 1e-3,
     };
 
