@@ -274,8 +274,28 @@ fn cli_trains_a_model_that_replay_serves_and_names_bad_input() {
     assert_eq!(snap.meta.data_sha256.len(), 64);
     assert!(snap.meta.created_unix > 0);
     assert_eq!(summary["model_id"], snap.id().unwrap());
+    // envdrift's default score: compressed above the targets' variance.
+    assert_eq!(summary["score_compress"], 1.0);
+    assert_eq!(snap.score.compress, 1.0);
 
     replay_succeeds(&model, &data, "page-hinkley");
+
+    // A compression the score cannot take is refused before any fitting, naming the flag.
+    let bad = Command::new(env!("CARGO_BIN_EXE_envdrift"))
+        .args(["train", "--monitor", "action", "--score", "nlpd"])
+        .args(["--score-compress", "0.5", "--quiet", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(dir.path().join("never.envdrift"))
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2), "{bad:?}");
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        stderr.contains("--score-compress") && stderr.contains("nlpd"),
+        "{stderr}"
+    );
+    assert!(!dir.path().join("never.envdrift").exists());
 
     // A constant observation column (Reacher's target never moves within an episode) does not
     // stop the fit: it is left out with a warning that names it, and the model records it.

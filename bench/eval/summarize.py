@@ -3,6 +3,7 @@ of GPAction (and GPState), averaged over detectors, to compare scoring and detec
 
     python3 bench/eval/summarize.py results.json [more.json ...]
     python3 bench/eval/summarize.py --per-detector results.json [more.json ...]
+    python3 bench/eval/summarize.py --published results.json [more.json ...]
 
 Prints one Markdown table per environment: per variant, per method (GPAction, GPState), the
 mean false alarms F (alarms before the drift), mean delay D, runs detected, the AUC, and the
@@ -76,8 +77,58 @@ def per_detector(paths, method="GPAction"):
                       f" | {rank:.2f} |")
 
 
+ENV_NAMES = {"pendulum": "Pendulum", "mountain-car": "MountainCar", "lunar-lander": "LunarLander",
+             "reacher": "Reacher"}
+DETECTOR_NAMES = {"prob-cusum": "ProbCUSUM", "page-hinkley": "PageHinkley", "adwin": "ADWIN",
+                  "kswin": "KSWIN"}
+
+
+def beside_published(paths, published="tests/data/published/published-summary.csv"):
+    """Per environment: F and D of GPAction and GPState per detector for every variant, beside
+    the authors' published means (the held-out tables of docs/evaluation.md)."""
+    import csv
+    pub = {}
+    with open(published) as f:
+        for row in csv.DictReader(f):
+            pub[(row["metric"], row["env"], row["detector"], row["method"])] = float(row["mean"])
+    for path in paths:
+        for r in load(path):
+            names = [v["variant"]["name"] for v in r["variants"]]
+            env = ENV_NAMES.get(r["env"], r["env"])
+            print(f"\n### {r['env']} (held-out set, {r['runs']} runs per detector and method)\n")
+            head = ["detector", "method"]
+            head += [f"F {n}" for n in names] + ["F published"]
+            head += [f"D {n}" for n in names] + ["D published"]
+            head += [f"detected ({n})" for n in names]
+            print("| " + " | ".join(head) + " |")
+            print("|---|---|" + "---:|" * (len(head) - 2))
+            for i, det in enumerate(r["detectors"]):
+                for method in ["GPAction", "GPState"]:
+                    cells = {}
+                    for v in r["variants"]:
+                        m = next(m for m in v["blocks"][i]["methods"] if m["method"] == method)
+                        cells[v["variant"]["name"]] = m
+                    key = (env, DETECTOR_NAMES.get(det, det), method)
+                    fp = pub.get(("false_alarms",) + key)
+                    dp = pub.get(("delay",) + key)
+                    row = [det, method]
+                    row += [f"{cells[n]['false_alarms_mean']:.2f}" for n in names]
+                    row += ["" if fp is None else f"{fp:.2f}"]
+                    row += [f"{cells[n]['delay_mean']:.1f}" for n in names]
+                    row += ["" if dp is None else f"{dp:.1f}"]
+                    row += [f"{cells[n]['detected_runs']}/{r['runs']}" for n in names]
+                    print("| " + " | ".join(row) + " |")
+            print()
+            for v in r["variants"]:
+                ranks = ", ".join(f"{m} {x:.2f}" for m, x in v["average_ranks"])
+                aucs = ", ".join(f"{m} {a:.3f} ± {sd:.3f}" for m, a, sd in v["auc"])
+                print(f"- {v['variant']['name']}: average rank on S {ranks}; AUC {aucs}.")
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--per-detector"]:
         per_detector(sys.argv[2:])
+    elif sys.argv[1:2] == ["--published"]:
+        beside_published(sys.argv[2:])
     else:
         main(sys.argv[1:])

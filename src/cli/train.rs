@@ -79,7 +79,8 @@ pub struct Args {
     pub reference_floor: Option<f64>,
     /// Scores above this fraction of the score's natural scale count logarithmically
     /// (`ln(1 + s / (c * scale))`), so the few steps a model cannot explain do not set the
-    /// reference spread; 0 for none (the paper). Not with `--score nlpd`. Default: envdrift's.
+    /// reference spread; 0 for none (the paper). Not with `--score nlpd`, which turns the default
+    /// compression off. Default: envdrift's (1).
     #[arg(long)]
     pub score_compress: Option<f64>,
     /// The paper's scoring exactly (mse, every step, no floor, no compression); other score
@@ -146,7 +147,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Scoring::DEFAULT
     };
     if let Some(s) = &args.score {
-        scoring.settings.kind = s.parse::<ScoreKind>().map_err(anyhow::Error::msg)?;
+        let kind = s.parse::<ScoreKind>().map_err(anyhow::Error::msg)?;
+        scoring.settings = scoring.settings.with_kind(kind);
     }
     if let Some(k) = args.skip_after_reset {
         scoring.settings.skip_after_reset = k;

@@ -705,6 +705,12 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
             ),
             (crate::monitor::SignRule::WindowMean, 12, false, true)
         );
+        // The holdoff: envdrift's 100 steps unless set; bounded.
+        assert_eq!(o.alarm_holdoff, 100);
+        let c = parse(&with_options("{ alarm_holdoff = 0 }")).unwrap();
+        assert_eq!(c.monitors[0].options.alarm_holdoff, 0);
+        let e = err(&with_options("{ alarm_holdoff = 1000000000 }"));
+        assert!(e.contains("alarm_holdoff"), "{e}");
     }
 
     #[test]

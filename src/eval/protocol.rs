@@ -111,7 +111,9 @@ impl Variant {
                     }
                     _ => return Err(bad(format!("`{val}` is not paper or envdrift"))),
                 },
-                "score" => v.scoring.settings.kind = val.parse().map_err(bad)?,
+                "score" => {
+                    v.scoring.settings = v.scoring.settings.with_kind(val.parse().map_err(bad)?)
+                }
                 "floor" => {
                     v.scoring.floor = val
                         .parse::<f64>()
@@ -817,6 +819,9 @@ mod tests {
             (10, false)
         );
         assert!(!Variant::parse("y:sign=off").unwrap().options.sign_filter);
+        // nlpd over envdrift's defaults drops their compression rather than failing.
+        let n = Variant::parse("n:base=envdrift,score=nlpd").unwrap();
+        assert_eq!(n.scoring.settings.compress, 0.0);
         let c = Variant::parse("c:compress=0.1,hold=100").unwrap();
         assert_eq!(
             (c.scoring.settings.compress, c.options.alarm_holdoff),
@@ -824,7 +829,7 @@ mod tests {
         );
         for bad in [
             "x:compress=-1",
-            "x:compress=0.1,score=nlpd",
+            "x:score=nlpd,compress=0.1",
             "x:hold=-3",
             "nope",
             "x:score=rmse",

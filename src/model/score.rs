@@ -126,6 +126,21 @@ impl ScoreSettings {
         Ok(())
     }
 
+    /// These settings with score `kind`; a kind that takes no compression (`nlpd`) turns it
+    /// off, so that choosing `nlpd` over envdrift's defaults works without a second flag.
+    pub fn with_kind(self, kind: ScoreKind) -> Self {
+        let compress = if kind == ScoreKind::Nlpd {
+            0.0
+        } else {
+            self.compress
+        };
+        Self {
+            kind,
+            compress,
+            ..self
+        }
+    }
+
     /// The absolute value at which compression starts for a model of this scale: `compress *
     /// scale`, 0 when off. Computed once per model, so a step pays one `ln_1p`.
     pub fn compress_at(&self, scale: f64) -> f64 {
@@ -203,6 +218,8 @@ mod tests {
             ..s
         };
         assert!(nlpd.validate().unwrap_err().contains("not nlpd"));
+        assert_eq!(s.with_kind(ScoreKind::Nlpd).compress, 0.0);
+        assert_eq!(s.with_kind(ScoreKind::Ssr).compress, 0.1);
         assert!(s.describe().contains("compressed above 1e-1"));
     }
 }
