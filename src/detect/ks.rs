@@ -371,7 +371,9 @@ mod tests {
             let y = ks_2samp(&b, &a).unwrap();
             proptest::prop_assert!((0.0..=1.0).contains(&x.statistic));
             proptest::prop_assert!((0.0..=1.0).contains(&x.pvalue));
-            proptest::prop_assert!(x.exact);
+            // Exact at these sizes, unless the recursion's probability falls outside [0, 1] by
+            // rounding, when scipy and this code fall back to the asymptotic p-value.
+            proptest::prop_assert_eq!(x.exact, y.exact);
             proptest::prop_assert_eq!(x.statistic, y.statistic);
             proptest::prop_assert_eq!(x.pvalue, y.pvalue);
         }

@@ -644,7 +644,13 @@ mod tests {
             alarm_holdoff: MAX_ALARM_HOLDOFF + 1,
             ..PipelineOptions::PAPER
         };
-        assert!(too_long.validate().unwrap_err().to_string().contains("alarm_holdoff"));
+        assert!(
+            too_long
+                .validate()
+                .unwrap_err()
+                .to_string()
+                .contains("alarm_holdoff")
+        );
     }
 
     #[test]
