@@ -577,6 +577,58 @@ async fn reload_swaps_a_model_and_keeps_the_old_one_when_the_new_one_is_bad() {
     daemon.shutdown().await.unwrap();
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reload_refuses_a_model_of_other_dimensions_and_keeps_the_running_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let gp = dir.path().join("gp.envdrift");
+    gp_action_model().save(&gp).unwrap();
+    let extra = "[[monitor]]\nname = \"gp\"\nagents = [\"walker-*\"]\nmodel = \"gp.envdrift\"\n\
+                 detector = { kind = \"page-hinkley\" }\n";
+    let path = dir.path().join("envdrift.toml");
+    std::fs::write(&path, config_text(free_port(), dir.path(), extra, None)).unwrap();
+    let daemon = Daemon::start(Config::load(&path).unwrap()).await.unwrap();
+    let running = envdrift::monitor::LoadedModel::load(&gp)
+        .unwrap()
+        .id
+        .clone();
+    let gp_report = |r: &daemon::ReloadReport| {
+        r.monitors
+            .iter()
+            .find(|m| m.monitor == "gp")
+            .cloned()
+            .unwrap()
+    };
+
+    // Observations of 3 where the agents send 2: every step would be rejected. Refused.
+    envdrift::model::synthetic_snapshot(MonitorKind::GpAction, 3, 1, 4, 1)
+        .unwrap()
+        .save(&gp)
+        .unwrap();
+    let report = daemon.control().reload().await;
+    assert!(!report.ok, "{report:?}");
+    let m = gp_report(&report);
+    assert_eq!(m.result, "failed");
+    let error = m.error.unwrap();
+    assert!(
+        error.contains("observations of 3") && error.contains("send 2 and 1"),
+        "{error}"
+    );
+    assert_eq!(m.model_id.as_deref(), Some(running.as_str()));
+    let info =
+        format!("envdrift_model_info{{monitor=\"gp\",model_id=\"{running}\",kind=\"gp-action\"}}");
+    assert_eq!(metric(daemon.http_addr(), &info), Some(1.0));
+
+    // A model of the same dimensions is swapped in as before.
+    envdrift::model::synthetic_snapshot(MonitorKind::GpAction, 2, 1, 4, 7)
+        .unwrap()
+        .save(&gp)
+        .unwrap();
+    let report = daemon.control().reload().await;
+    assert!(report.ok, "{report:?}");
+    assert_eq!(gp_report(&report).result, "reloaded");
+    daemon.shutdown().await.unwrap();
+}
+
 struct Child {
     child: std::process::Child,
 }

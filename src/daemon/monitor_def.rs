@@ -42,6 +42,15 @@ pub enum LoadCause {
     Options(#[from] OptionsError),
     #[error(transparent)]
     Detector(#[from] DetectorError),
+    /// On reload: the new model's sizes are not those of the agents the running one serves.
+    #[error(
+        "the new model takes observations of {} and actions of {}, the agents this monitor serves send {} and {}; the running model is kept (a restart, or a monitor under a new name, changes the dimensions)",
+        new.0, new.1, running.0, running.1
+    )]
+    Dimensions {
+        running: (usize, usize),
+        new: (usize, usize),
+    },
 }
 
 impl MonitorDef {

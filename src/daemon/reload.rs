@@ -76,6 +76,32 @@ pub struct Plan {
     pub report: ReloadReport,
 }
 
+/// A reloaded GP model must take the agents the running one serves: their observation and
+/// action sizes are the running model's (a step of other sizes is rejected), so a model of
+/// other dimensions would reject every step while the reload reported success. Changing the
+/// dimensions is a restart (or a monitor under a new name).
+fn fits_its_agents(
+    index: usize,
+    previous: Option<&Arc<MonitorDef>>,
+    def: MonitorDef,
+) -> Result<MonitorDef, monitor_def::LoadError> {
+    let Some(p) = previous else { return Ok(def) };
+    let (old, new) = (&p.model.snapshot, &def.model.snapshot);
+    let gp = |s: &crate::model::ModelSnapshot| s.gp.is_some();
+    if gp(old) && gp(new) && (old.obs_dim, old.action_dim) != (new.obs_dim, new.action_dim) {
+        return Err(monitor_def::LoadError {
+            index,
+            name: def.name.clone(),
+            key: "model".into(),
+            cause: Box::new(monitor_def::LoadCause::Dimensions {
+                running: (old.obs_dim, old.action_dim),
+                new: (new.obs_dim, new.action_dim),
+            }),
+        });
+    }
+    Ok(def)
+}
+
 /// Plans a reload from the running configuration and monitors. Blocking (reads model files).
 pub fn plan(running: &Config, old: &[Arc<MonitorDef>], mut new: Config) -> Plan {
     let mut out = Vec::new();
@@ -83,7 +109,7 @@ pub fn plan(running: &Config, old: &[Arc<MonitorDef>], mut new: Config) -> Plan 
     for (i, cfg) in new.monitors.iter().enumerate() {
         let previous = old.iter().find(|m| m.name == cfg.name);
         let previous_model_id = previous.map(|m| m.model.id.clone());
-        match monitor_def::load(i, cfg) {
+        match monitor_def::load(i, cfg).and_then(|def| fits_its_agents(i, previous, def)) {
             Ok(def) => {
                 let (result, def) = match previous {
                     Some(p) if p.config == *cfg && p.model.id == def.model.id => {
