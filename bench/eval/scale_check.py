@@ -41,8 +41,15 @@ def main(rec, out):
                            + extra, check=True)
         info = json.loads(subprocess.run([BIN, "inspect", model, "--json"], check=True,
                                          capture_output=True, text=True).stdout)
+        ref_scores = f"{out}/reference-scores.csv"
+        subprocess.run([BIN, "replay", "--model", model, "--data", f"{d}/reference.jsonl",
+                        "--detector", "adwin", "--paper-rules", "--json", "--scores",
+                        ref_scores], check=True, capture_output=True)
+        raw = np.sort([float(x["raw"]) for x in csv.DictReader(open(ref_scores))])[::-1]
+        top = raw[: max(1, len(raw) // 100)].sum() / raw.sum()
         print(f"\n{name}: reference mu {info['reference']['mu']:.3g}, "
-              f"sigma {info['reference']['sigma']:.3g}")
+              f"sigma {info['reference']['sigma']:.3g}; reference MSE median "
+              f"{np.median(raw):.2g}, share of the summed MSE in the top 1% of steps {top:.2f}")
         rows, aucs = {k: [] for k in DETECTORS}, []
         for r in range(10):
             prod = f"{d}/production-{r}.jsonl"

@@ -70,9 +70,9 @@ pub struct PipelineOptions {
     /// Steps after an alarm during which further detections are held back rather than raised
     /// (0: every detection is an alarm, as in the paper). Prob CUSUM re-seeds after each
     /// alarm and fires again within a few steps while the stream stays high, so one unusual
-    /// stretch became up to ten alarms (LunarLander: 8.6 per 3,000 undrifted steps, in bursts
-    /// within single episodes). An operator wants one alarm per incident. Held detections
-    /// reset the detector as alarms do and are counted.
+    /// stretch became a burst of alarms (LunarLander tune runs: 6.47 false alarms per 3,000
+    /// undrifted steps, 1.30 with a 100-step holdoff). An operator wants one alarm per
+    /// incident. Held detections reset the detector as alarms do and are counted.
     pub alarm_holdoff: u64,
     /// Seed for randomised detectors (KSWIN, Prob CUSUM's reference draws).
     pub seed: u64,
