@@ -9,7 +9,7 @@
 use std::sync::Arc;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use envdrift::daemon::engine::Engine;
+use envdrift::daemon::engine::{Engine, EngineLimits};
 use envdrift::daemon::metrics::Metrics;
 use envdrift::daemon::view::AgentsView;
 use envdrift::daemon::{Config, monitor_def};
@@ -68,7 +68,10 @@ detector = { kind = "page-hinkley" }
     let engine = Engine::new(
         "envdrift".into(),
         defs,
-        AGENTS,
+        EngineLimits {
+            max_agents: AGENTS,
+            ..EngineLimits::from_config(&Default::default())
+        },
         metrics.clone(),
         Arc::new(AgentsView::default()),
         tx,
@@ -96,6 +99,7 @@ fn transition(t: u64) -> Transition {
         truncated: t + 1 == EPISODE,
         agent: None,
         t: Some(t),
+        episode_start: false,
     }
 }
 

@@ -36,6 +36,7 @@ fn reward_file(path: &Path, steps: usize, drift_at: usize) {
             truncated: i % 200 == 199,
             agent: None,
             t: Some(i as u64),
+            episode_start: false,
         })
         .unwrap();
     }
@@ -105,6 +106,7 @@ fn replay_gp_action_model_and_inspect() {
             truncated: false,
             agent: Some(if i % 2 == 0 { "a".into() } else { "b".into() }),
             t: None,
+            episode_start: false,
         })
         .unwrap();
     }

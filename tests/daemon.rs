@@ -11,10 +11,9 @@ use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::{WAIT, free_port, get_json, http, metric, parse, wait_until};
+use common::{WAIT, client, free_port, get_json, gp_action_model, http, metric, parse, wait_until};
 use envdrift::daemon::{self, Config, Daemon, Signal};
 use envdrift::data::Transition;
-use envdrift::gp::{GpModel, SeArd, SparseGp, Standardizer};
 use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
 use envdrift::wire::encode_binary_steps;
 use serde_json::{Value, json};
@@ -68,17 +67,6 @@ detector = {{ kind = "page-hinkley" }}
 {extra_monitor}"#
     );
     common::config_text(zport, dir, 4, token, &monitors)
-}
-
-async fn client(zport: u16) -> zenoh::Session {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"peer\"").unwrap();
-    c.insert_json5("listen/endpoints", "[]").unwrap();
-    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{zport}\"]"))
-        .unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .unwrap();
-    zenoh::open(c).await.unwrap()
 }
 
 struct Agent {
@@ -331,6 +319,7 @@ async fn binary_batches_are_scored_and_a_malformed_one_is_counted() {
             truncated: false,
             agent: None,
             t: Some(i),
+            episode_start: false,
         })
         .collect();
     fast.put(encode_binary_steps(&batch).unwrap())
@@ -414,37 +403,6 @@ async fn run_applies_signals_and_stops_on_stop() {
 
 /// A small GPAction model for agents with 2-D observations and 1-D actions: input
 /// `(S_t, S_{t+1} - S_t)` (4-D), 3 inducing points.
-fn gp_action_model() -> ModelSnapshot {
-    let gp = SparseGp::new(
-        SeArd::new(1.0, vec![1.0, 1.0, 0.5, 0.5]).unwrap(),
-        0.1,
-        0.01,
-        None,
-        vec![
-            0.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.01, -0.01, 2.0, -2.0, 0.01, -0.01,
-        ],
-        vec![0.1, 0.0, -0.1],
-        vec![0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.1],
-    )
-    .unwrap();
-    ModelSnapshot {
-        kind: MonitorKind::GpAction,
-        obs_dim: 2,
-        action_dim: 1,
-        gp: Some(
-            GpModel::new(
-                Standardizer::all_columns(vec![0.0; 4], vec![1.0; 4]).unwrap(),
-                vec![gp],
-            )
-            .unwrap(),
-        ),
-        label_transform: None,
-        score: envdrift::model::ScoreSettings::PAPER,
-        reference: ReferenceStats::from_scores(&[0.01, 0.02, 0.04, 0.03]).unwrap(),
-        meta: TrainingMeta::default(),
-    }
-}
-
 fn reward_model(mu: f64) -> ModelSnapshot {
     ModelSnapshot {
         kind: MonitorKind::AvgReward { window: 5 },
@@ -783,7 +741,7 @@ fn net_heap() -> isize {
 /// AveStepRew-100 monitor per agent, after every buffer has reached its working size.
 #[test]
 fn an_agent_costs_less_than_16_kib_beyond_the_shared_models() {
-    use envdrift::daemon::engine::Engine;
+    use envdrift::daemon::engine::{Engine, EngineLimits};
     use envdrift::daemon::metrics::Metrics;
     use envdrift::daemon::monitor_def;
     use envdrift::daemon::view::AgentsView;
@@ -813,7 +771,10 @@ detector = { kind = "page-hinkley" }
     let mut engine = Engine::new(
         "envdrift".into(),
         defs,
-        agents,
+        EngineLimits {
+            max_agents: agents,
+            ..EngineLimits::from_config(&config.limits)
+        },
         metrics,
         Arc::clone(&view),
         alarm_tx,
@@ -854,6 +815,29 @@ detector = { kind = "page-hinkley" }
     assert_eq!(view.len(), agents);
     assert!(per_agent < 16.0 * 1024.0, "{per_agent} bytes per agent");
 
+    // Vectors of the wrong size are refused before anything is buffered: 100 warm agents each
+    // sent a 50,000-value state and action keep none of it (issue 11: one such message used to
+    // pin its size in the agent's buffers for good).
+    let huge = vec!["0.5"; 50_000].join(",");
+    let state = format!(r#"{{"t":150,"obs":[{huge}],"reward":0.0}}"#);
+    let action = format!(r#"{{"t":150,"action":[{huge}]}}"#);
+    let before = net_heap();
+    for a in 1..101 {
+        engine.handle(
+            &format!("envdrift/agent-{a}/state"),
+            false,
+            state.as_bytes(),
+        );
+        engine.handle(
+            &format!("envdrift/agent-{a}/action"),
+            false,
+            action.as_bytes(),
+        );
+    }
+    let kept = (net_heap() - before) as f64 / 100.0;
+    println!("heap kept per agent after a 50,000-value state and action: {kept:.0} bytes");
+    assert!(kept < 1024.0, "{kept} bytes kept per agent");
+
     // The binary path allocates nothing per step once an agent is warm (decoding reuses a
     // scratch buffer; joining, scoring and metrics only touch what exists).
     let batch: Vec<Transition> = (0..100)
@@ -866,6 +850,7 @@ detector = { kind = "page-hinkley" }
             truncated: t == 99,
             agent: None,
             t: Some(t),
+            episode_start: false,
         })
         .collect();
     let bytes = encode_binary_steps(&batch).unwrap();

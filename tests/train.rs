@@ -41,6 +41,7 @@ fn simulate(n: usize, seed: u64) -> Vec<Transition> {
             truncated: end,
             agent: None,
             t: Some(t as u64),
+            episode_start: false,
         });
         (x, v) = (nx, nv);
     }

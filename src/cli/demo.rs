@@ -247,6 +247,7 @@ async fn drive_agent(
         truncated: false,
         agent: None,
         t: None,
+        episode_start: false,
     };
     let start = Instant::now();
     let mut last_view = Instant::now();

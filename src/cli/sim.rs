@@ -85,6 +85,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         truncated: false,
         agent: None,
         t: None,
+        episode_start: false,
     };
     let mut before = Vec::new();
     let mut after = Vec::new();

@@ -2,7 +2,8 @@
 //! that hand samples to the processing thread's bounded queue without ever blocking Zenoh's
 //! own threads, and alarm publication.
 
-use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -12,8 +13,10 @@ use zenoh::sample::Sample;
 
 use super::alarms::Alarm;
 use super::config::ZenohConfig;
+use super::ingest::{IngestTx, Shed};
 use super::metrics::Metrics;
-use crate::wire::{self, Topic};
+use super::ratelog::RateLog;
+use crate::wire::{self, Reason, Topic};
 
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
@@ -27,16 +30,22 @@ pub enum BusError {
     Subscribe { key: String, message: String },
 }
 
-/// What travels from the Zenoh callbacks to the processing thread.
-pub enum Inbound {
-    Sample(Sample),
-    /// Everything before this has been processed: stop.
-    Stop,
-}
+/// What the ingest queue carries.
+pub type Inbound = super::ingest::Inbound<Sample>;
+
+/// How much larger than `limits.max_message_bytes` a message Zenoh still reassembles, so that
+/// one somewhat too large is counted (`too_large`) rather than lost inside the transport.
+/// Beyond it Zenoh's defragmentation drops the message itself, which bounds what one message
+/// can make any part of the process allocate.
+pub const REASSEMBLY_FACTOR: usize = 16;
 
 /// The Zenoh configuration the daemon runs with. Multicast scouting is forced off whatever a
-/// passed-through file says, and our mode and endpoints override the file's.
-pub fn zenoh_config(cfg: &ZenohConfig) -> Result<zenoh::Config, BusError> {
+/// passed-through file says, and our mode and endpoints override the file's; messages are
+/// reassembled up to [`REASSEMBLY_FACTOR`] times `max_message_bytes` (Zenoh's default is 1 GiB).
+pub fn zenoh_config(
+    cfg: &ZenohConfig,
+    max_message_bytes: usize,
+) -> Result<zenoh::Config, BusError> {
     let mut c = match &cfg.config_file {
         Some(path) => zenoh::Config::from_file(path).map_err(|e| BusError::ConfigFile {
             path: path.display().to_string(),
@@ -56,49 +65,78 @@ pub fn zenoh_config(cfg: &ZenohConfig) -> Result<zenoh::Config, BusError> {
     set(&mut c, "listen/endpoints", list(&cfg.listen))?;
     set(&mut c, "connect/endpoints", list(&cfg.connect))?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(
+        &mut c,
+        "transport/link/rx/max_message_size",
+        max_message_bytes
+            .saturating_mul(REASSEMBLY_FACTOR)
+            .to_string(),
+    )?;
     Ok(c)
 }
 
-pub async fn open(cfg: &ZenohConfig) -> Result<zenoh::Session, BusError> {
-    let c = zenoh_config(cfg)?;
+pub async fn open(cfg: &ZenohConfig, max_message_bytes: usize) -> Result<zenoh::Session, BusError> {
+    let c = zenoh_config(cfg, max_message_bytes)?;
     zenoh::open(c)
         .await
         .map_err(|e| BusError::Open(e.to_string()))
 }
 
-/// Subscribes to `<prefix>/*/state`, `action` and `step`. The callbacks only try to enqueue:
-/// a full queue drops the sample and counts it (`envdrift_dropped_messages_total{queue="ingest"}`).
+/// Subscribes to everything under `<prefix>/`, so a message on a key that is not ours is
+/// counted (`unknown_key`) rather than unseen; alarms (ours, or another daemon's) are skipped
+/// here. The callback never blocks: a payload over `max_message_bytes` is refused and counted
+/// (`too_large`), and one that does not fit the ingest queue is shed and counted
+/// (`envdrift_dropped_messages_total{queue="ingest"}`).
 pub async fn subscribe(
     session: &zenoh::Session,
     prefix: &str,
-    queue: SyncSender<Inbound>,
+    queue: IngestTx<Sample>,
+    max_message_bytes: usize,
     metrics: &Metrics,
-) -> Result<Vec<Subscriber<()>>, BusError> {
-    let mut subs = Vec::new();
+) -> Result<Subscriber<()>, BusError> {
     let dropped = metrics.dropped.get_or_create_owned(&super::metrics::Queue {
         queue: "ingest".into(),
     });
-    for topic in [Topic::State, Topic::Action, Topic::Step] {
-        let key = wire::key(prefix, "*", topic);
-        let q = queue.clone();
-        let dropped = dropped.clone();
-        let sub = session
-            .declare_subscriber(&key)
-            .callback(move |sample| match q.try_send(Inbound::Sample(sample)) {
-                Ok(()) => {}
-                Err(TrySendError::Full(_)) => {
+    let too_large = metrics
+        .rejected
+        .get_or_create_owned(&super::metrics::Reason {
+            reason: Reason::TooLarge.as_str().into(),
+        });
+    let log = Arc::new(Mutex::new(RateLog::new(Duration::from_secs(1))));
+    let alarm_suffix = format!("/{}", Topic::Alarm.as_str());
+    let key = format!("{prefix}/**");
+    session
+        .declare_subscriber(&key)
+        .callback(move |sample| {
+            if sample.key_expr().as_str().ends_with(&alarm_suffix) {
+                return;
+            }
+            let len = sample.payload().len();
+            if len > max_message_bytes {
+                too_large.inc();
+                if let Ok(mut log) = log.lock() {
+                    log.warn(
+                        Reason::TooLarge,
+                        sample.key_expr().as_str(),
+                        &format_args!(
+                            "{len} bytes, more than limits.max_message_bytes = {max_message_bytes}"
+                        ),
+                    );
+                }
+                return;
+            }
+            match queue.offer(sample, len) {
+                Ok(()) | Err(Shed::Closed) => {}
+                Err(Shed::Full | Shed::Bytes) => {
                     dropped.inc();
                 }
-                Err(TrySendError::Disconnected(_)) => {}
-            })
-            .await
-            .map_err(|e| BusError::Subscribe {
-                key: key.clone(),
-                message: e.to_string(),
-            })?;
-        subs.push(sub);
-    }
-    Ok(subs)
+            }
+        })
+        .await
+        .map_err(|e| BusError::Subscribe {
+            key: key.clone(),
+            message: e.to_string(),
+        })
 }
 
 /// Whether a sample carries the binary step batch.
@@ -145,17 +183,21 @@ mod tests {
             config_file: Some(file),
             ..ZenohConfig::default()
         };
-        let c = zenoh_config(&cfg).unwrap();
+        let c = zenoh_config(&cfg, 1 << 20).unwrap();
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
         let listen = c.get_json("listen/endpoints").unwrap();
         assert!(listen.contains("tcp/127.0.0.1:7447"), "{listen}");
         assert!(!listen.contains("[::]"), "{listen}");
+        assert_eq!(
+            c.get_json("transport/link/rx/max_message_size").unwrap(),
+            (16u64 << 20).to_string()
+        );
         let bad = ZenohConfig {
             config_file: Some(dir.path().join("missing.json5")),
             ..ZenohConfig::default()
         };
         assert!(matches!(
-            zenoh_config(&bad),
+            zenoh_config(&bad, 1 << 20),
             Err(BusError::ConfigFile { .. })
         ));
     }

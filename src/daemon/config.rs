@@ -4,6 +4,7 @@
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use serde::Deserialize;
 
@@ -24,6 +25,10 @@ pub enum ConfigError {
     #[error("{key}: {reason}")]
     Invalid { key: String, reason: String },
 }
+
+/// The largest `limits.max_message_bytes`: Zenoh is told to reassemble messages up to 16
+/// times the limit (so oversized ones can still be counted), which must stay modest.
+pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
 fn invalid(key: impl Into<String>, reason: impl Into<String>) -> ConfigError {
     ConfigError::Invalid {
@@ -144,6 +149,17 @@ impl Default for AlarmsConfig {
 pub struct LimitsConfig {
     pub max_agents: usize,
     pub ingest_queue: usize,
+    /// Payload bytes waiting between Zenoh and the processing thread: the queue's memory bound
+    /// (`ingest_queue` alone bounds messages, whatever their size).
+    pub ingest_queue_bytes: usize,
+    /// The largest message payload accepted; larger ones are refused before they are queued.
+    pub max_message_bytes: usize,
+    /// The longest observation or action vector of an agent whose monitors have no model
+    /// dimensions to check against (AveStepRew); GP monitors check the model's own sizes.
+    pub max_dimension: usize,
+    /// An agent that sends nothing for this long loses its slot and its metric series.
+    #[serde(deserialize_with = "duration")]
+    pub agent_idle_timeout: Duration,
     pub sse_buffer: usize,
 }
 
@@ -152,9 +168,20 @@ impl Default for LimitsConfig {
         Self {
             max_agents: 1000,
             ingest_queue: 65536,
+            ingest_queue_bytes: 64 << 20,
+            max_message_bytes: 1 << 20,
+            max_dimension: 4096,
+            agent_idle_timeout: Duration::from_secs(3600),
             sse_buffer: 1024,
         }
     }
+}
+
+/// A duration written as humantime text (`"90s"`, `"15m"`, `"1h 30m"`).
+fn duration<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Duration, D::Error> {
+    let text = String::deserialize(d)?;
+    humantime::parse_duration(&text)
+        .map_err(|e| serde::de::Error::custom(format!("`{text}` is not a duration ({e})")))
 }
 
 /// One `[[monitor]]`: its model's source, detector, options and the agents it watches.
@@ -251,6 +278,25 @@ const OVERRIDES: &[(&str, &str, &str, Kind)] = &[
     ("ALARMS_MEMORY", "alarms", "memory", Kind::Int),
     ("LIMITS_MAX_AGENTS", "limits", "max_agents", Kind::Int),
     ("LIMITS_INGEST_QUEUE", "limits", "ingest_queue", Kind::Int),
+    (
+        "LIMITS_INGEST_QUEUE_BYTES",
+        "limits",
+        "ingest_queue_bytes",
+        Kind::Int,
+    ),
+    (
+        "LIMITS_MAX_MESSAGE_BYTES",
+        "limits",
+        "max_message_bytes",
+        Kind::Int,
+    ),
+    ("LIMITS_MAX_DIMENSION", "limits", "max_dimension", Kind::Int),
+    (
+        "LIMITS_AGENT_IDLE_TIMEOUT",
+        "limits",
+        "agent_idle_timeout",
+        Kind::Str,
+    ),
     ("LIMITS_SSE_BUFFER", "limits", "sse_buffer", Kind::Int),
 ];
 
@@ -372,6 +418,40 @@ impl Config {
         }
         if self.limits.max_agents > 1_000_000 {
             return Err(invalid("limits.max_agents", "must be at most 1000000"));
+        }
+        let l = &self.limits;
+        if !(1024..=MAX_MESSAGE_BYTES).contains(&l.max_message_bytes) {
+            return Err(invalid(
+                "limits.max_message_bytes",
+                format!(
+                    "must be between 1024 and {MAX_MESSAGE_BYTES} (64 MiB), got {}",
+                    l.max_message_bytes
+                ),
+            ));
+        }
+        if l.ingest_queue_bytes < l.max_message_bytes {
+            return Err(invalid(
+                "limits.ingest_queue_bytes",
+                format!(
+                    "must hold at least one message of limits.max_message_bytes = {}, got {}",
+                    l.max_message_bytes, l.ingest_queue_bytes
+                ),
+            ));
+        }
+        if !(1..=65535).contains(&l.max_dimension) {
+            return Err(invalid(
+                "limits.max_dimension",
+                format!("must be between 1 and 65535, got {}", l.max_dimension),
+            ));
+        }
+        if l.agent_idle_timeout < Duration::from_secs(1) {
+            return Err(invalid(
+                "limits.agent_idle_timeout",
+                format!(
+                    "must be at least 1s, got {}",
+                    humantime::format_duration(l.agent_idle_timeout)
+                ),
+            ));
         }
         if self.monitors.is_empty() {
             return Err(invalid(
@@ -711,6 +791,37 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert_eq!(c.monitors[0].options.alarm_holdoff, 0);
         let e = err(&with_options("{ alarm_holdoff = 1000000000 }"));
         assert!(e.contains("alarm_holdoff"), "{e}");
+    }
+
+    #[test]
+    fn intake_limits_are_checked_and_durations_read() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.limits.max_message_bytes, 1 << 20);
+        assert_eq!(c.limits.agent_idle_timeout, Duration::from_secs(3600));
+        let with = |limits: &str| format!("[limits]\n{limits}\n{MINIMAL}");
+        let c = parse(&with("agent_idle_timeout = \"1m 30s\"")).unwrap();
+        assert_eq!(c.limits.agent_idle_timeout, Duration::from_secs(90));
+        for (limits, key) in [
+            ("max_message_bytes = 10", "limits.max_message_bytes"),
+            ("max_message_bytes = 100000000", "limits.max_message_bytes"),
+            (
+                "max_message_bytes = 4096\ningest_queue_bytes = 4095",
+                "limits.ingest_queue_bytes",
+            ),
+            ("max_dimension = 0", "limits.max_dimension"),
+            ("agent_idle_timeout = \"0s\"", "limits.agent_idle_timeout"),
+        ] {
+            let e = err(&with(limits));
+            assert!(e.starts_with(key), "{limits}: {e}");
+        }
+        let e = err(&with("agent_idle_timeout = \"soon\""));
+        assert!(e.contains("`soon` is not a duration"), "{e}");
+        let env = [(
+            "ENVDRIFT_LIMITS_AGENT_IDLE_TIMEOUT".to_string(),
+            "15m".to_string(),
+        )];
+        let c = Config::from_toml(MINIMAL, None, env).unwrap();
+        assert_eq!(c.limits.agent_idle_timeout, Duration::from_secs(900));
     }
 
     #[test]

@@ -1,7 +1,13 @@
 //! The processing engine: one entry per agent (joiner plus one pipeline per matching
-//! monitor), fed decoded messages by the processing thread. Bounded by `limits.max_agents`;
-//! every metric handle an agent needs is resolved when it appears, so a step only bumps
-//! atomics. Alarms leave through a channel to the alarm writer.
+//! monitor), fed decoded messages by the processing thread. Every metric handle an agent needs
+//! is resolved when it appears, so a step only bumps atomics. Alarms leave through a channel
+//! to the alarm writer.
+//!
+//! What bounds it (`[limits]`, docs/operations.md): at most `max_agents` agents; a name gets
+//! a slot only with its first valid message, so junk under many names takes none; an agent
+//! silent for `agent_idle_timeout` is evicted with its metric series; vectors are checked
+//! against the models' sizes (or `max_dimension`) before anything is buffered, so an agent
+//! holds a few model-sized vectors however large its messages were.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -10,6 +16,7 @@ use std::sync::mpsc::SyncSender;
 use std::time::{Duration, Instant};
 
 use super::alarms::Alarm;
+use super::config::LimitsConfig;
 use super::join::Joiner;
 use super::metrics::{AgentMonitor, AgentMonitorDetector, Metrics};
 use super::monitor_def::MonitorDef;
@@ -18,7 +25,66 @@ use super::view::{AgentsView, NONE, SlotView};
 use crate::data::TransitionRef;
 use crate::detect::DetectorError;
 use crate::monitor::Pipeline;
-use crate::wire::{self, Reason, Sink, Topic};
+use crate::wire::{self, Reason, Sink, StepMeta, Topic};
+
+/// The engine's share of `[limits]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EngineLimits {
+    pub max_agents: usize,
+    pub max_dimension: usize,
+    pub idle_timeout: Duration,
+}
+
+impl EngineLimits {
+    pub fn from_config(l: &LimitsConfig) -> Self {
+        Self {
+            max_agents: l.max_agents,
+            max_dimension: l.max_dimension,
+            idle_timeout: l.agent_idle_timeout,
+        }
+    }
+}
+
+/// The vector sizes an agent's messages must have: its GP monitors' model sizes when it has
+/// one, else at most `max`. Checked before a vector is buffered or scored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Dims {
+    model: Option<(usize, usize)>,
+    max: usize,
+}
+
+impl Dims {
+    fn of(monitors: &[Arc<MonitorDef>], max: usize) -> Self {
+        Self {
+            model: monitors.iter().find_map(|m| m.dims()),
+            max,
+        }
+    }
+
+    fn check(&self, what: &str, len: usize, model: Option<usize>) -> Result<(), String> {
+        match model {
+            Some(d) if len != d => Err(format!("{what} has {len} values, the model takes {d}")),
+            None if len > self.max => Err(format!(
+                "{what} has {len} values, more than limits.max_dimension = {}",
+                self.max
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    fn obs(&self, len: usize) -> Result<(), String> {
+        self.check("obs", len, self.model.map(|m| m.0))
+    }
+
+    fn action(&self, len: usize) -> Result<(), String> {
+        self.check("action", len, self.model.map(|m| m.1))
+    }
+
+    fn transition(&self, tr: &TransitionRef<'_>) -> Result<(), String> {
+        self.obs(tr.obs.len())?;
+        self.action(tr.action.len())
+    }
+}
 
 /// A request from the HTTP side or a reload, answered on a oneshot channel.
 #[derive(Debug)]
@@ -53,6 +119,8 @@ struct Agent {
     name: Arc<str>,
     joiner: Joiner,
     order: StepOrder,
+    dims: Dims,
+    last_seen: Instant,
     slots: Vec<Slot>,
 }
 
@@ -60,7 +128,7 @@ pub struct Engine {
     prefix: String,
     monitors: Vec<Arc<MonitorDef>>,
     agents: HashMap<Box<str>, Agent>,
-    max_agents: usize,
+    limits: EngineLimits,
     metrics: Metrics,
     view: Arc<AgentsView>,
     alarms: SyncSender<Alarm>,
@@ -68,11 +136,38 @@ pub struct Engine {
     scratch: Vec<f64>,
 }
 
+/// Judges a new name's first message without giving it a slot: it earns one only if some
+/// transition, state or action in it is usable. Rejections are kept to be counted if it is
+/// refused (and dropped if it is admitted, since the message is then processed for real).
+#[derive(Default)]
+struct Probe {
+    dims: Option<Dims>,
+    usable: bool,
+    rejected: Vec<Reason>,
+    first: Option<String>,
+}
+
+impl Sink for Probe {
+    fn transition(&mut self, tr: &TransitionRef<'_>, _meta: StepMeta) {
+        match self.dims.map_or(Ok(()), |d| d.transition(tr)) {
+            Ok(()) => self.usable = true,
+            Err(m) => self.reject(Reason::WrongDimension, &m),
+        }
+    }
+
+    fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display) {
+        if self.first.is_none() {
+            self.first = Some(format!("{reason}: {detail}"));
+        }
+        self.rejected.push(reason);
+    }
+}
+
 impl Engine {
     pub fn new(
         prefix: String,
         monitors: Vec<Arc<MonitorDef>>,
-        max_agents: usize,
+        limits: EngineLimits,
         metrics: Metrics,
         view: Arc<AgentsView>,
         alarms: SyncSender<Alarm>,
@@ -81,7 +176,7 @@ impl Engine {
             prefix,
             monitors,
             agents: HashMap::new(),
-            max_agents,
+            limits,
             metrics,
             view,
             alarms,
@@ -98,6 +193,11 @@ impl Engine {
     /// Processes one message: `key` is its key expression, `binary` whether its encoding is
     /// the binary step batch.
     pub fn handle(&mut self, key: &str, binary: bool, payload: &[u8]) {
+        self.handle_at(key, binary, payload, Instant::now());
+    }
+
+    /// [`Engine::handle`] with the time it counts as the agent's last message.
+    pub fn handle_at(&mut self, key: &str, binary: bool, payload: &[u8], now: Instant) {
         let (agent, topic) = match wire::parse_key(key, &self.prefix) {
             Ok(x) => x,
             Err(r) => return self.reject(r, "", &format_args!("key `{key}`")),
@@ -105,15 +205,18 @@ impl Engine {
         if topic == Topic::Alarm {
             return;
         }
-        if !self.agents.contains_key(agent) && !self.add_agent(agent) {
+        if !self.agents.contains_key(agent) && !self.admit(agent, topic, binary, payload, now) {
             return;
         }
         let Some(a) = self.agents.get_mut(agent) else {
             return;
         };
+        a.last_seen = now;
+        let dims = a.dims;
         let mut sink = AgentSink {
             agent: &a.name,
             slots: &mut a.slots,
+            dims,
             order: None,
             metrics: &self.metrics,
             alarms: &self.alarms,
@@ -121,11 +224,17 @@ impl Engine {
         };
         match topic {
             Topic::State => match wire::decode_state(payload) {
-                Ok(msg) => a.joiner.on_state(&msg, &mut sink),
+                Ok(msg) => match dims.obs(msg.obs.len()) {
+                    Ok(()) => a.joiner.on_state(&msg, &mut sink),
+                    Err(m) => sink.reject(Reason::WrongDimension, &format_args!("state: {m}")),
+                },
                 Err((r, m)) => sink.reject(r, &m),
             },
             Topic::Action => match wire::decode_action(payload) {
-                Ok(msg) => a.joiner.on_action(&msg, &mut sink),
+                Ok(msg) => match dims.action(msg.action.len()) {
+                    Ok(()) => a.joiner.on_action(&msg, &mut sink),
+                    Err(m) => sink.reject(Reason::WrongDimension, &m),
+                },
                 Err((r, m)) => sink.reject(r, &m),
             },
             Topic::Step => {
@@ -140,17 +249,16 @@ impl Engine {
         }
     }
 
-    /// Registers a new agent if the limit and the monitors' patterns allow it.
-    fn add_agent(&mut self, name: &str) -> bool {
-        if self.agents.len() >= self.max_agents {
-            let max = self.max_agents;
-            self.reject(
-                Reason::UnknownAgentLimit,
-                name,
-                &format_args!("already watching limits.max_agents = {max} agents"),
-            );
-            return false;
-        }
+    /// Gives a new name a slot if a monitor watches it, its message is usable and the limit
+    /// allows; otherwise counts why not and keeps nothing of it.
+    fn admit(
+        &mut self,
+        name: &str,
+        topic: Topic,
+        binary: bool,
+        payload: &[u8],
+        now: Instant,
+    ) -> bool {
         let monitors: Vec<Arc<MonitorDef>> = self
             .monitors
             .iter()
@@ -165,6 +273,62 @@ impl Engine {
             );
             return false;
         }
+        let dims = Dims::of(&monitors, self.limits.max_dimension);
+        let mut probe = Probe {
+            dims: Some(dims),
+            ..Probe::default()
+        };
+        match topic {
+            Topic::State => match wire::decode_state(payload) {
+                Ok(msg) => match dims.obs(msg.obs.len()) {
+                    Ok(()) => probe.usable = true,
+                    Err(m) => probe.reject(Reason::WrongDimension, &format_args!("state: {m}")),
+                },
+                Err((r, m)) => probe.reject(r, &m),
+            },
+            Topic::Action => match wire::decode_action(payload) {
+                Ok(msg) => match dims.action(msg.action.len()) {
+                    Ok(()) => probe.usable = true,
+                    Err(m) => probe.reject(Reason::WrongDimension, &m),
+                },
+                Err((r, m)) => probe.reject(r, &m),
+            },
+            Topic::Step if binary => {
+                wire::decode_binary_steps(payload, &mut self.scratch, &mut probe);
+            }
+            Topic::Step => wire::decode_json_steps(payload, &mut probe),
+            Topic::Alarm => return false,
+        }
+        if !probe.usable {
+            for r in &probe.rejected {
+                self.metrics.reject(*r);
+            }
+            if let (Some(r), Some(first)) = (probe.rejected.first(), &probe.first) {
+                self.log.warn(
+                    *r,
+                    name,
+                    &format_args!(
+                        "{first} (no slot: an agent gets one with its first usable message)"
+                    ),
+                );
+            }
+            return false;
+        }
+        if self.agents.len() >= self.limits.max_agents {
+            let max = self.limits.max_agents;
+            self.reject(
+                Reason::UnknownAgentLimit,
+                name,
+                &format_args!("already watching limits.max_agents = {max} agents"),
+            );
+            return false;
+        }
+        self.add_agent(name, monitors, dims, now);
+        true
+    }
+
+    /// Registers a new agent with its monitors' pipelines.
+    fn add_agent(&mut self, name: &str, monitors: Vec<Arc<MonitorDef>>, dims: Dims, now: Instant) {
         let name: Arc<str> = Arc::from(name);
         let mut slots = Vec::with_capacity(monitors.len());
         for m in monitors {
@@ -183,12 +347,40 @@ impl Engine {
                 name: Arc::clone(&name),
                 joiner: Joiner::new(),
                 order: StepOrder::default(),
+                dims,
+                last_seen: now,
                 slots,
             },
         );
         self.metrics.active_agents.set(self.agents.len() as i64);
         tracing::info!(agent = %name, "watching a new agent");
-        true
+    }
+
+    /// Evicts every agent that has sent nothing for `agent_idle_timeout`: its slot, its
+    /// `/agents` entry and its metric series go. Returns how many went.
+    pub fn evict_idle(&mut self, now: Instant) -> usize {
+        let timeout = self.limits.idle_timeout;
+        let idle: Vec<Box<str>> = self
+            .agents
+            .iter()
+            .filter(|(_, a)| now.saturating_duration_since(a.last_seen) >= timeout)
+            .map(|(k, _)| k.clone())
+            .collect();
+        for name in &idle {
+            let Some(agent) = self.agents.remove(name) else {
+                continue;
+            };
+            for s in &agent.slots {
+                self.forget_series(name, &s.view);
+            }
+            self.view.remove(name);
+            self.metrics.evicted_agents.inc();
+            tracing::info!(agent = %name, idle = %humantime::format_duration(timeout), "agent evicted after its idle timeout");
+        }
+        if !idle.is_empty() {
+            self.metrics.active_agents.set(self.agents.len() as i64);
+        }
+        idle.len()
     }
 
     fn make_slot(&self, agent: &str, monitor: Arc<MonitorDef>) -> Result<Slot, DetectorError> {
@@ -298,6 +490,9 @@ impl Engine {
             }
             self.view
                 .set(&name, slots.iter().map(|s| Arc::clone(&s.view)).collect());
+            let monitors: Vec<Arc<MonitorDef>> =
+                slots.iter().map(|s| Arc::clone(&s.monitor)).collect();
+            agent.dims = Dims::of(&monitors, self.limits.max_dimension);
             agent.slots = slots;
             self.agents.insert(name, agent);
         }
@@ -307,12 +502,20 @@ impl Engine {
     pub fn agents(&self) -> usize {
         self.agents.len()
     }
+
+    /// Reports the ingest queue's bytes (sampled by the processing loop).
+    pub fn set_queued_bytes(&self, bytes: usize) {
+        self.metrics
+            .ingest_queue_bytes
+            .set(i64::try_from(bytes).unwrap_or(i64::MAX));
+    }
 }
 
 /// Scores transitions of one agent on all its monitors.
 struct AgentSink<'a> {
     agent: &'a Arc<str>,
     slots: &'a mut Vec<Slot>,
+    dims: Dims,
     /// Set on the `step` topic, where `t` must increase.
     order: Option<&'a mut StepOrder>,
     metrics: &'a Metrics,
@@ -326,18 +529,28 @@ impl Sink for AgentSink<'_> {
         self.log.warn(reason, self.agent, detail);
     }
 
-    fn transition(&mut self, tr: &TransitionRef<'_>, t: Option<u64>) {
+    fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
+        if let Err(m) = self.dims.transition(tr) {
+            return self.reject(Reason::WrongDimension, &m);
+        }
+        let t = meta.t;
         if let Some(order) = self.order.as_deref_mut() {
             if let (Some(t), Some(last)) = (t, order.last)
                 && !order.ended
                 && t <= last
             {
-                let r = if t == last {
-                    Reason::DuplicateT
+                if meta.episode_start {
+                    // The publisher restarted: its new run counts from here.
+                    self.metrics.publisher_restarts.inc();
+                    tracing::info!(agent = %self.agent, t, last, "a new run: t went back with episode_start");
                 } else {
-                    Reason::OutOfOrderT
-                };
-                return self.reject(r, &format_args!("step t={t} after t={last}"));
+                    let r = if t == last {
+                        Reason::DuplicateT
+                    } else {
+                        Reason::OutOfOrderT
+                    };
+                    return self.reject(r, &format_args!("step t={t} after t={last}"));
+                }
             }
             if t.is_some() {
                 order.last = t;
@@ -412,6 +625,14 @@ avg_reward = { window = 3, mu = 0.0, sigma = 1.0 }
 detector = { kind = "adwin" }
 "#;
 
+    fn limits(max_agents: usize) -> EngineLimits {
+        EngineLimits {
+            max_agents,
+            max_dimension: 8,
+            idle_timeout: Duration::from_secs(60),
+        }
+    }
+
     fn engine(max_agents: usize) -> (Engine, Metrics, Arc<AgentsView>) {
         let (metrics, _) = Metrics::new();
         let view = Arc::new(AgentsView::default());
@@ -420,7 +641,7 @@ detector = { kind = "adwin" }
         let e = Engine::new(
             "envdrift".into(),
             defs(TWO),
-            max_agents,
+            limits(max_agents),
             metrics.clone(),
             Arc::clone(&view),
             tx,
@@ -507,5 +728,113 @@ detector = { kind = "adwin" }
             reply,
         });
         assert_eq!(rx.blocking_recv(), Ok(false));
+    }
+
+    #[test]
+    fn junk_under_many_names_takes_no_slot() {
+        let (mut e, m, view) = engine(2);
+        for i in 0..60 {
+            let key = format!("envdrift/x-junk{i}/step");
+            e.handle(&key, false, b"{not json");
+            e.handle(&key, true, b"EDS1 short");
+            // Valid JSON, but vectors longer than limits.max_dimension (8 here).
+            let long = format!(
+                r#"{{"t":0,"obs":[{}],"episode_start":true}}"#,
+                ["0"; 9].join(",")
+            );
+            e.handle(&format!("envdrift/x-junk{i}/state"), false, long.as_bytes());
+            e.handle(
+                &format!("envdrift/x-junk{i}/action"),
+                false,
+                br#"{"t":0,"action":[]}"#,
+            );
+        }
+        assert_eq!(e.agents(), 0);
+        assert!(view.is_empty());
+        assert_eq!(rejected(&m, Reason::MalformedJson), 120);
+        assert_eq!(rejected(&m, Reason::MalformedBinary), 60);
+        assert_eq!(rejected(&m, Reason::WrongDimension), 60);
+        assert_eq!(rejected(&m, Reason::UnknownAgentLimit), 0);
+        // Real agents still get in, and their steps are scored.
+        for t in 0..5 {
+            step(&mut e, "x-real", t);
+            step(&mut e, "y-real", t);
+        }
+        assert_eq!(e.agents(), 2);
+        assert_eq!(steps(&m, "x-real", "a"), 5);
+        assert_eq!(steps(&m, "y-real", "b"), 5);
+        // A batch with one usable step among bad ones admits, and each bad one counts once.
+        let (mut e, m, _) = engine(2);
+        let batch = r#"[{"obs":[0.0,1.0],"action":[0.0],"reward":1.0,"next_obs":[0.0]},
+            {"obs":[0.0],"action":[0.0],"reward":1.0,"next_obs":[0.0],"t":0}]"#;
+        e.handle("envdrift/x-1/step", false, batch.as_bytes());
+        assert_eq!(e.agents(), 1);
+        assert_eq!(rejected(&m, Reason::WrongDimension), 1);
+        assert_eq!(steps(&m, "x-1", "a"), 1);
+    }
+
+    #[test]
+    fn idle_agents_are_evicted_with_their_series() {
+        let (mut e, m, view) = engine(1);
+        let t0 = Instant::now();
+        let s = r#"{"obs":[0.0],"action":[0.0],"reward":0.5,"next_obs":[0.0],"t":0}"#;
+        e.handle_at("envdrift/y-1/step", false, s.as_bytes(), t0);
+        assert_eq!(e.agents(), 1);
+        // The slot is taken: another agent is refused until y-1 goes.
+        e.handle_at("envdrift/y-2/step", false, s.as_bytes(), t0);
+        assert_eq!(rejected(&m, Reason::UnknownAgentLimit), 1);
+        assert_eq!(e.evict_idle(t0 + Duration::from_secs(59)), 0);
+        assert_eq!(e.evict_idle(t0 + Duration::from_secs(60)), 1);
+        assert_eq!(e.agents(), 0);
+        assert!(view.is_empty());
+        assert_eq!(m.evicted_agents.get(), 1);
+        let am = AgentMonitor {
+            agent: "y-1".into(),
+            monitor: "b".into(),
+        };
+        assert!(m.steps.get(&am).is_none(), "its series went with it");
+        e.handle_at("envdrift/y-2/step", false, s.as_bytes(), t0);
+        assert_eq!(e.agents(), 1);
+        assert_eq!(steps(&m, "y-2", "b"), 1);
+    }
+
+    #[test]
+    fn a_t_that_goes_back_with_episode_start_is_a_new_run() {
+        let (mut e, m, _) = engine(2);
+        for t in 0..4 {
+            step(&mut e, "y-1", t);
+        }
+        // A restarted publisher without the flag: out of order, as before.
+        step(&mut e, "y-1", 0);
+        assert_eq!(rejected(&m, Reason::OutOfOrderT), 1);
+        let first = r#"{"obs":[0.0],"action":[0.0],"reward":0.5,"next_obs":[0.0],"t":0,"episode_start":true}"#;
+        e.handle("envdrift/y-1/step", false, first.as_bytes());
+        for t in 1..4 {
+            step(&mut e, "y-1", t);
+        }
+        assert_eq!(m.publisher_restarts.get(), 1);
+        assert_eq!(rejected(&m, Reason::OutOfOrderT), 1);
+        assert_eq!(rejected(&m, Reason::DuplicateT), 0);
+        assert_eq!(steps(&m, "y-1", "b"), 8);
+        // The binary batch carries the flag as bit 2.
+        let mut tr = crate::data::Transition {
+            obs: vec![0.0],
+            action: vec![0.0],
+            reward: 0.5,
+            next_obs: vec![0.0],
+            terminated: false,
+            truncated: false,
+            agent: None,
+            t: Some(0),
+            episode_start: true,
+        };
+        let bytes = wire::encode_binary_steps(std::slice::from_ref(&tr)).unwrap();
+        e.handle("envdrift/y-1/step", true, &bytes);
+        assert_eq!(m.publisher_restarts.get(), 2);
+        tr.episode_start = false;
+        let bytes = wire::encode_binary_steps(std::slice::from_ref(&tr)).unwrap();
+        e.handle("envdrift/y-1/step", true, &bytes);
+        assert_eq!(rejected(&m, Reason::DuplicateT), 1);
+        assert_eq!(steps(&m, "y-1", "b"), 9);
     }
 }

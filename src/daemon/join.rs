@@ -5,13 +5,15 @@
 //! never panics. Buffers are reused, so joining allocates nothing per step.
 
 use crate::data::TransitionRef;
-use crate::wire::{ActionMsg, Reason, Sink, StateMsg};
+use crate::wire::{ActionMsg, Reason, Sink, StateMsg, StepMeta};
 
 #[derive(Debug, Clone, Copy)]
 struct Current {
     t: u64,
     /// The transition into this state ended the episode: no action is expected for it.
     ended: bool,
+    /// This state began the episode (its transition is the episode's first).
+    first: bool,
 }
 
 /// State `current.t + 1`, waiting for action `current.t`; its observation is in `next_obs`.
@@ -161,6 +163,7 @@ impl Joiner {
         self.current = Some(Current {
             t: msg.t,
             ended: false,
+            first: true,
         });
         self.obs.clear();
         self.obs.extend_from_slice(&msg.obs);
@@ -169,6 +172,7 @@ impl Joiner {
     }
 
     fn emit(&self, t: u64, p: Pending, sink: &mut impl Sink) {
+        let first = self.current.is_some_and(|c| c.first);
         sink.transition(
             &TransitionRef {
                 obs: &self.obs,
@@ -178,7 +182,10 @@ impl Joiner {
                 terminated: p.terminated,
                 truncated: p.truncated,
             },
-            Some(t),
+            StepMeta {
+                t: Some(t),
+                episode_start: first,
+            },
         );
     }
 
@@ -188,6 +195,7 @@ impl Joiner {
         self.current = Some(Current {
             t,
             ended: p.terminated || p.truncated,
+            first: false,
         });
         self.pending = None;
         self.has_action = false;
@@ -245,9 +253,9 @@ mod tests {
     }
 
     impl Sink for Rec {
-        fn transition(&mut self, tr: &TransitionRef<'_>, t: Option<u64>) {
+        fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
             self.out.push((
-                t.unwrap(),
+                meta.t.unwrap(),
                 tr.obs.to_vec(),
                 tr.action[0],
                 tr.reward,

@@ -96,6 +96,18 @@ const HELP: &[(&str, &str)] = &[
         "envdrift_alarm_log_errors",
         "Alarms that could not be written or synced to the alarm log",
     ),
+    (
+        "envdrift_evicted_agents",
+        "Agents evicted after sending nothing for limits.agent_idle_timeout",
+    ),
+    (
+        "envdrift_publisher_restarts",
+        "Steps whose t went back with episode_start: a publisher's new run",
+    ),
+    (
+        "envdrift_ingest_queue_bytes",
+        "Payload bytes waiting in the ingest queue (bounded by limits.ingest_queue_bytes)",
+    ),
 ];
 
 fn help(name: &str) -> &'static str {
@@ -120,6 +132,9 @@ pub struct Metrics {
     pub up: Gauge,
     pub reloads: Family<ReloadResult, Counter>,
     pub alarm_log_errors: Counter,
+    pub evicted_agents: Counter,
+    pub publisher_restarts: Counter,
+    pub ingest_queue_bytes: Gauge,
 }
 
 /// Per-transition processing time (all monitors of the agent), in seconds.
@@ -186,6 +201,21 @@ impl Metrics {
             "envdrift_alarm_log_errors",
             help("envdrift_alarm_log_errors"),
             m.alarm_log_errors.clone(),
+        );
+        r.register(
+            "envdrift_evicted_agents",
+            help("envdrift_evicted_agents"),
+            m.evicted_agents.clone(),
+        );
+        r.register(
+            "envdrift_publisher_restarts",
+            help("envdrift_publisher_restarts"),
+            m.publisher_restarts.clone(),
+        );
+        r.register(
+            "envdrift_ingest_queue_bytes",
+            help("envdrift_ingest_queue_bytes"),
+            m.ingest_queue_bytes.clone(),
         );
         m.zero_series();
         (m, r)

@@ -18,6 +18,7 @@ pub mod config;
 pub mod control;
 pub mod engine;
 pub mod http;
+pub mod ingest;
 pub mod join;
 pub mod metrics;
 pub mod monitor_def;
@@ -29,9 +30,9 @@ pub mod view;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
+use std::sync::mpsc::{self, RecvTimeoutError};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use tokio::sync::mpsc as mpsc_async;
 use tokio::sync::{broadcast, watch};
@@ -43,7 +44,8 @@ pub use reload::ReloadReport;
 use alarms::{Alarm, AlarmLog, AlarmStore};
 use bus::Inbound;
 use control::set_model_info;
-use engine::{Command, Engine};
+use engine::{Command, Engine, EngineLimits};
+use ingest::{IngestRx, IngestTx};
 use metrics::Metrics;
 use view::AgentsView;
 
@@ -77,8 +79,8 @@ pub struct Daemon {
     metrics: Metrics,
     stop_tx: watch::Sender<bool>,
     session: zenoh::Session,
-    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
-    ingest: SyncSender<Inbound>,
+    subscriber: zenoh::pubsub::Subscriber<()>,
+    ingest: IngestTx<zenoh::sample::Sample>,
     worker: JoinHandle<()>,
     writer: JoinHandle<()>,
     http_task: tokio::task::JoinHandle<()>,
@@ -115,7 +117,7 @@ impl Daemon {
         let store = Arc::new(AlarmStore::new(loaded.recent, config.alarms.memory));
         let (live, _) = broadcast::channel(config.limits.sse_buffer);
 
-        let session = bus::open(&config.zenoh).await?;
+        let session = bus::open(&config.zenoh, config.limits.max_message_bytes).await?;
         tracing::info!(mode = config.zenoh.mode.as_str(), listen = ?config.zenoh.listen, connect = ?config.zenoh.connect, "zenoh session open");
 
         let prefix = config.bus.prefix.clone();
@@ -146,22 +148,32 @@ impl Daemon {
         };
 
         let view = Arc::new(AgentsView::default());
-        let (ingest, ingest_rx) = mpsc::sync_channel::<Inbound>(config.limits.ingest_queue);
+        let (ingest, ingest_rx) =
+            ingest::queue(config.limits.ingest_queue, config.limits.ingest_queue_bytes);
         let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
         let engine = Engine::new(
             prefix.clone(),
             monitors.clone(),
-            config.limits.max_agents,
+            EngineLimits::from_config(&config.limits),
             metrics.clone(),
             Arc::clone(&view),
             alarm_tx,
         );
+        let sweep_every = (config.limits.agent_idle_timeout / 8)
+            .clamp(Duration::from_millis(100), Duration::from_secs(10));
         let worker = std::thread::Builder::new()
             .name("envdrift-process".into())
-            .spawn(move || process(engine, ingest_rx, cmd_rx))
+            .spawn(move || process(engine, ingest_rx, cmd_rx, sweep_every))
             .map_err(|e| DaemonError::Internal(e.to_string()))?;
 
-        let subscribers = bus::subscribe(&session, &prefix, ingest.clone(), &metrics).await?;
+        let subscriber = bus::subscribe(
+            &session,
+            &prefix,
+            ingest.clone(),
+            config.limits.max_message_bytes,
+            &metrics,
+        )
+        .await?;
 
         let control = Arc::new(Control::new(
             cmd_tx,
@@ -207,7 +219,7 @@ impl Daemon {
             metrics,
             stop_tx,
             session,
-            subscribers,
+            subscriber,
             ingest,
             worker,
             writer,
@@ -236,17 +248,15 @@ impl Daemon {
         self.ready.store(false, Ordering::SeqCst);
         self.metrics.up.set(0);
         systemd::stopping();
-        for s in self.subscribers {
-            if let Err(e) = s.undeclare().await {
-                tracing::warn!(error = %e, "undeclaring a subscriber failed");
-            }
+        if let Err(e) = self.subscriber.undeclare().await {
+            tracing::warn!(error = %e, "undeclaring the subscriber failed");
         }
         let ingest = self.ingest;
         let worker = self.worker;
         let writer = self.writer;
         tokio::task::spawn_blocking(move || {
             // Behind everything already queued.
-            let _ = ingest.send(Inbound::Stop);
+            ingest.stop();
             drop(ingest);
             let w = worker.join();
             // The engine (and with it the alarm sender) is gone: the writer drains and ends.
@@ -303,26 +313,41 @@ pub async fn run(
     daemon.shutdown().await
 }
 
-/// The processing thread: messages in order, commands between messages, watchdog pings.
-fn process(mut engine: Engine, rx: mpsc::Receiver<Inbound>, commands: mpsc::Receiver<Command>) {
+/// The processing thread: messages in order, commands between messages, idle agents evicted
+/// every `sweep_every`, watchdog pings.
+fn process(
+    mut engine: Engine,
+    rx: IngestRx<zenoh::sample::Sample>,
+    commands: mpsc::Receiver<Command>,
+    sweep_every: Duration,
+) {
     let binary = bus::binary_encoding();
     let mut watchdog = systemd::Watchdog::from_env();
-    let tick = watchdog.tick();
+    let tick = watchdog.tick().min(sweep_every);
+    let mut last_sweep = Instant::now();
     loop {
         match rx.recv_timeout(tick) {
-            Ok(Inbound::Sample(sample)) => {
+            Ok(Inbound::Message(sample, len)) => {
                 let payload = sample.payload().to_bytes();
                 engine.handle(
                     sample.key_expr().as_str(),
                     bus::is_binary(&sample, &binary),
                     &payload,
                 );
+                drop(payload);
+                drop(sample);
+                rx.release(len);
             }
             Ok(Inbound::Stop) | Err(RecvTimeoutError::Disconnected) => break,
             Err(RecvTimeoutError::Timeout) => {}
         }
         while let Ok(cmd) = commands.try_recv() {
             engine.command(cmd);
+        }
+        if last_sweep.elapsed() >= sweep_every {
+            last_sweep = Instant::now();
+            engine.evict_idle(last_sweep);
+            engine.set_queued_bytes(rx.queued_bytes());
         }
         watchdog.maybe_ping();
     }

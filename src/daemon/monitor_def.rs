@@ -62,6 +62,13 @@ impl MonitorDef {
         self.model.kind().name()
     }
 
+    /// The observation and action sizes its model takes; `None` for a monitor that reads only
+    /// rewards (AveStepRew), which has no sizes to check.
+    pub fn dims(&self) -> Option<(usize, usize)> {
+        let s = &self.model.snapshot;
+        s.gp.is_some().then_some((s.obs_dim, s.action_dim))
+    }
+
     /// A fresh pipeline for one agent. Randomised detectors (KSWIN's sampling, Prob CUSUM's
     /// seed draws) get the configured seed mixed with the agent's name, so agents do not all
     /// draw the same positions, yet a restart draws them again exactly.

@@ -163,6 +163,7 @@ mod tests {
             truncated: true,
             agent: None,
             t: Some(3),
+            episode_start: false,
         }
     }
 

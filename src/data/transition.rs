@@ -22,6 +22,10 @@ pub struct Transition {
     /// The step index of `obs` within the agent's run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub t: Option<u64>,
+    /// This step begins an episode (`obs` is a state just after `reset()`). On the wire it is
+    /// what lets a restarted publisher count `t` from 0 again; in a file it is optional.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub episode_start: bool,
 }
 
 /// A borrowed view of a transition: the hot path scores these without copying or allocating.

@@ -20,7 +20,7 @@ use zenoh::qos::CongestionControl;
 
 use crate::data::{Transition, TransitionRef};
 use crate::wire::binary::{self, HEADER_LEN};
-use crate::wire::{self, ActionMsg, BINARY_STEPS_ENCODING, StateMsg, StepMsg, Topic};
+use crate::wire::{self, ActionMsg, BINARY_STEPS_ENCODING, StateMsg, StepMeta, StepMsg, Topic};
 
 #[derive(Debug, thiserror::Error)]
 pub enum AgentError {
@@ -140,6 +140,9 @@ pub struct AgentPublisher {
     wire: Wire,
     stats: SendStats,
     last_put: Option<Instant>,
+    /// The next step begins an episode (first step, or the last one ended its episode): it is
+    /// sent with `episode_start`, so the daemon accepts a `t` that starts again.
+    episode_start: bool,
 }
 
 async fn publisher(
@@ -206,6 +209,7 @@ impl AgentPublisher {
             wire,
             stats: SendStats::default(),
             last_put: None,
+            episode_start: true,
         })
     }
 
@@ -254,6 +258,7 @@ impl AgentPublisher {
 
     /// Publishes one transition (its `t` is the step index of `obs`).
     pub async fn send(&mut self, tr: &Transition) -> Result<(), AgentError> {
+        self.episode_start |= tr.episode_start;
         self.send_ref(tr.t, &tr.as_ref()).await
     }
 
@@ -311,7 +316,8 @@ impl AgentPublisher {
                 }
             }
             Wire::Step { step } => {
-                out.bytes += put_json(step, &StepMsg::new(t, tr)).await?;
+                let msg = StepMsg::new(t, tr).starting(self.episode_start);
+                out.bytes += put_json(step, &msg).await?;
                 out.messages += 1;
             }
             Wire::Binary {
@@ -338,7 +344,12 @@ impl AgentPublisher {
                     // Filled in when the batch goes out and its count is known.
                     buf.extend_from_slice(&[0u8; HEADER_LEN]);
                 }
-                binary::push_record(buf, t, tr);
+                let meta = StepMeta {
+                    t,
+                    episode_start: self.episode_start,
+                };
+                binary::push_record(buf, meta, tr);
+                self.episode_start = tr.terminated || tr.truncated;
                 *count += 1;
                 if *count < *batch {
                     // Counted when the batch goes out.
@@ -347,6 +358,7 @@ impl AgentPublisher {
                 return self.flush().await;
             }
         }
+        self.episode_start = tr.terminated || tr.truncated;
         self.stats += out;
         self.last_put = Some(Instant::now());
         Ok(())

@@ -46,6 +46,7 @@ impl SimStep<'_> {
             truncated: false,
             agent: None,
             t: None,
+            episode_start: false,
         };
         self.fill(&mut out);
         out

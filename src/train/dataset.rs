@@ -144,6 +144,7 @@ mod tests {
             truncated: false,
             agent: None,
             t: None,
+            episode_start: false,
         }
     }
 

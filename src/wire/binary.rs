@@ -2,13 +2,14 @@
 //!
 //! ```text
 //! header: magic "EDS1" | version u16 = 1 | reserved u16 = 0 | count u32 | obs_dim u16 | action_dim u16
-//! record: t u64 (u64::MAX: none) | flags u64 (1 terminated, 2 truncated) | reward f64
+//! record: t u64 (u64::MAX: none) | flags u64 (1 terminated, 2 truncated, 4 episode start)
+//!         | reward f64
 //!         | obs f64 x obs_dim | action f64 x action_dim | next_obs f64 x obs_dim
 //! ```
 //!
 //! All little-endian. The encoder here is the reference for publishers in other languages.
 
-use super::{Reason, Sink, check_step};
+use super::{Reason, Sink, StepMeta, check_step};
 use crate::data::{Transition, TransitionRef};
 
 /// The Zenoh encoding string of the binary step batch.
@@ -61,9 +62,11 @@ pub fn header_dims(obs_dim: usize, action_dim: usize) -> Result<(u16, u16), Enco
 }
 
 /// Appends one record (the caller keeps the dimensions those of the header).
-pub fn push_record(out: &mut Vec<u8>, t: Option<u64>, tr: &TransitionRef<'_>) {
-    out.extend_from_slice(&t.unwrap_or(NO_T).to_le_bytes());
-    let flags = u64::from(tr.terminated) | (u64::from(tr.truncated) << 1);
+pub fn push_record(out: &mut Vec<u8>, meta: StepMeta, tr: &TransitionRef<'_>) {
+    out.extend_from_slice(&meta.t.unwrap_or(NO_T).to_le_bytes());
+    let flags = u64::from(tr.terminated)
+        | (u64::from(tr.truncated) << 1)
+        | (u64::from(meta.episode_start) << 2);
     out.extend_from_slice(&flags.to_le_bytes());
     out.extend_from_slice(&tr.reward.to_le_bytes());
     for x in tr.obs.iter().chain(tr.action).chain(tr.next_obs) {
@@ -86,7 +89,14 @@ pub fn encode_binary_steps(steps: &[Transition]) -> Result<Vec<u8>, EncodeError>
         if s.obs.len() != od || s.next_obs.len() != od || s.action.len() != ad {
             return Err(EncodeError::Mixed(i));
         }
-        push_record(&mut out, s.t, &s.as_ref());
+        push_record(
+            &mut out,
+            StepMeta {
+                t: s.t,
+                episode_start: s.episode_start,
+            },
+            &s.as_ref(),
+        );
     }
     Ok(out)
 }
@@ -151,7 +161,7 @@ pub fn decode_binary_steps(bytes: &[u8], scratch: &mut Vec<f64>, sink: &mut impl
         let t = u64::from_le_bytes(le(bytes, at));
         let flags = u64::from_le_bytes(le(bytes, at + 8));
         let reward = f64::from_le_bytes(le(bytes, at + 16));
-        if flags & !3 != 0 {
+        if flags & !7 != 0 {
             sink.reject(
                 Reason::MalformedBinary,
                 &format!("step {i}: unknown flag bits"),
@@ -172,7 +182,13 @@ pub fn decode_binary_steps(bytes: &[u8], scratch: &mut Vec<f64>, sink: &mut impl
             truncated: flags & 2 != 0,
         };
         match check_step(&tr) {
-            Ok(()) => sink.transition(&tr, (t != NO_T).then_some(t)),
+            Ok(()) => sink.transition(
+                &tr,
+                StepMeta {
+                    t: (t != NO_T).then_some(t),
+                    episode_start: flags & 4 != 0,
+                },
+            ),
             Err((r, m)) => sink.reject(r, &m),
         }
     }

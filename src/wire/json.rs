@@ -8,7 +8,7 @@ use std::borrow::Cow;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Reason, Sink, check_step};
+use super::{Reason, Sink, StepMeta, check_step};
 use crate::data::TransitionRef;
 
 /// `<prefix>/<agent>/state`: the observation at step `t`, with the reward and end flags of the
@@ -88,6 +88,9 @@ pub struct StepMsg<'a> {
     pub agent: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub t: Option<u64>,
+    /// The first step of an episode; see [`super::StepMeta::episode_start`].
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub episode_start: bool,
 }
 
 impl<'a> StepMsg<'a> {
@@ -101,6 +104,22 @@ impl<'a> StepMsg<'a> {
             truncated: tr.truncated,
             agent: None,
             t,
+            episode_start: false,
+        }
+    }
+
+    /// The same step, marked as the first of an episode or not.
+    pub fn starting(self, episode_start: bool) -> Self {
+        Self {
+            episode_start,
+            ..self
+        }
+    }
+
+    pub fn meta(&self) -> StepMeta {
+        StepMeta {
+            t: self.t,
+            episode_start: self.episode_start,
         }
     }
 
@@ -183,7 +202,7 @@ pub fn decode_json_steps(bytes: &[u8], sink: &mut impl Sink) {
     for s in &steps {
         let tr = s.as_ref();
         match check_step(&tr) {
-            Ok(()) => sink.transition(&tr, s.t),
+            Ok(()) => sink.transition(&tr, s.meta()),
             Err((r, m)) => sink.reject(r, &m),
         }
     }

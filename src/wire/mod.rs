@@ -79,10 +79,29 @@ pub fn is_name(s: &str) -> bool {
     !s.is_empty() && s.len() <= 128 && s.chars().all(is_name_char)
 }
 
+/// Where a transition sits in its publisher's run, as the wire says.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StepMeta {
+    /// The step index of its first state, if the publisher sent one.
+    pub t: Option<u64>,
+    /// The first transition of an episode: a `t` that goes back with this set is a restarted
+    /// publisher's new run, not a step out of order.
+    pub episode_start: bool,
+}
+
+impl StepMeta {
+    pub const fn at(t: Option<u64>) -> Self {
+        Self {
+            t,
+            episode_start: false,
+        }
+    }
+}
+
 /// Where decoded steps and rejections go (the joiner and the engine implement it).
 pub trait Sink {
-    /// A complete, checked transition; `t` is the step index of its first state, if known.
-    fn transition(&mut self, tr: &TransitionRef<'_>, t: Option<u64>);
+    /// A complete, checked transition and where it sits in its run.
+    fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta);
     /// Something could not be used: a stable reason and a detail for the (rate-limited) log.
     fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display);
 }
@@ -128,7 +147,7 @@ pub(crate) mod tests {
     }
 
     impl Sink for Rec {
-        fn transition(&mut self, tr: &TransitionRef<'_>, t: Option<u64>) {
+        fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
             let tr = Transition {
                 obs: tr.obs.to_vec(),
                 action: tr.action.to_vec(),
@@ -137,9 +156,10 @@ pub(crate) mod tests {
                 terminated: tr.terminated,
                 truncated: tr.truncated,
                 agent: None,
-                t,
+                t: meta.t,
+                episode_start: meta.episode_start,
             };
-            self.ok.push((tr, t));
+            self.ok.push((tr, meta.t));
         }
         fn reject(&mut self, reason: Reason, _detail: &dyn std::fmt::Display) {
             self.bad.push(reason);
@@ -156,6 +176,7 @@ pub(crate) mod tests {
             truncated: false,
             agent: None,
             t: Some(t),
+            episode_start: t == 0,
         }
     }
 

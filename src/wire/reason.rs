@@ -18,6 +18,7 @@ pub enum Reason {
     OrphanAction,
     InvalidAgent,
     UnknownKey,
+    TooLarge,
     UnknownAgentLimit,
     NoMonitor,
     Detector,
@@ -25,7 +26,7 @@ pub enum Reason {
 
 impl Reason {
     /// Every reason, in the order metrics list them.
-    pub const ALL: [Reason; 15] = [
+    pub const ALL: [Reason; 16] = [
         Reason::MalformedJson,
         Reason::MalformedBinary,
         Reason::NonFinite,
@@ -38,6 +39,7 @@ impl Reason {
         Reason::OrphanAction,
         Reason::InvalidAgent,
         Reason::UnknownKey,
+        Reason::TooLarge,
         Reason::UnknownAgentLimit,
         Reason::NoMonitor,
         Reason::Detector,
@@ -58,6 +60,7 @@ impl Reason {
             Reason::OrphanAction => "orphan_action",
             Reason::InvalidAgent => "invalid_agent",
             Reason::UnknownKey => "unknown_key",
+            Reason::TooLarge => "too_large",
             Reason::UnknownAgentLimit => "unknown_agent_limit",
             Reason::NoMonitor => "no_monitor",
             Reason::Detector => "detector",
@@ -93,6 +96,7 @@ mod tests {
                 "orphan_action",
                 "invalid_agent",
                 "unknown_key",
+                "too_large",
                 "unknown_agent_limit",
                 "no_monitor",
                 "detector",

@@ -9,6 +9,8 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use envdrift::daemon::Config;
+use envdrift::gp::{GpModel, SeArd, SparseGp, Standardizer};
+use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
 use serde_json::Value;
 
 /// How long any wait may take: generous, since nothing asserts a duration.
@@ -108,6 +110,23 @@ pub fn config_text(
     token: Option<&str>,
     monitors: &str,
 ) -> String {
+    config_with_limits(
+        zport,
+        dir,
+        &format!("max_agents = {max_agents}"),
+        token,
+        monitors,
+    )
+}
+
+/// [`config_text`] with the whole `[limits]` table's body given.
+pub fn config_with_limits(
+    zport: u16,
+    dir: &Path,
+    limits: &str,
+    token: Option<&str>,
+    monitors: &str,
+) -> String {
     let token = token.map_or(String::new(), |t| format!("token = \"{t}\"\n"));
     format!(
         r#"
@@ -122,11 +141,55 @@ listen = "127.0.0.1:0"
 log = "{}"
 
 [limits]
-max_agents = {max_agents}
+{limits}
 {monitors}
 "#,
         dir.join("alarms.jsonl").display()
     )
+}
+
+/// A client session to a daemon listening on `zport` (peer mode, no scouting, loopback).
+pub async fn client(zport: u16) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"peer\"").unwrap();
+    c.insert_json5("listen/endpoints", "[]").unwrap();
+    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{zport}\"]"))
+        .unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
+/// A GPAction model of observations of 2 and actions of 1 (three inducing points).
+pub fn gp_action_model() -> ModelSnapshot {
+    let gp = SparseGp::new(
+        SeArd::new(1.0, vec![1.0, 1.0, 0.5, 0.5]).unwrap(),
+        0.1,
+        0.01,
+        None,
+        vec![
+            0.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.01, -0.01, 2.0, -2.0, 0.01, -0.01,
+        ],
+        vec![0.1, 0.0, -0.1],
+        vec![0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.1],
+    )
+    .unwrap();
+    ModelSnapshot {
+        kind: MonitorKind::GpAction,
+        obs_dim: 2,
+        action_dim: 1,
+        gp: Some(
+            GpModel::new(
+                Standardizer::all_columns(vec![0.0; 4], vec![1.0; 4]).unwrap(),
+                vec![gp],
+            )
+            .unwrap(),
+        ),
+        label_transform: None,
+        score: envdrift::model::ScoreSettings::PAPER,
+        reference: ReferenceStats::from_scores(&[0.01, 0.02, 0.04, 0.03]).unwrap(),
+        meta: TrainingMeta::default(),
+    }
 }
 
 pub fn parse(text: &str, path: Option<&Path>) -> Config {

@@ -36,6 +36,16 @@ def test_matches_the_reference_encoder_and_round_trips() -> None:
     assert struct.unpack_from("<Q", payload, 16 + 24 + 8 * 8)[0] == NO_T
 
 
+def test_episode_start_is_flag_bit_2() -> None:
+    first = {**STEPS[0], "t": 0, "episode_start": True}
+    payload = encode_step_batch([first, STEPS[1]])
+    assert struct.unpack_from("<Q", payload, 16 + 8)[0] == 4
+    assert decode_step_batch(payload)[2] == [first, STEPS[1]]
+    # False is the default and is not written back, as the daemon's JSON leaves it out.
+    payload = encode_step_batch([{**STEPS[0], "episode_start": False}])
+    assert decode_step_batch(payload)[2] == [STEPS[0]]
+
+
 def test_batches_are_validated_with_the_step_index() -> None:
     with pytest.raises(ValidationError, match="at least one"):
         encode_step_batch([])
@@ -60,6 +70,6 @@ def test_decoder_checks_what_the_daemon_checks() -> None:
     with pytest.raises(ValidationError, match="magic"):
         decode_step_batch(b"EDS2" + payload[4:])
     bad_flags = bytearray(payload)
-    struct.pack_into("<Q", bad_flags, 16 + 8, 4)
+    struct.pack_into("<Q", bad_flags, 16 + 8, 8)
     with pytest.raises(ValidationError, match="flag"):
         decode_step_batch(bytes(bad_flags))

@@ -94,7 +94,8 @@ def test_step_messages() -> None:
     env.step(0)
     assert rec.sent == [
         ("step", {"obs": [0.0, 0.0], "action": [0.0, 0.0, 1.0], "reward": -1.0,
-                  "next_obs": [1.0, 1.0], "terminated": False, "truncated": False, "t": 0}),
+                  "next_obs": [1.0, 1.0], "terminated": False, "truncated": False, "t": 0,
+                  "episode_start": True}),
         ("step", {"obs": [1.0, 1.0], "action": [1.0, 0.0, 0.0], "reward": -2.0,
                   "next_obs": [0.0, 0.0], "terminated": False, "truncated": False, "t": 1}),
     ]
@@ -154,5 +155,7 @@ def test_binary_batches_from_the_wrapper() -> None:
     env.close()
     assert [len(b) for b in batches] == [4, 4, 2]
     assert [s["t"] for b in batches for s in b] == list(range(10))
+    # The first step after reset() says so: a restarted process is a new run to the daemon.
+    assert [s.get("episode_start", False) for b in batches for s in b] == [True] + [False] * 9
     with pytest.raises(ValidationError, match="batch"):
         EnvdriftMonitor(Walk(), agent="walk", publisher=Recorder("walk"), batch=2)  # type: ignore[arg-type]

@@ -201,12 +201,21 @@ def test_step_batches_arrive_binary_or_json(port: int, listener: zenoh.Session) 
             pub.steps([{**steps[0], "t": 3}], binary=False)
             with pytest.raises(OrderError, match="t=3"):
                 pub.steps([{**steps[0], "t": 3}])
+            with pytest.raises(OrderError, match="t=0"):
+                pub.step([0.0, 1.0], [0.5], 0.0, [1.0, 1.0], t=0)
             enc, payload = got.get(timeout=10)
             assert enc == BINARY_ENCODING
             assert decode_step_batch(payload) == (2, 1, steps)
             enc, payload = got.get(timeout=10)
             assert enc.startswith("application/json")
             assert json.loads(payload) == [{**steps[0], "t": 3}]
-            assert pub.sent["step"] == 4
+            # A new episode may count t from 0 again, and says so on the wire.
+            pub.step([0.0, 1.0], [0.5], 0.0, [1.0, 1.0], t=0, episode_start=True)
+            pub.steps([{**steps[1], "t": 0, "episode_start": True}], binary=False)
+            enc, payload = got.get(timeout=10)
+            assert json.loads(payload)["episode_start"] is True
+            enc, payload = got.get(timeout=10)
+            assert json.loads(payload)[0]["episode_start"] is True
+            assert pub.sent["step"] == 6
     finally:
         sub.undeclare()

@@ -64,6 +64,7 @@ def validate_steps(
                 s.get("terminated", False),
                 s.get("truncated", False),
                 s.get("t"),
+                episode_start=s.get("episode_start", False),
                 obs_dim=obs_dim or None,
                 action_dim=action_dim or None,
             )
@@ -94,7 +95,11 @@ def pack_step_batch(msgs: Sequence[Mapping[str, Any]]) -> bytes:
     _HEADER.pack_into(out, 0, MAGIC, VERSION, 0, len(msgs), obs_dim, action_dim)
     off = _HEADER.size
     for m in msgs:
-        flags = int(m["terminated"]) | (int(m["truncated"]) << 1)
+        flags = (
+            int(m["terminated"])
+            | (int(m["truncated"]) << 1)
+            | (int(m.get("episode_start", False)) << 2)
+        )
         t = m.get("t", NO_T)
         # struct.error here means the caller skipped validate_steps (lengths differ).
         rec.pack_into(out, off, t, flags, m["reward"], *m["obs"], *m["action"], *m["next_obs"])
@@ -134,7 +139,7 @@ def decode_step_batch(payload: bytes) -> Tuple[int, int, List[Dict[str, Any]]]:
     for i in range(count):
         v = rec.unpack_from(payload, _HEADER.size + i * rec.size)
         t, flags, reward = v[0], v[1], v[2]
-        if flags & ~0b11:
+        if flags & ~0b111:
             raise ValidationError(f"steps[{i}] has unknown flag bits {flags:#x}")
         a = 3 + obs_dim
         b = a + action_dim
@@ -148,5 +153,7 @@ def decode_step_batch(payload: bytes) -> Tuple[int, int, List[Dict[str, Any]]]:
         }
         if t != NO_T:
             step["t"] = t
+        if flags & 4:
+            step["episode_start"] = True
         steps.append(step)
     return obs_dim, action_dim, steps

@@ -96,6 +96,7 @@ class EnvdriftMonitor(gymnasium.Wrapper):
         #: The step index of the current observation.
         self.t = start_t
         self._started = False
+        self._episode_start = True
         self._obs: Optional[List[float]] = None
         #: Messages that could not be built or sent (``on_error="warn"``).
         self.errors = 0
@@ -125,6 +126,7 @@ class EnvdriftMonitor(gymnasium.Wrapper):
         if self._started:
             self.t += 1
         self._started = True
+        self._episode_start = True
         flat = self._guard("state", _flat, self.observation_space, obs)
         self._obs = flat
         if flat is not None and self._messages == "state-action":
@@ -165,13 +167,14 @@ class EnvdriftMonitor(gymnasium.Wrapper):
                     bool(terminated),
                     bool(truncated),
                     t0,
+                    episode_start=self._episode_start,
                 )
                 if msg is not None:
                     self._pending.append(msg)
                 if len(self._pending) >= self._batch_size:
                     self.flush()
             elif self._obs is not None and flat_action is not None:
-                prev = self._obs
+                prev, first = self._obs, self._episode_start
                 self._guard(
                     "step",
                     lambda: self.publisher.step(
@@ -182,8 +185,10 @@ class EnvdriftMonitor(gymnasium.Wrapper):
                         bool(terminated),
                         bool(truncated),
                         t=t0,
+                        episode_start=first,
                     ),
                 )
+        self._episode_start = False
         self._obs = flat
         return obs, reward, terminated, truncated, info
 

@@ -237,6 +237,7 @@ def step_message(
     truncated: bool = False,
     t: Optional[int] = None,
     *,
+    episode_start: bool = False,
     obs_dim: Optional[int] = None,
     action_dim: Optional[int] = None,
 ) -> Dict[str, Any]:
@@ -244,7 +245,9 @@ def step_message(
 
     For publishers that have the transition at once: one message per step instead of two, and
     nothing for the daemon to join. ``t`` (the step index of ``obs``) is optional on the wire,
-    but with it the daemon can report duplicates and gaps.
+    but with it the daemon can report duplicates and gaps. ``episode_start=True`` marks the
+    first step after ``reset()``; a ``t`` that goes back is accepted with it, so a restarted
+    publisher is recognised as a new run instead of being rejected as out of order.
     """
     o = as_vector(obs, "obs", obs_dim)
     n = as_vector(next_obs, "next_obs", len(o))
@@ -258,6 +261,8 @@ def step_message(
     }
     if t is not None:
         msg["t"] = validate_t(t)
+    if _flag(episode_start, "episode_start"):
+        msg["episode_start"] = True
     return msg
 
 

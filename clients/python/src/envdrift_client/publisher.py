@@ -141,9 +141,15 @@ class Publisher:
         terminated: bool = False,
         truncated: bool = False,
         t: Optional[int] = None,
+        *,
+        episode_start: bool = False,
     ) -> None:
-        """Publish one whole transition (``t`` is the step index of ``obs``, optional)."""
-        if t is not None:
+        """Publish one whole transition (``t`` is the step index of ``obs``, optional).
+
+        Pass ``episode_start=True`` for the first step after ``reset()``: then ``t`` may start
+        again (a new run), here and in the daemon.
+        """
+        if t is not None and not episode_start:
             self._check_step_t(validate_t(t))
         msg = step_message(
             obs,
@@ -153,6 +159,7 @@ class Publisher:
             terminated,
             truncated,
             t,
+            episode_start=episode_start,
             obs_dim=self.obs_dim,
             action_dim=self.action_dim,
         )
@@ -178,7 +185,7 @@ class Publisher:
         for m in msgs:
             t = m.get("t")
             if t is not None:
-                if last is not None and t <= last:
+                if last is not None and t <= last and not m.get("episode_start"):
                     raise OrderError(f"step t={t} does not come after the previous step t={last}")
                 last = t
         if binary:
