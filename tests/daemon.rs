@@ -11,7 +11,10 @@ use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::{WAIT, client, free_port, get_json, gp_action_model, http, metric, parse, wait_until};
+use common::{
+    Child, WAIT, client, free_port, get_json, gp_action_model, http, metric, parse, signal,
+    wait_until,
+};
 use envdrift::daemon::{self, Config, Daemon, Signal};
 use envdrift::data::Transition;
 use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
@@ -138,9 +141,15 @@ struct Running {
 }
 
 async fn running() -> Running {
+    running_with("").await
+}
+
+/// [`running`] with more configuration appended (TOML tables).
+async fn running_with(extra: &str) -> Running {
     let dir = tempfile::tempdir().unwrap();
     let zport = free_port();
-    let config = parse(&config_text(zport, dir.path(), "", None), None);
+    let text = config_text(zport, dir.path(), "", None) + extra;
+    let config = parse(&text, None);
     let daemon = Daemon::start(config.clone()).await.unwrap();
     let addr = daemon.http_addr();
     let session = client(zport).await;
@@ -242,7 +251,9 @@ async fn drift_raises_one_alarm_seen_on_zenoh_sse_http_and_metrics() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_is_counted_by_reason_and_the_healthy_steps_around_it_are_scored() {
-    let r = running().await;
+    // Every agent's keys, not only the monitors' (`walker-*`): so a bad name and a name no
+    // monitor watches arrive, to be counted.
+    let r = running_with("\n[bus]\nagents = [\"*\"]\n").await;
     let addr = r.addr;
     let mut agent = Agent::new(&r.session, "walker-1").await;
     // Bad input of every kind, interleaved with a healthy stream.
@@ -585,28 +596,6 @@ async fn reload_refuses_a_model_of_other_dimensions_and_keeps_the_running_one() 
     assert!(report.ok, "{report:?}");
     assert_eq!(gp_report(&report).result, "reloaded");
     daemon.shutdown().await.unwrap();
-}
-
-struct Child {
-    child: std::process::Child,
-}
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-fn signal(name: &str, pid: u32) {
-    let ok = std::process::Command::new("kill")
-        .args([&format!("-{name}"), &pid.to_string()])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -16,6 +16,8 @@ mod demo;
 #[cfg(feature = "daemon")]
 mod loadgen;
 #[cfg(feature = "daemon")]
+mod router;
+#[cfg(feature = "daemon")]
 mod serve;
 
 /// Watches deployed reinforcement-learning agents and raises an alarm when their environment
@@ -50,6 +52,9 @@ pub enum Command {
     /// Publish simulated agents to a running daemon over Zenoh.
     #[cfg(feature = "daemon")]
     Loadgen(loadgen::Args),
+    /// Run a Zenoh router for a fleet of daemons and agents across machines.
+    #[cfg(feature = "daemon")]
+    Router(router::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -66,6 +71,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Demo(args) => demo::run(args),
         #[cfg(feature = "daemon")]
         Command::Loadgen(args) => loadgen::run(args),
+        #[cfg(feature = "daemon")]
+        Command::Router(args) => router::run(args),
     }
 }
 

@@ -68,7 +68,7 @@ async fn serve(config: Config) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn init_logging() {
+pub(crate) fn init_logging() {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_env("ENVDRIFT_LOG")
         .or_else(|_| EnvFilter::try_from_default_env())

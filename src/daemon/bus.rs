@@ -13,6 +13,7 @@ use zenoh::sample::Sample;
 
 use super::alarms::Alarm;
 use super::config::ZenohConfig;
+use super::fleet::Fleet;
 use super::ingest::{IngestTx, Shed};
 use super::metrics::Metrics;
 use super::ratelog::RateLog;
@@ -75,6 +76,32 @@ pub fn zenoh_config(
     Ok(c)
 }
 
+/// A Zenoh router's configuration for a fleet (`envdrift router`, and the tests' topology):
+/// router mode on explicit TCP endpoints, multicast scouting off, connecting nowhere.
+pub fn router_config(listen: &[String]) -> Result<zenoh::Config, BusError> {
+    if listen.is_empty() {
+        return Err(BusError::Config {
+            key: "listen",
+            message: "a router needs at least one endpoint to listen on".into(),
+        });
+    }
+    for ep in listen {
+        super::config::check_endpoint(ep).map_err(|message| BusError::Config {
+            key: "listen",
+            message,
+        })?;
+    }
+    zenoh_config(
+        &ZenohConfig {
+            mode: super::config::ZenohMode::Router,
+            listen: listen.to_vec(),
+            connect: Vec::new(),
+            config_file: None,
+        },
+        super::config::LimitsConfig::default().max_message_bytes,
+    )
+}
+
 pub async fn open(cfg: &ZenohConfig, max_message_bytes: usize) -> Result<zenoh::Session, BusError> {
     let c = zenoh_config(cfg, max_message_bytes)?;
     zenoh::open(c)
@@ -82,18 +109,46 @@ pub async fn open(cfg: &ZenohConfig, max_message_bytes: usize) -> Result<zenoh::
         .map_err(|e| BusError::Open(e.to_string()))
 }
 
-/// Subscribes to everything under `<prefix>/`, so a message on a key that is not ours is
-/// counted (`unknown_key`) rather than unseen; alarms (ours, or another daemon's) are skipped
-/// here. The callback never blocks: a payload over `max_message_bytes` is refused and counted
-/// (`too_large`), and one that does not fit the ingest queue is shed and counted
+/// What the subscriber callbacks need besides the queue.
+pub struct Intake {
+    pub prefix: String,
+    /// The key expressions to subscribe to (`shard::subscriptions`).
+    pub keys: Vec<String>,
+    pub max_message_bytes: usize,
+    pub fleet: Option<Arc<Fleet>>,
+}
+
+/// Subscribes to `intake.keys`: the agents this daemon watches, all of `<prefix>/**` when a
+/// pattern is `*`, so a message on a key that is not ours is counted (`unknown_key`) rather
+/// than unseen. Alarms (ours, or another daemon's) are skipped here, and in a fleet so is what
+/// another member owns (`envdrift_fleet_skipped_messages_total`). The callback never blocks:
+/// a payload over `max_message_bytes` is refused and counted (`too_large`), and one that does
+/// not fit the ingest queue is shed and counted
 /// (`envdrift_dropped_messages_total{queue="ingest"}`).
 pub async fn subscribe(
     session: &zenoh::Session,
-    prefix: &str,
+    intake: Intake,
     queue: IngestTx<Sample>,
-    max_message_bytes: usize,
+    metrics: &Metrics,
+) -> Result<Vec<Subscriber<()>>, BusError> {
+    let mut subs = Vec::new();
+    for key in &intake.keys {
+        subs.push(subscribe_one(session, key, &intake, queue.clone(), metrics).await?);
+    }
+    Ok(subs)
+}
+
+async fn subscribe_one(
+    session: &zenoh::Session,
+    key: &str,
+    intake: &Intake,
+    queue: IngestTx<Sample>,
     metrics: &Metrics,
 ) -> Result<Subscriber<()>, BusError> {
+    let max_message_bytes = intake.max_message_bytes;
+    let prefix = intake.prefix.clone();
+    let fleet = intake.fleet.clone();
+    let skipped = metrics.fleet_skipped.clone();
     let dropped = metrics.dropped.get_or_create_owned(&super::metrics::Queue {
         queue: "ingest".into(),
     });
@@ -104,12 +159,21 @@ pub async fn subscribe(
         });
     let log = Arc::new(Mutex::new(RateLog::new(Duration::from_secs(1))));
     let alarm_suffix = format!("/{}", Topic::Alarm.as_str());
-    let key = format!("{prefix}/**");
     session
-        .declare_subscriber(&key)
+        .declare_subscriber(key)
         .callback(move |sample| {
-            if sample.key_expr().as_str().ends_with(&alarm_suffix) {
+            let k = sample.key_expr().as_str();
+            if k.ends_with(&alarm_suffix) {
                 return;
+            }
+            if let Some(f) = &fleet {
+                // The owner of a malformed key is the owner of the key itself, so one member
+                // counts it, as one member counts each agent's steps.
+                let who = wire::parse_key(k, &prefix).map_or(k, |(agent, _)| agent);
+                if !f.owns(who) {
+                    skipped.inc();
+                    return;
+                }
             }
             let len = sample.payload().len();
             if len > max_message_bytes {
@@ -134,7 +198,7 @@ pub async fn subscribe(
         })
         .await
         .map_err(|e| BusError::Subscribe {
-            key: key.clone(),
+            key: key.to_string(),
             message: e.to_string(),
         })
 }

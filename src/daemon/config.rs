@@ -51,6 +51,8 @@ pub struct Config {
     pub alarms: AlarmsConfig,
     #[serde(default)]
     pub limits: LimitsConfig,
+    #[serde(default)]
+    pub fleet: FleetConfig,
     #[serde(default, rename = "monitor")]
     pub monitors: Vec<MonitorConfig>,
     /// Where the configuration came from, so reload can read it again.
@@ -100,14 +102,29 @@ impl Default for ZenohConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct BusConfig {
     pub prefix: String,
+    /// The agents this daemon receives, as agent patterns (a static shard). Unset: the union
+    /// of the monitors' `agents` patterns. Either way they become the Zenoh subscriptions
+    /// (`shard::subscriptions`), so traffic for other agents never reaches this daemon.
+    pub agents: Option<Vec<String>>,
 }
 
 impl Default for BusConfig {
     fn default() -> Self {
         Self {
             prefix: "envdrift".into(),
+            agents: None,
         }
     }
+}
+
+/// `[fleet]`: daemons with the same `name` (and prefix) divide their agents among the live
+/// members (`fleet.rs`). Off when `name` is unset.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FleetConfig {
+    pub name: Option<String>,
+    /// This daemon's member name, unique in the fleet; default its Zenoh session id.
+    pub member: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -271,6 +288,9 @@ const OVERRIDES: &[(&str, &str, &str, Kind)] = &[
     ("ZENOH_CONNECT", "zenoh", "connect", Kind::List),
     ("ZENOH_CONFIG_FILE", "zenoh", "config_file", Kind::Str),
     ("BUS_PREFIX", "bus", "prefix", Kind::Str),
+    ("BUS_AGENTS", "bus", "agents", Kind::List),
+    ("FLEET_NAME", "fleet", "name", Kind::Str),
+    ("FLEET_MEMBER", "fleet", "member", Kind::Str),
     ("HTTP_LISTEN", "http", "listen", Kind::Str),
     ("HTTP_TOKEN", "http", "token", Kind::Str),
     ("HTTP_TOKEN_FILE", "http", "token_file", Kind::Str),
@@ -392,6 +412,36 @@ impl Config {
             ));
         }
         check_prefix(&self.bus.prefix).map_err(|r| invalid("bus.prefix", r))?;
+        if let Some(agents) = &self.bus.agents {
+            if agents.is_empty() {
+                return Err(invalid(
+                    "bus.agents",
+                    "needs at least one pattern (or leave it unset to use the monitors')",
+                ));
+            }
+            for (j, p) in agents.iter().enumerate() {
+                check_pattern(p).map_err(|r| invalid(format!("bus.agents[{j}]"), r))?;
+            }
+        }
+        for (key, v) in [
+            ("fleet.name", &self.fleet.name),
+            ("fleet.member", &self.fleet.member),
+        ] {
+            if let Some(v) = v
+                && !is_name(v)
+            {
+                return Err(invalid(
+                    key,
+                    format!("`{v}` must match [A-Za-z0-9_.-]{{1,128}}"),
+                ));
+            }
+        }
+        if self.fleet.member.is_some() && self.fleet.name.is_none() {
+            return Err(invalid(
+                "fleet.member",
+                "is only meaningful with fleet.name (the fleet to join)",
+            ));
+        }
         if self.http.token.is_some() && self.http.token_file.is_some() {
             return Err(invalid(
                 "http.token",
@@ -481,12 +531,7 @@ impl Config {
                 ));
             }
             for (j, p) in m.agents.iter().enumerate() {
-                if p.is_empty() || !p.chars().all(|c| c == '*' || is_name_char(c)) {
-                    return Err(invalid(
-                        format!("{key}.agents[{j}]"),
-                        format!("`{p}`: a pattern is agent-name characters and `*`"),
-                    ));
-                }
+                check_pattern(p).map_err(|r| invalid(format!("{key}.agents[{j}]"), r))?;
             }
             m.options
                 .validate()
@@ -522,6 +567,7 @@ impl Config {
         keep("http", &mut self.http, &running.http, &mut changed);
         keep("alarms", &mut self.alarms, &running.alarms, &mut changed);
         keep("limits", &mut self.limits, &running.limits, &mut changed);
+        keep("fleet", &mut self.fleet, &running.fleet, &mut changed);
         changed
     }
 
@@ -598,7 +644,7 @@ fn apply_env(
 
 /// Explicit TCP endpoints only: `tcp/HOST:PORT`, never a wildcard address, so the daemon never
 /// listens on interfaces nobody chose.
-fn check_endpoint(ep: &str) -> Result<(), String> {
+pub fn check_endpoint(ep: &str) -> Result<(), String> {
     let Some(rest) = ep.strip_prefix("tcp/") else {
         return Err(format!(
             "`{ep}`: only tcp/HOST:PORT endpoints are supported (this build has TCP only)"
@@ -645,6 +691,30 @@ pub(crate) fn source_key(source: &ModelSource, e: &SourceError) -> String {
 }
 
 /// `*` matches any run of characters (including none); everything else matches itself.
+/// An agent pattern: agent-name characters and `*`, at most 128 characters.
+fn check_pattern(p: &str) -> Result<(), String> {
+    if p.is_empty() || p.len() > 128 || !p.chars().all(|c| c == '*' || is_name_char(c)) {
+        return Err(format!(
+            "`{p}`: a pattern is 1 to 128 agent-name characters and `*`"
+        ));
+    }
+    Ok(())
+}
+
+/// The patterns this daemon subscribes for: `bus.agents`, or every monitor's.
+impl Config {
+    pub fn subscribed_patterns(&self) -> Vec<String> {
+        match &self.bus.agents {
+            Some(a) => a.clone(),
+            None => self
+                .monitors
+                .iter()
+                .flat_map(|m| m.agents.iter().cloned())
+                .collect(),
+        }
+    }
+}
+
 pub(crate) fn pattern_matches(pattern: &str, name: &str) -> bool {
     let mut parts = pattern.split('*');
     let Some(first) = parts.next() else {

@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 
 use super::alarms::Alarm;
 use super::config::LimitsConfig;
+use super::fleet::Fleet;
 use super::join::Joiner;
 use super::metrics::{AgentMonitor, AgentMonitorDetector, Metrics};
 use super::monitor_def::MonitorDef;
@@ -134,6 +135,10 @@ pub struct Engine {
     alarms: SyncSender<Alarm>,
     log: RateLog,
     scratch: Vec<f64>,
+    /// In a fleet: who owns which agent, and the membership epoch the agents were last
+    /// checked against.
+    fleet: Option<Arc<Fleet>>,
+    fleet_epoch: u64,
 }
 
 /// Judges a new name's first message without giving it a slot: it earns one only if some
@@ -182,6 +187,49 @@ impl Engine {
             alarms,
             log: RateLog::new(Duration::from_secs(1)),
             scratch: Vec::new(),
+            fleet: None,
+            fleet_epoch: 0,
+        }
+    }
+
+    /// Watches only the agents `fleet` gives this daemon.
+    pub fn with_fleet(mut self, fleet: Option<Arc<Fleet>>) -> Self {
+        self.fleet_epoch = fleet.as_ref().map_or(0, |f| f.epoch());
+        self.fleet = fleet;
+        self
+    }
+
+    /// After a membership change, hands over the agents another member now owns: their
+    /// slots and series go here, and the new owner starts them fresh (and says so).
+    pub fn check_fleet(&mut self) {
+        let Some(fleet) = self.fleet.clone() else {
+            return;
+        };
+        let epoch = fleet.epoch();
+        if epoch == self.fleet_epoch {
+            return;
+        }
+        self.fleet_epoch = epoch;
+        let moved: Vec<Box<str>> = self
+            .agents
+            .keys()
+            .filter(|a| !fleet.owns(a))
+            .cloned()
+            .collect();
+        for name in &moved {
+            let Some(agent) = self.agents.remove(name) else {
+                continue;
+            };
+            for s in &agent.slots {
+                self.forget_series(name, &s.view);
+            }
+            self.view.remove(name);
+            self.metrics.fleet_released.inc();
+            let to = fleet.owner(name).unwrap_or_default();
+            tracing::info!(agent = %name, to = %to, "agent handed to another fleet member");
+        }
+        if !moved.is_empty() {
+            self.metrics.active_agents.set(self.agents.len() as i64);
         }
     }
 
@@ -205,7 +253,12 @@ impl Engine {
         if topic == Topic::Alarm {
             return;
         }
-        if !self.agents.contains_key(agent) && !self.admit(agent, topic, binary, payload, now) {
+        self.check_fleet();
+        let known = self.agents.contains_key(agent);
+        if !known && !self.admit_owned(agent) {
+            return;
+        }
+        if !known && !self.admit(agent, topic, binary, payload, now) {
             return;
         }
         let Some(a) = self.agents.get_mut(agent) else {
@@ -251,6 +304,17 @@ impl Engine {
 
     /// Gives a new name a slot if a monitor watches it, its message is usable and the limit
     /// allows; otherwise counts why not and keeps nothing of it.
+    fn admit_owned(&mut self, name: &str) -> bool {
+        match &self.fleet {
+            Some(f) if !f.owns(name) => {
+                // Queued before a membership change gave the agent to another member.
+                self.metrics.fleet_skipped.inc();
+                false
+            }
+            _ => true,
+        }
+    }
+
     fn admit(
         &mut self,
         name: &str,
@@ -353,7 +417,12 @@ impl Engine {
             },
         );
         self.metrics.active_agents.set(self.agents.len() as i64);
-        tracing::info!(agent = %name, "watching a new agent");
+        match &self.fleet {
+            Some(f) => {
+                tracing::info!(agent = %name, fleet = %f.name(), "watching an agent, with fresh detectors (detector state does not move between fleet members)")
+            }
+            None => tracing::info!(agent = %name, "watching a new agent"),
+        }
     }
 
     /// Evicts every agent that has sent nothing for `agent_idle_timeout`: its slot, its

@@ -38,6 +38,8 @@ pub struct AppState {
     pub control: Arc<Control>,
     /// Turns true when the daemon stops, to end live streams.
     pub stopping: watch::Receiver<bool>,
+    /// This daemon's fleet, if it is in one (`GET /fleet`).
+    pub fleet: Option<Arc<super::fleet::Fleet>>,
 }
 
 pub fn router(state: AppState) -> Router {
@@ -46,6 +48,7 @@ pub fn router(state: AppState) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics_text))
         .route("/agents", get(agents))
+        .route("/fleet", get(fleet))
         .route("/agents/{agent}/reset", post(reset))
         .route("/alarms", get(alarms_page))
         .route("/alarms/stream", get(alarm_stream))
@@ -82,6 +85,21 @@ async fn metrics_text(State(s): State<AppState>) -> Response {
         s.metrics.encode(&s.registry),
     )
         .into_response()
+}
+
+/// The fleet as this daemon sees it: its name, this member, the live members in order and the
+/// membership epoch (it grows with every change seen).
+async fn fleet(State(s): State<AppState>) -> Response {
+    match &s.fleet {
+        Some(f) => Json(json!({
+            "fleet": f.name(),
+            "member": f.me(),
+            "members": f.members(),
+            "epoch": f.epoch(),
+        }))
+        .into_response(),
+        None => Json(json!({ "fleet": null, "members": [] })).into_response(),
+    }
 }
 
 async fn agents(State(s): State<AppState>) -> Response {

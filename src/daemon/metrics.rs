@@ -105,6 +105,18 @@ const HELP: &[(&str, &str)] = &[
         "Steps whose t went back with episode_start: a publisher's new run",
     ),
     (
+        "envdrift_fleet_members",
+        "Live members of this daemon's fleet, itself included (1 without a fleet)",
+    ),
+    (
+        "envdrift_fleet_skipped_messages",
+        "Messages for agents another fleet member owns, dropped before they were queued",
+    ),
+    (
+        "envdrift_fleet_released_agents",
+        "Agents handed to another fleet member after a membership change",
+    ),
+    (
         "envdrift_ingest_queue_bytes",
         "Payload bytes waiting in the ingest queue (bounded by limits.ingest_queue_bytes)",
     ),
@@ -135,6 +147,9 @@ pub struct Metrics {
     pub evicted_agents: Counter,
     pub publisher_restarts: Counter,
     pub ingest_queue_bytes: Gauge,
+    pub fleet_members: Gauge,
+    pub fleet_skipped: Counter,
+    pub fleet_released: Counter,
 }
 
 /// Per-transition processing time (all monitors of the agent), in seconds.
@@ -211,6 +226,21 @@ impl Metrics {
             "envdrift_publisher_restarts",
             help("envdrift_publisher_restarts"),
             m.publisher_restarts.clone(),
+        );
+        r.register(
+            "envdrift_fleet_members",
+            help("envdrift_fleet_members"),
+            m.fleet_members.clone(),
+        );
+        r.register(
+            "envdrift_fleet_skipped_messages",
+            help("envdrift_fleet_skipped_messages"),
+            m.fleet_skipped.clone(),
+        );
+        r.register(
+            "envdrift_fleet_released_agents",
+            help("envdrift_fleet_released_agents"),
+            m.fleet_released.clone(),
         );
         r.register(
             "envdrift_ingest_queue_bytes",

@@ -17,6 +17,7 @@ pub mod bus;
 pub mod config;
 pub mod control;
 pub mod engine;
+pub mod fleet;
 pub mod http;
 pub mod ingest;
 pub mod join;
@@ -24,6 +25,7 @@ pub mod metrics;
 pub mod monitor_def;
 mod ratelog;
 pub mod reload;
+pub mod shard;
 pub mod systemd;
 pub mod view;
 
@@ -79,7 +81,8 @@ pub struct Daemon {
     metrics: Metrics,
     stop_tx: watch::Sender<bool>,
     session: zenoh::Session,
-    subscriber: zenoh::pubsub::Subscriber<()>,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    membership: Option<fleet::Membership>,
     ingest: IngestTx<zenoh::sample::Sample>,
     worker: JoinHandle<()>,
     writer: JoinHandle<()>,
@@ -121,6 +124,22 @@ impl Daemon {
         tracing::info!(mode = config.zenoh.mode.as_str(), listen = ?config.zenoh.listen, connect = ?config.zenoh.connect, "zenoh session open");
 
         let prefix = config.bus.prefix.clone();
+        let membership = match &config.fleet.name {
+            Some(name) => {
+                let me = config
+                    .fleet
+                    .member
+                    .clone()
+                    .unwrap_or_else(|| session.zid().to_string());
+                let f = Arc::new(fleet::Fleet::new(name, &me, metrics.fleet_members.clone()));
+                Some(fleet::join(&session, &prefix, f).await?)
+            }
+            None => {
+                metrics.fleet_members.set(1);
+                None
+            }
+        };
+        let fleet = membership.as_ref().map(|m| Arc::clone(&m.fleet));
         let (alarm_tx, alarm_rx) = mpsc::sync_channel::<Alarm>(1024);
         let writer = {
             let (session, prefix, store, live, metrics) = (
@@ -158,7 +177,8 @@ impl Daemon {
             metrics.clone(),
             Arc::clone(&view),
             alarm_tx,
-        );
+        )
+        .with_fleet(fleet.clone());
         let sweep_every = (config.limits.agent_idle_timeout / 8)
             .clamp(Duration::from_millis(100), Duration::from_secs(10));
         let worker = std::thread::Builder::new()
@@ -166,11 +186,17 @@ impl Daemon {
             .spawn(move || process(engine, ingest_rx, cmd_rx, sweep_every))
             .map_err(|e| DaemonError::Internal(e.to_string()))?;
 
-        let subscriber = bus::subscribe(
+        let keys = shard::subscriptions(&prefix, &config.subscribed_patterns());
+        tracing::info!(keys = ?keys, "subscribing");
+        let subscribers = bus::subscribe(
             &session,
-            &prefix,
+            bus::Intake {
+                prefix: prefix.clone(),
+                keys,
+                max_message_bytes: config.limits.max_message_bytes,
+                fleet: fleet.clone(),
+            },
             ingest.clone(),
-            config.limits.max_message_bytes,
             &metrics,
         )
         .await?;
@@ -193,6 +219,7 @@ impl Daemon {
             token,
             control: Arc::clone(&control),
             stopping: stop_rx.clone(),
+            fleet: fleet.clone(),
         });
         let http_task = {
             let mut stop = stop_rx;
@@ -219,7 +246,8 @@ impl Daemon {
             metrics,
             stop_tx,
             session,
-            subscriber,
+            subscribers,
+            membership,
             ingest,
             worker,
             writer,
@@ -248,8 +276,10 @@ impl Daemon {
         self.ready.store(false, Ordering::SeqCst);
         self.metrics.up.set(0);
         systemd::stopping();
-        if let Err(e) = self.subscriber.undeclare().await {
-            tracing::warn!(error = %e, "undeclaring the subscriber failed");
+        for s in self.subscribers {
+            if let Err(e) = s.undeclare().await {
+                tracing::warn!(error = %e, "undeclaring a subscriber failed");
+            }
         }
         let ingest = self.ingest;
         let worker = self.worker;
@@ -266,6 +296,10 @@ impl Daemon {
         .await
         .map_err(|e| DaemonError::Internal(e.to_string()))?
         .map_err(|_| DaemonError::Internal("a daemon thread panicked".into()))?;
+        // Everything queued is scored: now the other fleet members may take the agents over.
+        if let Some(m) = self.membership {
+            m.leave().await;
+        }
         let _ = self.stop_tx.send(true);
         if tokio::time::timeout(Duration::from_secs(10), self.http_task)
             .await
@@ -344,6 +378,7 @@ fn process(
         while let Ok(cmd) = commands.try_recv() {
             engine.command(cmd);
         }
+        engine.check_fleet();
         if last_sweep.elapsed() >= sweep_every {
             last_sweep = Instant::now();
             engine.evict_idle(last_sweep);

@@ -195,3 +195,27 @@ pub fn gp_action_model() -> ModelSnapshot {
 pub fn parse(text: &str, path: Option<&Path>) -> Config {
     Config::from_toml(text, path, Vec::<(String, String)>::new()).unwrap()
 }
+
+/// A child process (the daemon binary) killed (SIGKILL) when dropped, if still running.
+pub struct Child {
+    pub child: std::process::Child,
+}
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Sends signal `name` (`TERM`, `HUP`, `KILL`) to our child `pid`.
+pub fn signal(name: &str, pid: u32) {
+    let ok = std::process::Command::new("kill")
+        .args([&format!("-{name}"), &pid.to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+}

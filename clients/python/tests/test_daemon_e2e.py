@@ -279,7 +279,8 @@ def test_deploy_files_use_metrics_the_daemon_exports(daemon: Daemon) -> None:
     """
     run_agent(daemon, AGENT, -3.0)
     run_agent(daemon, LUCKY, +3.0)
-    with Publisher("e2e-bad", connect=[daemon.zenoh]) as bad:
+    # A name the monitors watch: the daemon subscribes only to their agents' keys.
+    with Publisher(AGENT, connect=[daemon.zenoh]) as bad:
         assert bad.wait_for_subscriber(("state",), timeout=30)
         bad.session.put("envdrift/e2e-walker/state", b"{not json", encoding=zenoh.Encoding.APPLICATION_JSON)
     req = urllib.request.Request(f"{daemon.http}/reload", method="POST",
