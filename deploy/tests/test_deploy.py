@@ -56,7 +56,10 @@ def tool(name: str, env: str = "") -> str:
 
 
 def run(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=120)
+    # Without ENVDRIFT_* (ENVDRIFT_BIN is set for these tests): the daemon reads those as
+    # configuration overrides and refuses unknown ones.
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ENVDRIFT_")}
+    return subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=120, env=env)
 
 
 def unit_copy(tmp_path: Path) -> Path:
@@ -220,3 +223,107 @@ def test_dashboard_queries_are_valid_promql(tmp_path: Path) -> None:
     f.write_text(json.dumps(rules))  # JSON is YAML
     r = run(promtool, "check", "rules", str(f))
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+# --- The fleet topology (deploy/fleet) -------------------------------------------------
+
+FLEET = DEPLOY / "fleet"
+
+
+def envdrift_bin() -> str:
+    binary = os.environ.get("ENVDRIFT_BIN") or str(ROOT / "target" / "debug" / "envdrift")
+    if not os.access(binary, os.X_OK):
+        pytest.skip(f"no envdrift binary at {binary} (tests/run.sh builds it)")
+    return binary
+
+
+def fleet_members() -> List[Dict[str, str]]:
+    import tomllib
+
+    out = []
+    for f in sorted(FLEET.glob("member-*.toml")):
+        c = tomllib.loads(f.read_text())
+        out.append({"file": f.name, "mode": c["zenoh"]["mode"], "connect": c["zenoh"]["connect"],
+                    "http": c["http"]["listen"], "log": c["alarms"]["log"],
+                    "fleet": c["fleet"]["name"], "member": c["fleet"]["member"]})
+    return out
+
+
+def test_fleet_members_are_clients_of_the_router_in_one_fleet() -> None:
+    members = fleet_members()
+    assert len(members) >= 2
+    router = (FLEET / "envdrift-router.service").read_text()
+    listen = re.search(r"^ExecStart=/usr/local/bin/envdrift router --listen (\S+)$", router, re.M)
+    assert listen, "the router unit runs `envdrift router --listen ...`"
+    for m in members:
+        assert m["mode"] == "client" and m["connect"] == [listen.group(1)], m
+    assert len({m["fleet"] for m in members}) == 1
+    for key in ("member", "http", "log"):
+        assert len({m[key] for m in members}) == len(members), f"members share a {key}"
+    # Each member's alarm log is in its instance's StateDirectory (envdrift/%i).
+    for m in members:
+        assert m["log"].startswith(f"/var/lib/envdrift/{m['member']}/"), m
+    assert "StateDirectory=envdrift/%i" in (FLEET / "envdrift@.service").read_text()
+
+
+def test_fleet_member_configs_pass_the_daemons_check() -> None:
+    binary = envdrift_bin()
+    for f in sorted(FLEET.glob("member-*.toml")):
+        r = run(binary, "serve", "--check", "--config", str(f))
+        assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_fleet_prometheus_scrapes_every_member() -> None:
+    text = (FLEET / "prometheus.yml").read_text()
+    for m in fleet_members():
+        assert f'"{m["http"]}"' in text, m
+    promtool = tool("promtool", "PROMTOOL")
+    r = run(promtool, "check", "config", "prometheus.yml", cwd=FLEET)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_fleet_units_verify(tmp_path: Path) -> None:
+    exe = tool("systemd-analyze")
+    binary = os.environ.get("ENVDRIFT_BIN") or str(ROOT / "target" / "debug" / "envdrift")
+    if not os.access(binary, os.X_OK):
+        binary = "/bin/true"
+    units = []
+    for src, name in [("envdrift-router.service", "envdrift-router.service"),
+                      ("envdrift@.service", "envdrift@member-1.service")]:
+        out = tmp_path / name
+        out.write_text((FLEET / src).read_text().replace("/usr/local/bin/envdrift", binary))
+        units.append(str(out))
+    r = run(exe, "verify", *units)
+    ours = [l for l in (r.stdout + r.stderr).splitlines() if "envdrift" in l]
+    assert r.returncode == 0 and not ours, r.stdout + r.stderr
+
+
+def test_the_router_runs_on_loopback_and_stops_on_sigterm() -> None:
+    import signal
+    import socket
+    import time
+
+    binary = envdrift_bin()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    p = subprocess.Popen([binary, "router", "--listen", f"tcp/127.0.0.1:{port}"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                assert p.poll() is None, p.stderr.read() if p.stderr else ""
+                assert time.monotonic() < deadline, "the router never listened"
+                time.sleep(0.05)
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=30) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    bad = run(binary, "router", "--listen", "tcp/0.0.0.0:7447")
+    assert bad.returncode != 0 and "wildcard" in (bad.stdout + bad.stderr).lower(), bad.stderr
