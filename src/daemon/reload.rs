@@ -153,7 +153,12 @@ pub fn plan(running: &Config, old: &[Arc<MonitorDef>], mut new: Config) -> Plan 
             });
         }
     }
-    let needs_restart = new.keep_restart_only(running);
+    let mut needs_restart = new.keep_restart_only(running);
+    // The Zenoh subscriptions follow the monitors' patterns, but only at start.
+    let keys = |c: &Config| super::shard::subscriptions(&c.bus.prefix, &c.subscribed_patterns());
+    if keys(&new) != keys(running) {
+        needs_restart.push("subscriptions (the monitors' agent patterns)");
+    }
     let ok = reports.iter().all(|r| r.result != "failed");
     Plan {
         monitors: out,
@@ -164,5 +169,32 @@ pub fn plan(running: &Config, old: &[Arc<MonitorDef>], mut new: Config) -> Plan 
             monitors: reports,
             needs_restart,
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(pattern: &str) -> Config {
+        let text = format!(
+            "[[monitor]]\nname = \"r\"\nagents = [\"{pattern}\"]\navg_reward = {{ window = 5, mu = 0.0, sigma = 1.0 }}\ndetector = {{ kind = \"adwin\" }}\n"
+        );
+        Config::from_toml(&text, None, Vec::new()).unwrap()
+    }
+
+    #[test]
+    fn a_reload_that_changes_the_subscriptions_says_it_needs_a_restart() {
+        let running = config("arm-*");
+        let old = monitor_def::load_all(&running.monitors).unwrap();
+        let same = plan(&running, &old, config("arm-*"));
+        assert!(same.report.needs_restart.is_empty(), "{:?}", same.report);
+        let wider = plan(&running, &old, config("*"));
+        assert_eq!(
+            wider.report.needs_restart,
+            ["subscriptions (the monitors' agent patterns)"]
+        );
+        // The monitor itself is still applied: its new pattern matches agents already received.
+        assert!(wider.report.ok);
     }
 }
