@@ -133,6 +133,13 @@ pub struct HttpConfig {
     pub listen: SocketAddr,
     pub token: Option<String>,
     pub token_file: Option<PathBuf>,
+    /// How long a connection may take to send a complete request head, counted from its
+    /// accept and, on a kept-alive connection, from the end of the previous response: hyper
+    /// has one timer for both, so this is also the idle timeout.
+    #[serde(deserialize_with = "duration")]
+    pub header_read_timeout: Duration,
+    /// Connections served at once (live streams included); beyond it new ones are closed.
+    pub max_connections: usize,
 }
 
 impl Default for HttpConfig {
@@ -141,6 +148,8 @@ impl Default for HttpConfig {
             listen: SocketAddr::from(([127, 0, 0, 1], 9464)),
             token: None,
             token_file: None,
+            header_read_timeout: Duration::from_secs(10),
+            max_connections: 256,
         }
     }
 }
@@ -294,6 +303,13 @@ const OVERRIDES: &[(&str, &str, &str, Kind)] = &[
     ("HTTP_LISTEN", "http", "listen", Kind::Str),
     ("HTTP_TOKEN", "http", "token", Kind::Str),
     ("HTTP_TOKEN_FILE", "http", "token_file", Kind::Str),
+    (
+        "HTTP_HEADER_READ_TIMEOUT",
+        "http",
+        "header_read_timeout",
+        Kind::Str,
+    ),
+    ("HTTP_MAX_CONNECTIONS", "http", "max_connections", Kind::Int),
     ("ALARMS_LOG", "alarms", "log", Kind::Str),
     ("ALARMS_MEMORY", "alarms", "memory", Kind::Int),
     ("LIMITS_MAX_AGENTS", "limits", "max_agents", Kind::Int),
@@ -452,6 +468,22 @@ impl Config {
             && t.trim().len() < 8
         {
             return Err(invalid("http.token", "must be at least 8 characters"));
+        }
+        let t = self.http.header_read_timeout;
+        if t < Duration::from_millis(100) || t > Duration::from_secs(3600) {
+            return Err(invalid(
+                "http.header_read_timeout",
+                format!(
+                    "must be between 100ms and 1h, got {}",
+                    humantime::format_duration(t)
+                ),
+            ));
+        }
+        if !(1..=65536).contains(&self.http.max_connections) {
+            return Err(invalid(
+                "http.max_connections",
+                format!("must be in 1..=65536, got {}", self.http.max_connections),
+            ));
         }
         if self.alarms.log.as_os_str().is_empty() {
             return Err(invalid("alarms.log", "must be a file path"));
@@ -920,6 +952,44 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert!(e.starts_with("ENVDRIFT_HTTP_LISTN:"), "{e}");
         let bad = [("ENVDRIFT_LIMITS_MAX_AGENTS".to_string(), "many".to_string())];
         assert!(Config::from_toml(MINIMAL, None, bad).is_err());
+    }
+
+    #[test]
+    fn http_limits_parse_as_durations_and_are_bounded() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.http.header_read_timeout, Duration::from_secs(10));
+        assert_eq!(c.http.max_connections, 256);
+        let with = |v: &str| format!("{MINIMAL}\n[http]\n{v}\n");
+        let c = parse(&with(
+            "header_read_timeout = \"1m 30s\"\nmax_connections = 8",
+        ))
+        .unwrap();
+        assert_eq!(c.http.header_read_timeout, Duration::from_secs(90));
+        assert_eq!(c.http.max_connections, 8);
+        for (v, key) in [
+            ("header_read_timeout = \"0s\"", "http.header_read_timeout:"),
+            ("header_read_timeout = \"2h\"", "http.header_read_timeout:"),
+            ("max_connections = 0", "http.max_connections:"),
+            ("max_connections = 1000000", "http.max_connections:"),
+        ] {
+            let e = err(&with(v));
+            assert!(e.starts_with(key), "{v}: {e}");
+        }
+        let e = err(&with("header_read_timeout = \"soon\""));
+        assert!(
+            e.contains("header_read_timeout") && e.contains("soon"),
+            "{e}"
+        );
+        let env = [
+            (
+                "ENVDRIFT_HTTP_HEADER_READ_TIMEOUT".to_string(),
+                "250ms".to_string(),
+            ),
+            ("ENVDRIFT_HTTP_MAX_CONNECTIONS".to_string(), "3".to_string()),
+        ];
+        let c = Config::from_toml(MINIMAL, None, env).unwrap();
+        assert_eq!(c.http.header_read_timeout, Duration::from_millis(250));
+        assert_eq!(c.http.max_connections, 3);
     }
 
     #[test]

@@ -120,6 +120,18 @@ const HELP: &[(&str, &str)] = &[
         "envdrift_ingest_queue_bytes",
         "Payload bytes waiting in the ingest queue (bounded by limits.ingest_queue_bytes)",
     ),
+    (
+        "envdrift_http_connections",
+        "HTTP connections open now (live streams included), at most http.max_connections",
+    ),
+    (
+        "envdrift_http_connections_rejected",
+        "HTTP connections closed at once because http.max_connections were open",
+    ),
+    (
+        "envdrift_http_connections_timed_out",
+        "HTTP connections closed because no complete request head came within http.header_read_timeout (half-sent requests and idle keep-alive connections)",
+    ),
 ];
 
 fn help(name: &str) -> &'static str {
@@ -150,6 +162,15 @@ pub struct Metrics {
     pub fleet_members: Gauge,
     pub fleet_skipped: Counter,
     pub fleet_released: Counter,
+    pub http: HttpConnections,
+}
+
+/// The HTTP server's connection accounting (`http_server.rs`).
+#[derive(Clone, Debug, Default)]
+pub struct HttpConnections {
+    pub open: Gauge,
+    pub rejected: Counter,
+    pub timed_out: Counter,
 }
 
 /// Per-transition processing time (all monitors of the agent), in seconds.
@@ -247,6 +268,21 @@ impl Metrics {
             help("envdrift_ingest_queue_bytes"),
             m.ingest_queue_bytes.clone(),
         );
+        r.register(
+            "envdrift_http_connections",
+            help("envdrift_http_connections"),
+            m.http.open.clone(),
+        );
+        r.register(
+            "envdrift_http_connections_rejected",
+            help("envdrift_http_connections_rejected"),
+            m.http.rejected.clone(),
+        );
+        r.register(
+            "envdrift_http_connections_timed_out",
+            help("envdrift_http_connections_timed_out"),
+            m.http.timed_out.clone(),
+        );
         m.zero_series();
         (m, r)
     }
@@ -343,6 +379,9 @@ mod tests {
             "envdrift_step_duration_seconds_count 1",
             "envdrift_up 0",
             "envdrift_rejected_messages_total{reason=\"gap\"} 0",
+            "envdrift_http_connections 0",
+            "envdrift_http_connections_rejected_total 0",
+            "envdrift_http_connections_timed_out_total 0",
         ] {
             assert!(text.contains(name), "{name} missing in\n{text}");
         }

@@ -20,6 +20,7 @@ pub mod engine;
 pub mod fleet;
 pub mod http;
 pub mod ingest;
+mod http_server;
 pub mod join;
 pub mod metrics;
 pub mod monitor_def;
@@ -222,14 +223,9 @@ impl Daemon {
             fleet: fleet.clone(),
         });
         let http_task = {
-            let mut stop = stop_rx;
+            let (limits, connections) = (config.http.clone(), metrics.http.clone());
             tokio::spawn(async move {
-                let serve = axum::serve(listener, app).with_graceful_shutdown(async move {
-                    let _ = stop.wait_for(|v| *v).await;
-                });
-                if let Err(e) = serve.await {
-                    tracing::error!(error = %e, "http server failed");
-                }
+                http_server::serve(listener, app, &limits, connections, stop_rx).await;
             })
         };
         tracing::info!(addr = %http_addr, "http listening");
