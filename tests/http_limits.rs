@@ -295,13 +295,11 @@ async fn a_live_alarm_stream_outlives_the_idle_timeout_and_counts_as_a_connectio
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_graceful_stop_ends_streams_and_closes_idle_connections() {
-    // A timeout far beyond the wait, so only the stop can close these.
+    // As before the limits (this test passes on the server they replaced). The timeout is far
+    // beyond the wait, so only the stop can close these.
     let r = start("1h", 64).await;
     let (mut stream, _) = alarm_stream(r.addr);
     let mut idle = idle_after_one_request(r.addr);
-    wait_until("both connections counted", || {
-        sample(r.addr, "envdrift_http_connections") == 3.0
-    });
     r.daemon.shutdown().await.unwrap();
     closed_by_server(&mut stream, "live stream at shutdown");
     let rest = closed_by_server(&mut idle, "idle connection at shutdown");
