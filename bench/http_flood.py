@@ -7,7 +7,8 @@ head and then nothing, holds them, and meanwhile asks GET /livez on a fresh conn
 the server closed within --refused-within seconds of opening (refused at the cap), how many
 it closed later (timed out), how many it never closed within --hold seconds, whether /livez
 answered while the flood was held, the seconds from the flood's end until /livez answered 200
-again, and the daemon's envdrift_http_* samples afterwards.
+again, and the daemon's envdrift_http_* samples afterwards. With --pid, also the daemon's
+resident memory before the flood and once it is held; --head-bytes pads each half-sent head.
 
     ulimit -n 512; envdrift serve --config CONFIG &      # the daemon with few descriptors
     python3 bench/http_flood.py --addr 127.0.0.1:9464 --connections 3000
@@ -22,6 +23,17 @@ import socket
 import time
 
 HALF = b"GET /livez HTTP/1.1\r\nHost: envdrift\r\nUser-Agent: sl"
+
+
+def rss_kib(pid):
+    """Resident memory of process `pid` in KiB (Linux), or None without a pid."""
+    if pid is None:
+        return None
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return None
 
 
 def get(addr, path, timeout):
@@ -51,11 +63,19 @@ def main():
     ap.add_argument("--hold", type=float, default=60.0, help="seconds to wait for the server to close them")
     ap.add_argument("--refused-within", type=float, default=1.0)
     ap.add_argument("--probe-every", type=float, default=0.2)
+    ap.add_argument("--head-bytes", type=int, default=0, help="pad each half-sent head with a header this long")
+    ap.add_argument("--settle", type=float, default=3.0, help="seconds to let the server read the flood before --pid's sample")
+    ap.add_argument("--pid", type=int, help="the daemon's pid: report its resident memory before and once flooded")
     a = ap.parse_args()
     host, port = a.addr.rsplit(":", 1)
     if host not in ("127.0.0.1", "localhost", "::1"):
         raise SystemExit("loopback addresses only")
     addr = (host, int(port))
+
+    half = HALF
+    if a.head_bytes:
+        half = b"GET /livez HTTP/1.1\r\nHost: envdrift\r\nX-Pad: " + b"a" * a.head_bytes
+    rss_before = rss_kib(a.pid)
 
     sel = selectors.DefaultSelector()
     opened_at = {}
@@ -82,7 +102,6 @@ def main():
     for _ in range(a.connections):
         try:
             s = socket.create_connection(addr, timeout=1)
-            s.sendall(HALF)
         except OSError:
             # A server that accepts no more leaves its backlog full and each further connect
             # waits out its timeout: stop after 20 of them.
@@ -90,12 +109,22 @@ def main():
             if connect_failed >= 20:
                 break
             continue
+        opened += 1
+        try:
+            s.sendall(half)
+        except OSError:
+            closed["refused"] += 1  # closed by the server while we were still sending
+            s.close()
+            continue
         s.setblocking(False)
         sel.register(s, selectors.EVENT_READ)
         opened_at[s] = time.monotonic()
-        opened += 1
         drain(0)
     flood_end = time.monotonic()
+    rss_flooded = None
+    if a.pid is not None:
+        time.sleep(a.settle)  # let the server read what was sent
+        rss_flooded = rss_kib(a.pid)
 
     livez_during = None
     livez_back_after = None
@@ -132,6 +161,8 @@ def main():
         "never_closed_within_%gs" % a.hold: still_open,
         "livez_answered_at_first_probe": livez_during,
         "livez_200_after_s": livez_back_after,
+        "rss_kib_before": rss_before,
+        "rss_kib_flooded": rss_flooded,
         "metrics": samples,
     }))
 

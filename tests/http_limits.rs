@@ -1,8 +1,9 @@
 //! The daemon's HTTP limits on loopback, against the in-process daemon and raw TCP clients:
 //! half-sent requests and idle keep-alive connections are closed after
-//! `http.header_read_timeout`, connections beyond `http.max_connections` are closed at once
-//! and counted, `/livez` answers again once the junk has timed out, and a live alarm stream
-//! outlives the timeout. Waits are bounded and generous; nothing asserts a duration.
+//! `http.header_read_timeout`, a request head over 64 KiB is refused,
+//! connections beyond `http.max_connections` are closed at once and counted, `/livez` answers
+//! again once the junk has timed out, and a live alarm stream outlives the timeout. Waits are
+//! bounded and generous; nothing asserts a duration.
 
 #![cfg(feature = "daemon")]
 
@@ -147,6 +148,22 @@ async fn a_half_sent_request_and_a_silent_connection_are_closed_after_the_header
         sample(r.addr, "envdrift_http_connections_rejected_total"),
         0.0
     );
+    assert_eq!(try_get(r.addr, "/livez"), Some((200, "ok\n".into())));
+    r.daemon.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_head_over_64_kib_is_refused() {
+    let r = start("10s", 64).await;
+    let mut s = connect(r.addr);
+    let filler = "a".repeat(100 * 1024);
+    // The server may close before the whole head is written: only what it answers counts.
+    let _ = write!(
+        s,
+        "GET /livez HTTP/1.1\r\nHost: envdrift\r\nX-Filler: {filler}\r\nConnection: close\r\n\r\n"
+    );
+    let answer = closed_by_server(&mut s, "oversized head");
+    assert!(!answer.contains(" 200 "), "{answer}");
     assert_eq!(try_get(r.addr, "/livez"), Some((200, "ok\n".into())));
     r.daemon.shutdown().await.unwrap();
 }

@@ -22,6 +22,12 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 use super::config::HttpConfig;
 use super::metrics::HttpConnections;
 
+/// The longest request head, and about what one connection buffers while it reads one
+/// (hyper's defaults: no head limit, about 400 KiB of buffer). The API's requests are a line
+/// and a few headers; this keeps what a full set of half-sent heads holds near
+/// `max_connections` x 64 KiB. A longer head is answered 431 and the connection closed.
+const MAX_BUF: usize = 64 * 1024;
+
 /// Serves `app` on `listener` until `stop` turns true (or its sender is gone); then accepts no
 /// more, lets each connection finish its request in flight and closes the idle ones, and
 /// returns once every connection has ended.
@@ -38,7 +44,9 @@ pub async fn serve(
     // stream) is being written.
     builder
         .timer(TokioTimer::new())
-        .header_read_timeout(limits.header_read_timeout);
+        .header_read_timeout(limits.header_read_timeout)
+        .max_buf_size(MAX_BUF)
+        .max_header_size(MAX_BUF);
     let slots = Arc::new(Semaphore::new(limits.max_connections));
     let graceful = GracefulShutdown::new();
     loop {
