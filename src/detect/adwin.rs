@@ -10,7 +10,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Detector, DetectorError};
+use super::state::{finite, invalid, same_params};
+use super::{Detector, DetectorError, DetectorState, StateError};
 
 /// ADWIN's parameters, by river's names and with river's defaults; checked by [`Adwin::new`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -95,6 +96,31 @@ impl Row {
     }
 }
 
+/// One row of ADWIN's buckets as saved: each bucket's total and variance, oldest first.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdwinRow {
+    pub totals: Vec<f64>,
+    pub variances: Vec<f64>,
+}
+
+/// What a running ADWIN detector holds, for checkpoints: the window's summary (total,
+/// variance, width), the clock and the rows of buckets in use (row `i` holds buckets of `2^i`
+/// values).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdwinState {
+    pub params: AdwinParams,
+    pub total: f64,
+    pub variance: f64,
+    pub width: f64,
+    pub tick: u64,
+    pub rows: Vec<AdwinRow>,
+    /// A detection is pending: the next update starts from scratch.
+    pub drift: bool,
+}
+
+/// More rows than any window of at most 2^64 values needs.
+const MAX_ROWS: usize = 64;
+
 /// A running ADWIN detector.
 #[derive(Debug, Clone)]
 pub struct Adwin {
@@ -169,6 +195,69 @@ impl Adwin {
         } else {
             0.0
         }
+    }
+
+    /// A copy of this detector carrying on from `s`, once `s` is checked.
+    fn restored(&self, s: AdwinState) -> Result<Self, StateError> {
+        same_params(NAME, &s.params, &self.params)?;
+        finite(
+            NAME,
+            "total, variance and width",
+            &[s.total, s.variance, s.width],
+        )?;
+        if s.rows.is_empty() || s.rows.len() > MAX_ROWS {
+            return Err(invalid(
+                NAME,
+                "rows",
+                format!("must number 1 to {MAX_ROWS}, got {}", s.rows.len()),
+            ));
+        }
+        let max = self.params.max_buckets;
+        let mut covered = 0.0;
+        for (i, r) in s.rows.iter().enumerate() {
+            if r.totals.len() != r.variances.len() || r.totals.len() > max {
+                return Err(invalid(
+                    NAME,
+                    "rows",
+                    format!(
+                        "row {i} has {} totals and {} variances (at most max_buckets = {max}, \
+                         as many of each)",
+                        r.totals.len(),
+                        r.variances.len()
+                    ),
+                ));
+            }
+            finite(NAME, "bucket totals", &r.totals)?;
+            finite(NAME, "bucket variances", &r.variances)?;
+            covered += r.totals.len() as f64 * pow2(i);
+        }
+        // The buckets are the window: their sizes add up to its width exactly.
+        if covered != s.width {
+            return Err(invalid(
+                NAME,
+                "width",
+                format!("is {} but the buckets hold {covered} values", s.width),
+            ));
+        }
+        let mut d = self.clone();
+        d.total = s.total;
+        d.variance = s.variance;
+        d.width = s.width;
+        d.tick = s.tick;
+        d.drift = s.drift;
+        d.n_rows = s.rows.len();
+        while d.rows.len() < d.n_rows {
+            d.rows.push(Row::new(max + 1));
+        }
+        for row in &mut d.rows {
+            row.clear();
+        }
+        for (row, saved) in d.rows.iter_mut().zip(&s.rows) {
+            for (&t, &v) in saved.totals.iter().zip(&saved.variances) {
+                row.push(t, v);
+            }
+        }
+        Ok(d)
     }
 
     fn insert(&mut self, value: f64) {
@@ -366,6 +455,37 @@ impl Detector for Adwin {
             ("min_window_length", p.min_window_length.to_string()),
             ("grace_period", p.grace_period.to_string()),
         ]
+    }
+
+    fn state(&self) -> DetectorState {
+        let rows = self
+            .rows
+            .iter()
+            .take(self.n_rows)
+            .map(|r| AdwinRow {
+                totals: r.totals.iter().take(r.len).copied().collect(),
+                variances: r.variances.iter().take(r.len).copied().collect(),
+            })
+            .collect();
+        DetectorState::Adwin(AdwinState {
+            params: self.params.clone(),
+            total: self.total,
+            variance: self.variance,
+            width: self.width,
+            tick: self.tick,
+            rows,
+            drift: self.drift,
+        })
+    }
+
+    fn with_state(&self, state: DetectorState) -> Result<Box<dyn Detector>, StateError> {
+        match state {
+            DetectorState::Adwin(s) => Ok(Box::new(self.restored(s)?)),
+            other => Err(StateError::Kind {
+                saved: other.name(),
+                running: NAME,
+            }),
+        }
     }
 }
 

@@ -17,7 +17,8 @@ use rand_pcg::Pcg64;
 use super::ks::{KsWorkspace, ks_2samp_sorted};
 use serde::{Deserialize, Serialize};
 
-use super::{Detector, DetectorError};
+use super::state::{finite, invalid, probability, same_params};
+use super::{Detector, DetectorError, DetectorState, StateError};
 
 /// KSWIN's parameters, by river's names and with river's defaults; checked by [`Kswin::new`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -45,6 +46,22 @@ const NAME: &str = "kswin";
 
 /// river's second condition: a detection needs a KS statistic above this.
 const MIN_STATISTIC: f64 = 0.1;
+
+/// What a running KSWIN detector holds, for checkpoints: the window (oldest first), the
+/// generator and the permutation its draws shuffle (it persists across draws, so the next
+/// draw depends on it), and the last test's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KswinState {
+    /// The parameters it ran with, `seed` resolved.
+    pub params: KswinParams,
+    pub rng: Pcg64,
+    pub window: Vec<f64>,
+    pub perm: Vec<usize>,
+    pub statistic: f64,
+    pub p_value: f64,
+    /// A detection is pending: the next update empties the window.
+    pub drift: bool,
+}
 
 /// A running KSWIN detector.
 #[derive(Debug, Clone)]
@@ -132,6 +149,64 @@ impl Kswin {
     /// The last test's KS statistic.
     pub fn statistic(&self) -> f64 {
         self.statistic
+    }
+
+    fn resolved_params(&self) -> KswinParams {
+        KswinParams {
+            alpha: self.alpha,
+            window_size: self.window_size,
+            stat_size: self.stat_size,
+            seed: Some(self.seed),
+        }
+    }
+
+    /// A copy of this detector carrying on from `s`, once `s` is checked.
+    fn restored(&self, s: KswinState) -> Result<Self, StateError> {
+        same_params(NAME, &s.params, &self.resolved_params())?;
+        if s.window.len() > self.window_size {
+            return Err(invalid(
+                NAME,
+                "window",
+                format!(
+                    "holds {} values, more than window_size = {}",
+                    s.window.len(),
+                    self.window_size
+                ),
+            ));
+        }
+        finite(NAME, "window", &s.window)?;
+        probability(NAME, "p_value", s.p_value)?;
+        probability(NAME, "statistic", s.statistic)?;
+        // A permutation of the older part's positions, or a draw would pick a value twice.
+        let older = self.window_size - self.stat_size;
+        let mut seen = vec![false; older];
+        let is_permutation = s.perm.len() == older
+            && s.perm.iter().all(|&i| match seen.get_mut(i) {
+                Some(slot) if !*slot => {
+                    *slot = true;
+                    true
+                }
+                _ => false,
+            });
+        if !is_permutation {
+            return Err(invalid(
+                NAME,
+                "perm",
+                format!("is not a permutation of 0..{older}"),
+            ));
+        }
+        let mut d = self.clone();
+        d.rng = s.rng;
+        d.head = 0;
+        d.len = s.window.len();
+        for (slot, v) in d.window.iter_mut().zip(&s.window) {
+            *slot = *v;
+        }
+        d.perm = s.perm;
+        d.statistic = s.statistic;
+        d.p_value = s.p_value;
+        d.drift = s.drift;
+        Ok(d)
     }
 
     /// The value `i` places after the oldest in the window.
@@ -222,6 +297,28 @@ impl Detector for Kswin {
             ("stat_size", self.stat_size.to_string()),
             ("seed", self.seed.to_string()),
         ]
+    }
+
+    fn state(&self) -> DetectorState {
+        DetectorState::Kswin(KswinState {
+            params: self.resolved_params(),
+            rng: self.rng.clone(),
+            window: (0..self.len).map(|i| self.at(i)).collect(),
+            perm: self.perm.clone(),
+            statistic: self.statistic,
+            p_value: self.p_value,
+            drift: self.drift,
+        })
+    }
+
+    fn with_state(&self, state: DetectorState) -> Result<Box<dyn Detector>, StateError> {
+        match state {
+            DetectorState::Kswin(s) => Ok(Box::new(self.restored(s)?)),
+            other => Err(StateError::Kind {
+                saved: other.name(),
+                running: NAME,
+            }),
+        }
     }
 }
 

@@ -11,12 +11,15 @@ mod kswin;
 mod page_hinkley;
 mod prob_cusum;
 mod spec;
+mod state;
 
-pub use adwin::{Adwin, AdwinParams};
-pub use kswin::{Kswin, KswinParams};
-pub use page_hinkley::{PageHinkley, PageHinkleyMode, PageHinkleyParams};
-pub use prob_cusum::{Alternative, ProbCusum, ProbCusumParams};
+pub use adwin::{Adwin, AdwinParams, AdwinRow, AdwinState};
+pub use kswin::{Kswin, KswinParams, KswinState};
+pub use page_hinkley::{PageHinkley, PageHinkleyMode, PageHinkleyParams, PageHinkleyState};
+pub use prob_cusum::{Alternative, ProbCusum, ProbCusumParams, ProbCusumState};
 pub use spec::DetectorSpec;
+pub(crate) use state::finite as finite_values;
+pub use state::{DetectorState, StateError};
 
 use std::sync::Arc;
 
@@ -35,6 +38,12 @@ pub trait Detector: Send + Sync + std::fmt::Debug {
     fn name(&self) -> &'static str;
     /// The parameters in force, by river's names, for display and the model of record.
     fn params(&self) -> Vec<(&'static str, String)>;
+    /// Everything the next outcome depends on, as data (for checkpoints).
+    fn state(&self) -> DetectorState;
+    /// This detector carrying on from `state`, as the detector that saved it would have: the
+    /// state must be of the same kind and parameters, and its numbers must be ones the
+    /// detector could hold. `self` is left as it was either way.
+    fn with_state(&self, state: DetectorState) -> Result<Box<dyn Detector>, StateError>;
 }
 
 /// The guard every detector's `update` starts with: a non-finite value is an error and never

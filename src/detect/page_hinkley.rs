@@ -7,7 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Detector, DetectorError};
+use super::state::{finite, invalid, same_params};
+use super::{Detector, DetectorError, DetectorState, StateError};
 
 const NAME: &str = "page-hinkley";
 
@@ -52,6 +53,23 @@ fn mode_name(mode: PageHinkleyMode) -> &'static str {
         PageHinkleyMode::Down => "down",
         PageHinkleyMode::Both => "both",
     }
+}
+
+/// What a running Page-Hinkley test has seen, for checkpoints: its running mean, the two
+/// cumulative sums and their extremes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PageHinkleyState {
+    /// The parameters it ran with, `mode` resolved.
+    pub params: PageHinkleyParams,
+    pub count: f64,
+    pub mean: f64,
+    pub sum_increase: f64,
+    pub sum_decrease: f64,
+    /// `+inf` until the first value, as in river.
+    pub min_increase: f64,
+    pub max_decrease: f64,
+    /// A detection is pending: the next update starts from scratch.
+    pub drift: bool,
 }
 
 /// A running Page-Hinkley test.
@@ -120,6 +138,51 @@ impl PageHinkley {
     pub fn mode(&self) -> PageHinkleyMode {
         self.mode
     }
+
+    fn resolved_params(&self) -> PageHinkleyParams {
+        PageHinkleyParams {
+            min_instances: self.min_instances,
+            delta: self.delta,
+            threshold: self.threshold,
+            alpha: self.alpha,
+            mode: Some(self.mode),
+        }
+    }
+
+    /// A copy of this detector carrying on from `s`, once `s` is checked.
+    fn restored(&self, s: PageHinkleyState) -> Result<Self, StateError> {
+        same_params(NAME, &s.params, &self.resolved_params())?;
+        if !(s.count >= 0.0 && s.count.fract() == 0.0 && s.count < 2f64.powi(53)) {
+            return Err(invalid(
+                NAME,
+                "count",
+                format!("must be a whole number >= 0, got {}", s.count),
+            ));
+        }
+        finite(
+            NAME,
+            "mean, sums and max_decrease",
+            &[s.mean, s.sum_increase, s.sum_decrease, s.max_decrease],
+        )?;
+        // Infinite only before the first value.
+        if !(s.min_increase.is_finite() || (s.min_increase == f64::INFINITY && s.count == 0.0)) {
+            return Err(invalid(
+                NAME,
+                "min_increase",
+                format!("{} with {} values seen", s.min_increase, s.count),
+            ));
+        }
+        Ok(Self {
+            count: s.count,
+            mean: s.mean,
+            sum_increase: s.sum_increase,
+            sum_decrease: s.sum_decrease,
+            min_increase: s.min_increase,
+            max_decrease: s.max_decrease,
+            drift: s.drift,
+            ..self.clone()
+        })
+    }
 }
 
 impl Detector for PageHinkley {
@@ -179,6 +242,29 @@ impl Detector for PageHinkley {
             ("alpha", self.alpha.to_string()),
             ("mode", mode_name(self.mode).to_string()),
         ]
+    }
+
+    fn state(&self) -> DetectorState {
+        DetectorState::PageHinkley(PageHinkleyState {
+            params: self.resolved_params(),
+            count: self.count,
+            mean: self.mean,
+            sum_increase: self.sum_increase,
+            sum_decrease: self.sum_decrease,
+            min_increase: self.min_increase,
+            max_decrease: self.max_decrease,
+            drift: self.drift,
+        })
+    }
+
+    fn with_state(&self, state: DetectorState) -> Result<Box<dyn Detector>, StateError> {
+        match state {
+            DetectorState::PageHinkley(s) => Ok(Box::new(self.restored(s)?)),
+            other => Err(StateError::Kind {
+                saved: other.name(),
+                running: NAME,
+            }),
+        }
     }
 }
 

@@ -22,7 +22,8 @@ use rand_pcg::Pcg64;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Detector, DetectorError};
+use super::state::{finite, probability, same_params};
+use super::{Detector, DetectorError, DetectorState, StateError};
 
 /// The tail Prob CUSUM tests (`greater`: the score rises under drift).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -75,6 +76,21 @@ fn alternative_name(alt: Alternative) -> &'static str {
 }
 
 const NAME: &str = "prob-cusum";
+
+/// What a running Prob CUSUM detector holds, for checkpoints: the running sum and count, the
+/// last p-value and the generator that draws the next seed (the reference sample itself is
+/// the model's, named by the model's id).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProbCusumState {
+    /// The parameters it ran with, `alternative` and `seed` resolved.
+    pub params: ProbCusumParams,
+    pub rng: Pcg64,
+    pub sum: f64,
+    pub n: u64,
+    pub p_value: f64,
+    /// A detection is pending: the next update re-seeds.
+    pub drift: bool,
+}
 
 /// A running Prob CUSUM detector.
 #[derive(Debug, Clone)]
@@ -178,6 +194,32 @@ impl ProbCusum {
         self.n
     }
 
+    fn resolved_params(&self) -> ProbCusumParams {
+        ProbCusumParams {
+            p_limit: self.p_limit,
+            mu: self.mu,
+            sigma: self.sigma,
+            seed_size: self.seed_size,
+            alternative: Some(self.alternative),
+            seed: Some(self.seed),
+        }
+    }
+
+    /// A copy of this detector carrying on from `s`, once `s` is checked.
+    fn restored(&self, s: ProbCusumState) -> Result<Self, StateError> {
+        same_params(NAME, &s.params, &self.resolved_params())?;
+        finite(NAME, "sum", &[s.sum])?;
+        probability(NAME, "p_value", s.p_value)?;
+        Ok(Self {
+            rng: s.rng,
+            sum: s.sum,
+            n: s.n,
+            p_value: s.p_value,
+            drift: s.drift,
+            ..self.clone()
+        })
+    }
+
     /// Restarts the sum from `seed_size` reference values drawn without replacement
     /// (selection sampling: each value is taken with probability needed / remaining).
     fn reseed(&mut self) {
@@ -253,6 +295,27 @@ impl Detector for ProbCusum {
             ),
             ("seed", self.seed.to_string()),
         ]
+    }
+
+    fn state(&self) -> DetectorState {
+        DetectorState::ProbCusum(ProbCusumState {
+            params: self.resolved_params(),
+            rng: self.rng.clone(),
+            sum: self.sum,
+            n: self.n,
+            p_value: self.p_value,
+            drift: self.drift,
+        })
+    }
+
+    fn with_state(&self, state: DetectorState) -> Result<Box<dyn Detector>, StateError> {
+        match state {
+            DetectorState::ProbCusum(s) => Ok(Box::new(self.restored(s)?)),
+            other => Err(StateError::Kind {
+                saved: other.name(),
+                running: NAME,
+            }),
+        }
     }
 }
 

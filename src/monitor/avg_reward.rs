@@ -1,6 +1,6 @@
-use super::{Monitor, MonitorError};
+use super::{Monitor, MonitorError, MonitorState};
 use crate::data::TransitionRef;
-use crate::detect::DriftDirection;
+use crate::detect::{DriftDirection, StateError};
 use crate::model::MonitorKind;
 
 /// AveStepRew-W: the mean of the last `W` step rewards. Gives no score until `W` rewards have
@@ -8,7 +8,7 @@ use crate::model::MonitorKind;
 /// reference run into production; we do not).
 ///
 /// The window runs across episode boundaries: it is a moving mean over steps.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct AvgRewardMonitor {
     window: Vec<f64>,
     next: usize,
@@ -63,6 +63,57 @@ impl Monitor for AvgRewardMonitor {
 
     fn reset(&mut self) {
         *self = Self::new(self.window.len());
+    }
+
+    fn state(&self) -> MonitorState {
+        MonitorState::AvgReward {
+            window: self.window.clone(),
+            next: self.next,
+            filled: self.filled,
+            sum: self.sum,
+            since_resum: self.since_resum,
+        }
+    }
+
+    fn with_state(&self, state: MonitorState) -> Result<Box<dyn Monitor>, StateError> {
+        const OWNER: &str = "avg-reward monitor";
+        let bad = |field, reason| StateError::Invalid {
+            owner: OWNER,
+            field,
+            reason,
+        };
+        let MonitorState::AvgReward {
+            window,
+            next,
+            filled,
+            sum,
+            since_resum,
+        } = state
+        else {
+            return Err(bad("state", format!("is a {} monitor's", state.name())));
+        };
+        let w = self.window.len();
+        if window.len() != w {
+            return Err(bad(
+                "window",
+                format!("holds {} rewards, this monitor's {w}", window.len()),
+            ));
+        }
+        if next >= w || since_resum >= w {
+            return Err(bad(
+                "next, since_resum",
+                format!("{next} and {since_resum} must be below the window {w}"),
+            ));
+        }
+        crate::detect::finite_values(OWNER, "window", &window)?;
+        crate::detect::finite_values(OWNER, "sum", &[sum])?;
+        Ok(Box::new(Self {
+            window,
+            next,
+            filled,
+            sum,
+            since_resum,
+        }))
     }
 }
 

@@ -1,8 +1,9 @@
 use std::sync::Arc;
 
+use super::MonitorState;
 use super::{LoadedModel, Monitor, MonitorError, check_transition, mse};
 use crate::data::TransitionRef;
-use crate::detect::DriftDirection;
+use crate::detect::{DriftDirection, StateError};
 use crate::model::{LabelTransform, MonitorKind, ScoreSettings};
 
 /// The one definition of the GP monitors' regression problems, shared by the monitors and the
@@ -47,7 +48,7 @@ pub fn gp_example(
 /// training environment's dynamics explain the action the agent took; if the world changes,
 /// `(S_t, S_{t+1} - S_t)` no longer implies `A_t` and the error grows. GPState is a forward
 /// model of the state change.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct GpMonitor {
     kind: MonitorKind,
     settings: ScoreSettings,
@@ -156,6 +157,26 @@ impl Monitor for GpMonitor {
 
     fn reset(&mut self) {
         self.episode_step = 0;
+    }
+
+    fn state(&self) -> MonitorState {
+        MonitorState::Gp {
+            episode_step: self.episode_step,
+        }
+    }
+
+    fn with_state(&self, state: MonitorState) -> Result<Box<dyn Monitor>, StateError> {
+        match state {
+            MonitorState::Gp { episode_step } => Ok(Box::new(Self {
+                episode_step,
+                ..self.clone()
+            })),
+            other => Err(StateError::Invalid {
+                owner: "gp monitor",
+                field: "state",
+                reason: format!("is an {} monitor's", other.name()),
+            }),
+        }
     }
 }
 

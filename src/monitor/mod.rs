@@ -12,17 +12,20 @@ mod gp;
 mod loaded;
 mod pipeline;
 mod source;
+mod state;
 
 pub use avg_reward::AvgRewardMonitor;
 pub use gp::{GpMonitor, gp_example};
 pub use loaded::{LoadedModel, avg_reward_reference};
 pub use pipeline::{
-    MAX_SIGN_WINDOW, OptionsError, Pipeline, PipelineError, PipelineOptions, SignRule, StepOutcome,
+    MAX_SIGN_WINDOW, OptionsError, Pipeline, PipelineError, PipelineOptions, PipelineState,
+    RestoreError, SignRule, StepOutcome,
 };
 pub use source::{MAX_WINDOW, ModelSource, RewardReference, SourceError};
+pub use state::MonitorState;
 
 use crate::data::TransitionRef;
-use crate::detect::DriftDirection;
+use crate::detect::{DriftDirection, StateError};
 use crate::model::MonitorKind;
 use crate::wire::Reason;
 
@@ -37,6 +40,11 @@ pub trait Monitor: Send + Sync + std::fmt::Debug {
     fn score(&mut self, tr: &TransitionRef<'_>) -> Result<Option<f64>, MonitorError>;
     /// Forgets per-agent history (the reward window).
     fn reset(&mut self);
+    /// The per-agent history as data (for checkpoints).
+    fn state(&self) -> MonitorState;
+    /// A monitor on the same model carrying on from `state`, once the state is checked to be
+    /// one this monitor could hold. `self` is left as it was either way.
+    fn with_state(&self, state: MonitorState) -> Result<Box<dyn Monitor>, StateError>;
 }
 
 /// Why a transition could not be scored. The transition is rejected; the monitor's state is

@@ -1,4 +1,8 @@
+mod checkpoint;
+
 use std::sync::Arc;
+
+pub use checkpoint::{PipelineState, RestoreError};
 
 use super::{LoadedModel, Monitor, MonitorError};
 use crate::data::TransitionRef;
@@ -450,6 +454,15 @@ mod tests {
         fn params(&self) -> Vec<(&'static str, String)> {
             vec![("threshold", self.0.to_string())]
         }
+        fn state(&self) -> crate::detect::DetectorState {
+            unreachable!("these tests take no checkpoints")
+        }
+        fn with_state(
+            &self,
+            _: crate::detect::DetectorState,
+        ) -> Result<Box<dyn Detector>, crate::detect::StateError> {
+            unreachable!("these tests take no checkpoints")
+        }
     }
 
     fn reward_model(window: usize) -> Arc<LoadedModel> {
@@ -566,6 +579,15 @@ mod tests {
         }
         fn params(&self) -> Vec<(&'static str, String)> {
             Vec::new()
+        }
+        fn state(&self) -> crate::detect::DetectorState {
+            unreachable!("these tests take no checkpoints")
+        }
+        fn with_state(
+            &self,
+            _: crate::detect::DetectorState,
+        ) -> Result<Box<dyn Detector>, crate::detect::StateError> {
+            unreachable!("these tests take no checkpoints")
         }
     }
 
