@@ -45,6 +45,37 @@ pub struct ReloadResult {
     pub result: String,
 }
 
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct CheckpointResult {
+    pub result: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct Outcome {
+    pub outcome: String,
+}
+
+/// What became of a checkpoint handed to the writer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CheckpointWrite {
+    Ok,
+    Failed,
+    /// The previous one was still being written.
+    Skipped,
+}
+
+impl CheckpointWrite {
+    pub const ALL: [CheckpointWrite; 3] = [Self::Ok, Self::Failed, Self::Skipped];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Ok => "ok",
+            Self::Failed => "failed",
+            Self::Skipped => "skipped",
+        }
+    }
+}
+
 /// Family names and help texts.
 const HELP: &[(&str, &str)] = &[
     (
@@ -132,6 +163,30 @@ const HELP: &[(&str, &str)] = &[
         "envdrift_http_connections_timed_out",
         "HTTP connections closed because no complete request head came within http.header_read_timeout (half-sent requests and idle keep-alive connections)",
     ),
+    (
+        "envdrift_checkpoint_writes",
+        "Checkpoints of the detectors' state, by result (ok, failed, skipped: the previous one was still being written)",
+    ),
+    (
+        "envdrift_checkpoint_last_bytes",
+        "Size of the last checkpoint written",
+    ),
+    (
+        "envdrift_checkpoint_last_write_seconds",
+        "Time the last checkpoint took to write and sync",
+    ),
+    (
+        "envdrift_checkpoint_last_success_timestamp_seconds",
+        "Unix time of the last checkpoint written (0: none yet)",
+    ),
+    (
+        "envdrift_checkpoint_loads",
+        "Checkpoints read at start, by result (restored, none, unreadable, off)",
+    ),
+    (
+        "envdrift_checkpoint_pipelines",
+        "Pipelines of the checkpoint read at start, by outcome (restored, or why they started fresh or were dropped)",
+    ),
 ];
 
 fn help(name: &str) -> &'static str {
@@ -163,6 +218,12 @@ pub struct Metrics {
     pub fleet_skipped: Counter,
     pub fleet_released: Counter,
     pub http: HttpConnections,
+    pub checkpoint_writes: Family<CheckpointResult, Counter>,
+    pub checkpoint_last_bytes: Gauge,
+    pub checkpoint_last_write_seconds: FloatGauge,
+    pub checkpoint_last_success: Gauge,
+    pub checkpoint_loads: Family<CheckpointResult, Counter>,
+    pub checkpoint_pipelines: Family<Outcome, Counter>,
 }
 
 /// The HTTP server's connection accounting (`http_server.rs`).
@@ -283,8 +344,82 @@ impl Metrics {
             help("envdrift_http_connections_timed_out"),
             m.http.timed_out.clone(),
         );
+        r.register(
+            "envdrift_checkpoint_writes",
+            help("envdrift_checkpoint_writes"),
+            m.checkpoint_writes.clone(),
+        );
+        r.register(
+            "envdrift_checkpoint_last_bytes",
+            help("envdrift_checkpoint_last_bytes"),
+            m.checkpoint_last_bytes.clone(),
+        );
+        r.register(
+            "envdrift_checkpoint_last_write_seconds",
+            help("envdrift_checkpoint_last_write_seconds"),
+            m.checkpoint_last_write_seconds.clone(),
+        );
+        r.register(
+            "envdrift_checkpoint_last_success_timestamp_seconds",
+            help("envdrift_checkpoint_last_success_timestamp_seconds"),
+            m.checkpoint_last_success.clone(),
+        );
+        r.register(
+            "envdrift_checkpoint_loads",
+            help("envdrift_checkpoint_loads"),
+            m.checkpoint_loads.clone(),
+        );
+        r.register(
+            "envdrift_checkpoint_pipelines",
+            help("envdrift_checkpoint_pipelines"),
+            m.checkpoint_pipelines.clone(),
+        );
         m.zero_series();
         (m, r)
+    }
+
+    pub fn checkpoint_write(&self, result: CheckpointWrite) {
+        self.checkpoint_writes
+            .get_or_create(&CheckpointResult {
+                result: result.as_str().into(),
+            })
+            .inc();
+    }
+
+    /// A checkpoint written: counted, with its size, how long it took and when.
+    pub fn checkpoint_written(&self, bytes: usize, took: std::time::Duration, unix_ms: u64) {
+        self.checkpoint_write(CheckpointWrite::Ok);
+        self.checkpoint_last_bytes
+            .set(i64::try_from(bytes).unwrap_or(i64::MAX));
+        self.checkpoint_last_write_seconds.set(took.as_secs_f64());
+        self.checkpoint_last_success
+            .set(i64::try_from(unix_ms / 1000).unwrap_or(i64::MAX));
+    }
+
+    pub fn checkpoint_writes(&self, result: CheckpointWrite) -> u64 {
+        self.checkpoint_writes
+            .get_or_create(&CheckpointResult {
+                result: result.as_str().into(),
+            })
+            .get()
+    }
+
+    /// The checkpoint read at start: `restored`, `none`, `unreadable` or `off`.
+    pub fn checkpoint_load(&self, result: &str) {
+        self.checkpoint_loads
+            .get_or_create(&CheckpointResult {
+                result: result.into(),
+            })
+            .inc();
+    }
+
+    /// One pipeline of the checkpoint read at start, by what became of it.
+    pub fn checkpoint_pipeline(&self, outcome: &str) {
+        self.checkpoint_pipelines
+            .get_or_create(&Outcome {
+                outcome: outcome.into(),
+            })
+            .inc();
     }
 
     pub fn reject(&self, reason: crate::wire::Reason) {
@@ -308,6 +443,21 @@ impl Metrics {
         let _ = self.dropped.get_or_create(&Queue {
             queue: "ingest".to_string(),
         });
+        for w in CheckpointWrite::ALL {
+            let _ = self.checkpoint_writes.get_or_create(&CheckpointResult {
+                result: w.as_str().into(),
+            });
+        }
+        for result in ["restored", "none", "unreadable", "off"] {
+            let _ = self.checkpoint_loads.get_or_create(&CheckpointResult {
+                result: result.into(),
+            });
+        }
+        for outcome in super::checkpoint::RestoreOutcome::ALL {
+            let _ = self.checkpoint_pipelines.get_or_create(&Outcome {
+                outcome: outcome.as_str().into(),
+            });
+        }
     }
 
     /// Families without any series yet; the encoder leaves them out, we describe them anyway

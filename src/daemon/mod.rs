@@ -14,6 +14,7 @@
 
 pub mod alarms;
 pub mod bus;
+pub mod checkpoint;
 pub mod config;
 pub mod control;
 pub mod engine;
