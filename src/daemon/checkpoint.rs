@@ -27,6 +27,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use super::config::pattern_matches;
+use super::engine::Engine;
 use super::metrics::{CheckpointWrite, Metrics};
 use crate::detect::DetectorSpec;
 use crate::monitor::{PipelineOptions, PipelineState};
@@ -88,7 +90,8 @@ pub enum RestoreOutcome {
     FreshRefused,
     /// No configured monitor of that name watches the agent any more.
     DroppedMonitorGone,
-    /// The agent was not taken back (no monitor matches it, or `limits.max_agents`).
+    /// The agent was not taken back (no monitor matches it, this daemon does not subscribe
+    /// to it, another fleet member owns it, or `limits.max_agents`).
     DroppedAgent,
 }
 
@@ -396,6 +399,106 @@ fn write_one(path: &Path, bytes: &[u8], metrics: &Metrics) {
     }
 }
 
+/// Reads the checkpoint at start. A missing file is a first start; an unreadable one is
+/// reported loudly, set aside (`.bad`) and the daemon starts fresh: a damaged checkpoint must
+/// never keep the daemon from watching its agents.
+pub fn read_at_start(path: &Path, metrics: &Metrics) -> Option<Checkpoint> {
+    match load(path) {
+        Ok(Some(c)) => {
+            let pipelines: usize = c.agents.iter().map(|a| a.slots.len()).sum();
+            tracing::info!(path = %path.display(), agents = c.agents.len(), pipelines, taken_unix_ms = c.taken_unix_ms, written_by = %c.written_by, "checkpoint read");
+            metrics.checkpoint_load("restored");
+            Some(c)
+        }
+        Ok(None) => {
+            tracing::info!(path = %path.display(), "no checkpoint yet: every detector starts fresh");
+            metrics.checkpoint_load("none");
+            None
+        }
+        Err(e) => {
+            metrics.checkpoint_load("unreadable");
+            match set_aside(path) {
+                Ok(bad) => {
+                    tracing::error!(path = %path.display(), kept_as = %bad.display(), error = %e, "CHECKPOINT UNREADABLE: every detector starts fresh; the file is kept aside")
+                }
+                Err(e2) => {
+                    tracing::error!(path = %path.display(), error = %e, set_aside_error = %e2, "CHECKPOINT UNREADABLE: every detector starts fresh; the file could not be set aside")
+                }
+            }
+            None
+        }
+    }
+}
+
+/// Keeps the agents this daemon subscribes to (`bus.agents`, or the monitors' patterns): one
+/// outside them would hold a slot it never gets a message for. The others are logged and
+/// counted as not taken back.
+pub fn retain_subscribed(checkpoint: &mut Checkpoint, patterns: &[String], metrics: &Metrics) {
+    checkpoint.agents.retain(|a| {
+        let keep = patterns.iter().any(|p| pattern_matches(p, &a.name));
+        if !keep {
+            tracing::warn!(agent = %a.name, pipelines = a.slots.len(), "checkpoint: agent not restored: this daemon no longer subscribes to it");
+            for _ in &a.slots {
+                metrics.checkpoint_pipeline(RestoreOutcome::DroppedAgent.as_str());
+            }
+        }
+        keep
+    });
+}
+
+/// The processing thread's side of checkpoints: it takes one when due (between messages, so
+/// the state is consistent), encodes it and hands the bytes to the writer; at the end it takes
+/// the final one and waits until it is on disk.
+pub struct Checkpointer {
+    writer: Writer,
+    schedule: Schedule,
+    metrics: Metrics,
+}
+
+impl Checkpointer {
+    pub fn start(path: PathBuf, every: Duration, metrics: Metrics) -> std::io::Result<Self> {
+        Ok(Self {
+            writer: Writer::spawn(path, metrics.clone())?,
+            schedule: Schedule::new(every),
+            metrics,
+        })
+    }
+
+    /// How long the processing loop may wait for input before a checkpoint is due.
+    pub fn until_due(&self) -> Duration {
+        self.schedule.until_due()
+    }
+
+    /// Takes and hands over a checkpoint if one is due.
+    pub fn maybe_take(&mut self, engine: &Engine) {
+        if self.schedule.due()
+            && let Some(bytes) = self.take(engine)
+        {
+            self.writer.offer(bytes);
+        }
+    }
+
+    /// The final checkpoint, once every queued message is processed; returns once it is
+    /// written.
+    pub fn finish(self, engine: &Engine) {
+        let last = self.take(engine);
+        let agents = engine.agents();
+        self.writer.finish(last);
+        tracing::info!(agents, "final checkpoint done");
+    }
+
+    fn take(&self, engine: &Engine) -> Option<Vec<u8>> {
+        match encode(&engine.checkpoint()) {
+            Ok(bytes) => Some(bytes),
+            Err(e) => {
+                self.metrics.checkpoint_write(CheckpointWrite::Failed);
+                tracing::error!(error = %e, "checkpoint cannot be encoded");
+                None
+            }
+        }
+    }
+}
+
 /// When the processing thread takes the next periodic checkpoint.
 #[derive(Debug)]
 pub struct Schedule {
@@ -432,6 +535,7 @@ mod tests {
     use std::sync::Arc;
 
     use super::*;
+    use crate::daemon::view::AgentsView;
     use crate::detect::DetectorSpec;
     use crate::model::ReferenceStats;
     use crate::monitor::{LoadedModel, Pipeline};
@@ -555,6 +659,169 @@ mod tests {
         assert_eq!(load(&path).unwrap(), Some(c));
         assert_eq!(metrics.checkpoint_writes(CheckpointWrite::Ok), 1);
         assert!(metrics.checkpoint_last_bytes.get() > 0);
+    }
+
+    /// An engine on the given `[[monitor]]` tables, its metrics and view.
+    fn engine(monitors: &str) -> (Engine, Metrics, Arc<AgentsView>) {
+        let c = crate::daemon::Config::from_toml(monitors, None, Vec::new()).unwrap();
+        let defs = crate::daemon::monitor_def::load_all(&c.monitors).unwrap();
+        let (metrics, _) = Metrics::new();
+        let view = Arc::new(AgentsView::default());
+        let (tx, rx) = std::sync::mpsc::sync_channel(64);
+        std::thread::spawn(move || rx.iter().count());
+        let e = Engine::new(
+            "envdrift".into(),
+            defs,
+            crate::daemon::engine::EngineLimits::from_config(&c.limits),
+            metrics.clone(),
+            Arc::clone(&view),
+            tx,
+        );
+        (e, metrics, view)
+    }
+
+    const MONITORS: &str = r#"
+[[monitor]]
+name = "a"
+agents = ["x-*"]
+avg_reward = { window = 2, mu = 0.0, sigma = 1.0 }
+detector = { kind = "page-hinkley", threshold = 5.0 }
+[[monitor]]
+name = "b"
+avg_reward = { window = 3, mu = 0.0, sigma = 1.0 }
+detector = { kind = "kswin", window_size = 40, stat_size = 10 }
+options = { alarm_holdoff = 5 }
+"#;
+
+    /// Step `t` of an agent whose rewards fall by 2 every other 60 steps.
+    fn step(e: &mut Engine, agent: &str, t: u64) {
+        let x = ((t.wrapping_mul(2654435761) % 1000) as f64 / 1000.0 - 0.5) * 2.0;
+        let r = x - if (t / 60) % 2 == 1 { 2.0 } else { 0.0 };
+        let s = format!(r#"{{"obs":[0.0],"action":[0.0],"reward":{r},"next_obs":[0.0],"t":{t}}}"#);
+        e.handle(&format!("envdrift/{agent}/step"), false, s.as_bytes());
+    }
+
+    fn outcomes(m: &Metrics) -> Vec<(&'static str, u64)> {
+        RestoreOutcome::ALL
+            .iter()
+            .map(|o| {
+                let n = m
+                    .checkpoint_pipelines
+                    .get_or_create(&crate::daemon::metrics::Outcome {
+                        outcome: o.as_str().into(),
+                    })
+                    .get();
+                (o.as_str(), n)
+            })
+            .filter(|(_, n)| *n > 0)
+            .collect()
+    }
+
+    fn alarms(m: &Metrics, agent: &str, monitor: &str, detector: &str) -> u64 {
+        m.alarms
+            .get_or_create(&crate::daemon::metrics::AgentMonitorDetector {
+                agent: agent.into(),
+                monitor: monitor.into(),
+                detector: detector.into(),
+            })
+            .get()
+    }
+
+    #[test]
+    fn an_engine_restored_from_a_checkpoint_carries_on_where_the_first_stopped() {
+        let (mut first, m1, _) = engine(MONITORS);
+        for t in 0..130 {
+            step(&mut first, "x-1", t);
+            step(&mut first, "y-1", t);
+        }
+        let saved = decode(&encode(&first.checkpoint()).unwrap()).unwrap();
+        assert_eq!(saved.agents.len(), 2);
+        let (mut second, m2, view) = engine(MONITORS);
+        second.restore(saved);
+        assert_eq!(outcomes(&m2), vec![("restored", 3)]);
+        let j = view.json();
+        assert!(
+            j.iter()
+                .flat_map(|a| &a.monitors)
+                .all(|s| s.restored && s.pipeline_steps == 130)
+        );
+        assert_eq!(second.checkpoint().agents, first.checkpoint().agents);
+        // Both go on alike: the same alarms, the same state at the end.
+        let series = [
+            ("x-1", "a", "page-hinkley"),
+            ("x-1", "b", "kswin"),
+            ("y-1", "b", "kswin"),
+        ];
+        let before: Vec<u64> = series
+            .iter()
+            .map(|(a, m, d)| alarms(&m1, a, m, d))
+            .collect();
+        for t in 130..400 {
+            for e in [&mut first, &mut second] {
+                step(e, "x-1", t);
+                step(e, "y-1", t);
+            }
+        }
+        assert_eq!(second.checkpoint().agents, first.checkpoint().agents);
+        for ((a, m, d), b) in series.iter().zip(before) {
+            let after = alarms(&m1, a, m, d) - b;
+            assert!(after > 0, "{a} {m}: the stream must make the detector fire");
+            assert_eq!(alarms(&m2, a, m, d), after, "{a} {m}");
+        }
+    }
+
+    #[test]
+    fn a_pipeline_whose_model_detector_or_options_changed_starts_fresh_and_is_counted() {
+        let (mut first, _, _) = engine(MONITORS);
+        for t in 0..50 {
+            step(&mut first, "x-1", t);
+            step(&mut first, "y-1", t);
+        }
+        let saved = first.checkpoint();
+        let restore = |text: &str| {
+            let (mut e, m, view) = engine(text);
+            e.restore(saved.clone());
+            (outcomes(&m), view.json())
+        };
+        // "a" on another model (mu), "b" with another detector parameter.
+        let (o, j) = restore(
+            &MONITORS
+                .replace("window = 2, mu = 0.0", "window = 2, mu = 0.5")
+                .replace("stat_size = 10", "stat_size = 12"),
+        );
+        assert_eq!(
+            o,
+            vec![("fresh_model_changed", 1), ("fresh_detector_changed", 2)]
+        );
+        assert_eq!(j.len(), 2, "the agents come back all the same");
+        assert!(
+            j.iter()
+                .flat_map(|a| &a.monitors)
+                .all(|s| !s.restored && s.pipeline_steps == 0)
+        );
+        let (o, _) = restore(&MONITORS.replace("alarm_holdoff = 5", "alarm_holdoff = 6"));
+        assert_eq!(o, vec![("restored", 1), ("fresh_options_changed", 2)]);
+        // "a" gone, "b" no longer watching y-*: x-1 keeps b, loses a; y-1 is not taken back.
+        let only_b = MONITORS
+            .split("[[monitor]]")
+            .nth(2)
+            .map(|b| {
+                format!(
+                    "[[monitor]]{}",
+                    b.replace("name = \"b\"", "name = \"b\"\nagents = [\"x-*\"]")
+                )
+            })
+            .unwrap();
+        let (o, j) = restore(&only_b);
+        assert_eq!(
+            o,
+            vec![
+                ("restored", 1),
+                ("dropped_monitor_gone", 1),
+                ("dropped_agent", 1)
+            ]
+        );
+        assert_eq!(j.len(), 1);
     }
 
     proptest::proptest! {

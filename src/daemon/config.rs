@@ -53,6 +53,8 @@ pub struct Config {
     pub limits: LimitsConfig,
     #[serde(default)]
     pub fleet: FleetConfig,
+    #[serde(default)]
+    pub checkpoint: CheckpointConfig,
     #[serde(default, rename = "monitor")]
     pub monitors: Vec<MonitorConfig>,
     /// Where the configuration came from, so reload can read it again.
@@ -166,6 +168,35 @@ impl Default for AlarmsConfig {
         Self {
             log: PathBuf::from("alarms.jsonl"),
             memory: 100_000,
+        }
+    }
+}
+
+/// The detectors' state, saved so a restart carries on where it stopped (docs/operations.md,
+/// "Checkpoints"). On by default: an operator restarting for an upgrade expects detection to
+/// go on, not to be blind until every window refills; the file lives beside the alarm log,
+/// in the state directory the service can already write.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointConfig {
+    pub enabled: bool,
+    /// `None`: [`DEFAULT_CHECKPOINT_FILE`] in the alarm log's directory.
+    pub path: Option<PathBuf>,
+    /// Between periodic checkpoints: at most this much of every detector's history is lost
+    /// on a crash (none on a graceful stop, which writes a final one).
+    #[serde(deserialize_with = "duration")]
+    pub interval: Duration,
+}
+
+/// The checkpoint's file name when `checkpoint.path` is not set.
+pub const DEFAULT_CHECKPOINT_FILE: &str = "envdrift.checkpoint";
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            path: None,
+            interval: Duration::from_secs(60),
         }
     }
 }
@@ -334,6 +365,9 @@ const OVERRIDES: &[(&str, &str, &str, Kind)] = &[
         Kind::Str,
     ),
     ("LIMITS_SSE_BUFFER", "limits", "sse_buffer", Kind::Int),
+    ("CHECKPOINT_ENABLED", "checkpoint", "enabled", Kind::Bool),
+    ("CHECKPOINT_PATH", "checkpoint", "path", Kind::Str),
+    ("CHECKPOINT_INTERVAL", "checkpoint", "interval", Kind::Str),
 ];
 
 /// Variables under `ENVDRIFT_` that are not configuration overrides (read by the CLI).
@@ -344,6 +378,7 @@ enum Kind {
     Str,
     List,
     Int,
+    Bool,
 }
 
 /// Names of the environment variables that override the configuration, for docs and errors.
@@ -404,6 +439,9 @@ impl Config {
             fix(p);
         }
         fix(&mut self.alarms.log);
+        if let Some(p) = self.checkpoint.path.as_mut() {
+            fix(p);
+        }
         for m in &mut self.monitors {
             if let Some(p) = m.source.path_mut() {
                 fix(p);
@@ -535,6 +573,7 @@ impl Config {
                 ),
             ));
         }
+        self.validate_checkpoint()?;
         if self.monitors.is_empty() {
             return Err(invalid(
                 "monitor",
@@ -578,6 +617,39 @@ impl Config {
         Ok(())
     }
 
+    /// Where the checkpoint is kept, `None` when checkpoints are off.
+    pub fn checkpoint_path(&self) -> Option<PathBuf> {
+        let c = &self.checkpoint;
+        c.enabled.then(|| {
+            c.path
+                .clone()
+                .unwrap_or_else(|| self.alarms.log.with_file_name(DEFAULT_CHECKPOINT_FILE))
+        })
+    }
+
+    fn validate_checkpoint(&self) -> Result<(), ConfigError> {
+        let c = &self.checkpoint;
+        if c.path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
+            return Err(invalid("checkpoint.path", "must be a file path"));
+        }
+        if self.checkpoint_path().as_ref() == Some(&self.alarms.log) {
+            return Err(invalid(
+                "checkpoint.path",
+                "must not be the alarm log's path (each rewrite would replace the log)",
+            ));
+        }
+        if !(Duration::from_secs(1)..=Duration::from_secs(86_400)).contains(&c.interval) {
+            return Err(invalid(
+                "checkpoint.interval",
+                format!(
+                    "must be between 1s and 24h, got {}",
+                    humantime::format_duration(c.interval)
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Sections a running daemon reads only at start (sockets, the alarm log, queue sizes):
     /// the one list of them. Sets each to `running`'s and returns the names of those that
     /// differed, which a reload reports as needing a restart.
@@ -600,6 +672,12 @@ impl Config {
         keep("alarms", &mut self.alarms, &running.alarms, &mut changed);
         keep("limits", &mut self.limits, &running.limits, &mut changed);
         keep("fleet", &mut self.fleet, &running.fleet, &mut changed);
+        keep(
+            "checkpoint",
+            &mut self.checkpoint,
+            &running.checkpoint,
+            &mut changed,
+        );
         changed
     }
 
@@ -660,6 +738,16 @@ fn apply_env(
                 })?;
                 toml::Value::Integer(n)
             }
+            Kind::Bool => match value.trim() {
+                "true" | "1" => toml::Value::Boolean(true),
+                "false" | "0" => toml::Value::Boolean(false),
+                _ => {
+                    return Err(invalid(
+                        var.clone(),
+                        format!("`{value}` is not true or false"),
+                    ));
+                }
+            },
         };
         let entry = table
             .entry(section.to_string())
@@ -990,6 +1078,49 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         let c = Config::from_toml(MINIMAL, None, env).unwrap();
         assert_eq!(c.http.header_read_timeout, Duration::from_millis(250));
         assert_eq!(c.http.max_connections, 3);
+    }
+
+    #[test]
+    fn the_checkpoint_sits_beside_the_alarm_log_unless_placed_or_off() {
+        let c = parse(&format!(
+            "{MINIMAL}\n[alarms]\nlog = \"/var/lib/e/alarms.jsonl\"\n"
+        ))
+        .unwrap();
+        assert_eq!(
+            c.checkpoint_path(),
+            Some(PathBuf::from("/var/lib/e/envdrift.checkpoint"))
+        );
+        assert_eq!(c.checkpoint.interval, Duration::from_secs(60));
+        let text = format!("{MINIMAL}\n[checkpoint]\npath = \"state/c.bin\"\ninterval = \"5m\"\n");
+        let c = Config::from_toml(&text, Some(Path::new("/etc/e/envdrift.toml")), []).unwrap();
+        assert_eq!(
+            c.checkpoint_path(),
+            Some(PathBuf::from("/etc/e/state/c.bin"))
+        );
+        assert_eq!(c.checkpoint.interval, Duration::from_secs(300));
+        let off = [(
+            "ENVDRIFT_CHECKPOINT_ENABLED".to_string(),
+            "false".to_string(),
+        )];
+        assert_eq!(
+            Config::from_toml(MINIMAL, None, off)
+                .unwrap()
+                .checkpoint_path(),
+            None
+        );
+        let e = err(&format!("{MINIMAL}\n[checkpoint]\ninterval = \"0s\"\n"));
+        assert!(e.starts_with("checkpoint.interval:"), "{e}");
+        let e = err(&format!("{MINIMAL}\n[checkpoint]\ninterval = \"often\"\n"));
+        assert!(e.contains("often"), "{e}");
+        let e = err(&format!(
+            "{MINIMAL}\n[checkpoint]\npath = \"alarms.jsonl\"\n"
+        ));
+        assert!(e.starts_with("checkpoint.path:"), "{e}");
+        let bad = [(
+            "ENVDRIFT_CHECKPOINT_ENABLED".to_string(),
+            "maybe".to_string(),
+        )];
+        assert!(Config::from_toml(MINIMAL, None, bad).is_err());
     }
 
     #[test]

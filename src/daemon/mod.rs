@@ -47,6 +47,7 @@ pub use reload::ReloadReport;
 
 use alarms::{Alarm, AlarmLog, AlarmStore};
 use bus::Inbound;
+use checkpoint::Checkpointer;
 use control::set_model_info;
 use engine::{Command, Engine, EngineLimits};
 use ingest::{IngestRx, IngestTx};
@@ -172,7 +173,7 @@ impl Daemon {
         let (ingest, ingest_rx) =
             ingest::queue(config.limits.ingest_queue, config.limits.ingest_queue_bytes);
         let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
-        let engine = Engine::new(
+        let mut engine = Engine::new(
             prefix.clone(),
             monitors.clone(),
             EngineLimits::from_config(&config.limits),
@@ -183,9 +184,10 @@ impl Daemon {
         .with_fleet(fleet.clone());
         let sweep_every = (config.limits.agent_idle_timeout / 8)
             .clamp(Duration::from_millis(100), Duration::from_secs(10));
+        let checkpointer = start_checkpoints(&config, &mut engine, &metrics).await?;
         let worker = std::thread::Builder::new()
             .name("envdrift-process".into())
-            .spawn(move || process(engine, ingest_rx, cmd_rx, sweep_every))
+            .spawn(move || process(engine, ingest_rx, cmd_rx, sweep_every, checkpointer))
             .map_err(|e| DaemonError::Internal(e.to_string()))?;
 
         let keys = shard::subscriptions(&prefix, &config.subscribed_patterns());
@@ -344,20 +346,49 @@ pub async fn run(
     daemon.shutdown().await
 }
 
+/// Reads the checkpoint (if checkpoints are on) into the engine and starts the writer.
+async fn start_checkpoints(
+    config: &Config,
+    engine: &mut Engine,
+    metrics: &Metrics,
+) -> Result<Option<Checkpointer>, DaemonError> {
+    let Some(path) = config.checkpoint_path() else {
+        tracing::info!("checkpoints are off: detectors start fresh at every start");
+        metrics.checkpoint_load("off");
+        return Ok(None);
+    };
+    let (p, m) = (path.clone(), metrics.clone());
+    let saved = tokio::task::spawn_blocking(move || checkpoint::read_at_start(&p, &m))
+        .await
+        .map_err(|e| DaemonError::Internal(e.to_string()))?;
+    if let Some(mut saved) = saved {
+        checkpoint::retain_subscribed(&mut saved, &config.subscribed_patterns(), metrics);
+        engine.restore(saved);
+    }
+    Checkpointer::start(path, config.checkpoint.interval, metrics.clone())
+        .map(Some)
+        .map_err(|e| DaemonError::Internal(e.to_string()))
+}
+
 /// The processing thread: messages in order, commands between messages, idle agents evicted
-/// every `sweep_every`, watchdog pings.
+/// every `sweep_every`, periodic checkpoints, watchdog pings; a final checkpoint once the
+/// queue is drained.
 fn process(
     mut engine: Engine,
     rx: IngestRx<zenoh::sample::Sample>,
     commands: mpsc::Receiver<Command>,
     sweep_every: Duration,
+    mut checkpointer: Option<Checkpointer>,
 ) {
     let binary = bus::binary_encoding();
     let mut watchdog = systemd::Watchdog::from_env();
     let tick = watchdog.tick().min(sweep_every);
     let mut last_sweep = Instant::now();
     loop {
-        match rx.recv_timeout(tick) {
+        let wait = checkpointer
+            .as_ref()
+            .map_or(tick, |c| c.until_due().min(tick));
+        match rx.recv_timeout(wait) {
             Ok(Inbound::Message(sample, len)) => {
                 let payload = sample.payload().to_bytes();
                 engine.handle(
@@ -381,7 +412,13 @@ fn process(
             engine.evict_idle(last_sweep);
             engine.set_queued_bytes(rx.queued_bytes());
         }
+        if let Some(c) = checkpointer.as_mut() {
+            c.maybe_take(&engine);
+        }
         watchdog.maybe_ping();
+    }
+    if let Some(c) = checkpointer {
+        c.finish(&engine);
     }
     tracing::info!(agents = engine.agents(), "processing stopped");
 }

@@ -3,7 +3,7 @@
 //! counters; the HTTP side only reads.
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, RwLock};
 
 use prometheus_client::metrics::counter::Counter;
@@ -29,6 +29,10 @@ pub struct SlotView {
     /// f64 bits of the last normalised score, `NONE` before the first.
     pub(super) last_score: AtomicU64,
     pub(super) last_t: AtomicU64,
+    /// The pipeline carries on from a checkpoint, or from the pipeline before a reload.
+    pub(super) restored: AtomicBool,
+    /// Steps the pipeline has scored, across restarts: what its detector's history covers.
+    pub(super) pipeline_steps: AtomicU64,
 }
 
 #[derive(Debug, Serialize)]
@@ -43,6 +47,8 @@ pub struct SlotJson {
     pub held: u64,
     pub last_score: Option<f64>,
     pub last_t: Option<u64>,
+    pub restored: bool,
+    pub pipeline_steps: u64,
 }
 
 impl SlotView {
@@ -60,6 +66,8 @@ impl SlotView {
             held: self.held.get(),
             last_score: (bits != NONE).then(|| f64::from_bits(bits)),
             last_t: (t != NONE).then_some(t),
+            restored: self.restored.load(Ordering::Relaxed),
+            pipeline_steps: self.pipeline_steps.load(Ordering::Relaxed),
         }
     }
 }
