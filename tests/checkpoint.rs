@@ -468,3 +468,98 @@ async fn the_binary_writes_its_final_checkpoint_on_sigterm() {
         "{s}"
     );
 }
+
+/// What a checkpoint of 1000 agents costs, each watched by GPAction (100 inducing points, obs
+/// 3, action 1, ADWIN) and AveStepRew-100 (Page-Hinkley) after 150 steps: its size, the time
+/// the processing thread spends taking and encoding it, the writer's time, and reading it
+/// back. Prints the figures (docs/operations.md, "Checkpoints"); checks that every pipeline
+/// comes back identical and bounds the size.
+#[test]
+fn a_checkpoint_of_1000_agents_restores_every_pipeline() {
+    use envdrift::daemon::engine::{Engine, EngineLimits};
+    use envdrift::daemon::metrics::Metrics;
+    use envdrift::daemon::monitor_def;
+    use envdrift::daemon::view::AgentsView;
+    use std::sync::Arc;
+
+    let dir = tempfile::tempdir().unwrap();
+    envdrift::model::synthetic_snapshot(MonitorKind::GpAction, 3, 1, 100, 7)
+        .unwrap()
+        .save(&dir.path().join("gp.envdrift"))
+        .unwrap();
+    let text = r#"
+[[monitor]]
+name = "gp-action"
+model = "gp.envdrift"
+detector = { kind = "adwin" }
+[[monitor]]
+name = "avg-reward-100"
+avg_reward = { window = 100, mu = 0.0, sigma = 1.0 }
+detector = { kind = "page-hinkley" }
+"#;
+    let config = parse(text, Some(&dir.path().join("envdrift.toml")));
+    let agents = 1000;
+    let engine = || {
+        let defs = monitor_def::load_all(&config.monitors).unwrap();
+        let (alarm_tx, alarm_rx) = std::sync::mpsc::sync_channel(1024);
+        std::thread::spawn(move || alarm_rx.iter().count());
+        let (metrics, _registry) = Metrics::new();
+        let e = Engine::new(
+            "envdrift".into(),
+            defs,
+            EngineLimits {
+                max_agents: agents,
+                ..EngineLimits::from_config(&config.limits)
+            },
+            metrics.clone(),
+            Arc::new(AgentsView::default()),
+            alarm_tx,
+        );
+        (e, metrics)
+    };
+    let (mut first, _) = engine();
+    for a in 0..agents {
+        for t in 0..150u64 {
+            let x = (t as f64 * 0.37 + a as f64).sin();
+            let s = format!(
+                r#"{{"obs":[{x},0.5,-0.5],"action":[{}],"reward":{},"next_obs":[{},0.5,-0.5],"t":{t}}}"#,
+                x * 0.2,
+                x * 0.1,
+                x * 0.9
+            );
+            first.handle(&format!("envdrift/agent-{a}/step"), false, s.as_bytes());
+        }
+    }
+    assert_eq!(first.agents(), agents);
+
+    let start = Instant::now();
+    let taken = first.checkpoint();
+    let bytes = checkpoint::encode(&taken).unwrap();
+    let take = start.elapsed();
+    let path = dir.path().join("envdrift.checkpoint");
+    let start = Instant::now();
+    checkpoint::write_atomic(&path, &bytes).unwrap();
+    let write = start.elapsed();
+    let start = Instant::now();
+    let read = checkpoint::decode(&std::fs::read(&path).unwrap()).unwrap();
+    let (mut second, metrics) = engine();
+    second.restore(read);
+    let restore = start.elapsed();
+    println!(
+        "checkpoint of {agents} agents x 2 pipelines: {} bytes ({:.0} per agent); take + encode {:.1} ms, write + fsync {:.1} ms, read + restore {:.1} ms",
+        bytes.len(),
+        bytes.len() as f64 / agents as f64,
+        take.as_secs_f64() * 1e3,
+        write.as_secs_f64() * 1e3,
+        restore.as_secs_f64() * 1e3,
+    );
+    let restored = metrics
+        .checkpoint_pipelines
+        .get_or_create(&envdrift::daemon::metrics::Outcome {
+            outcome: "restored".into(),
+        })
+        .get();
+    assert_eq!(restored, 2 * agents as u64);
+    assert_eq!(second.checkpoint().agents, taken.agents);
+    assert!(bytes.len() < agents * 4096, "{} bytes", bytes.len());
+}

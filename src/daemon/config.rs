@@ -892,6 +892,10 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
             c.alarms.log,
             PathBuf::from("/var/lib/envdrift/alarms.jsonl")
         );
+        assert_eq!(
+            c.checkpoint_path(),
+            Some(PathBuf::from("/var/lib/envdrift/envdrift.checkpoint"))
+        );
         assert!(matches!(
             c.monitors[1].detector,
             DetectorSpec::PageHinkley(_)

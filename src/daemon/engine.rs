@@ -8,6 +8,9 @@
 //! silent for `agent_idle_timeout` is evicted with its metric series; vectors are checked
 //! against the models' sizes (or `max_dimension`) before anything is buffered, so an agent
 //! holds a few model-sized vectors however large its messages were.
+//!
+//! Checkpoints: [`Engine::checkpoint`] exports every slot's pipeline state, and
+//! [`Engine::restore`] takes a checkpoint back at start (`daemon/checkpoint.rs`).
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -97,7 +100,8 @@ pub enum Command {
         reply: tokio::sync::oneshot::Sender<bool>,
     },
     /// A new set of monitors (after reload). Agents keep the pipelines of monitors that did
-    /// not change (same `Arc`) and get fresh ones for the others.
+    /// not change (same `Arc`); a monitor that changed gets new pipelines, which carry the
+    /// old ones' state over when the model, detector and options are the same.
     Swap {
         monitors: Vec<Arc<MonitorDef>>,
         reply: tokio::sync::oneshot::Sender<()>,

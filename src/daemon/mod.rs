@@ -6,11 +6,13 @@
 //!   then Zenoh publish, /alarms store, SSE broadcast)
 //! HTTP (axum, tokio) reads shared views and metrics; reset and reload are commands the
 //!   processing thread applies between messages.
+//! processing thread --every checkpoint.interval and at stop: encoded pipeline states-->
+//!   checkpoint writer thread (temp file, fsync, rename); read back at start
 //! ```
 //!
 //! Zenoh's threads never block on us (a full queue drops and counts), the processing thread
-//! never waits on disk (alarms go to their own thread), and an alarm is on disk before it is
-//! published anywhere.
+//! never waits on disk (alarms and checkpoints go to their own threads), and an alarm is on
+//! disk before it is published anywhere.
 
 pub mod alarms;
 pub mod bus;
@@ -269,7 +271,8 @@ impl Daemon {
     }
 
     /// Graceful stop: readiness fails first, intake stops, queued messages are processed,
-    /// the alarm log is synced and queued alarms published, then HTTP and Zenoh close.
+    /// the final checkpoint is written, the alarm log is synced and queued alarms published,
+    /// then HTTP and Zenoh close.
     pub async fn shutdown(self) -> Result<(), DaemonError> {
         tracing::info!("stopping");
         self.ready.store(false, Ordering::SeqCst);
