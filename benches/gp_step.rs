@@ -2,7 +2,8 @@
 //! score, normalise, detector update), with 100 inducing points at GP input dims 6 (obs 3,
 //! Pendulum-like) and 22 (obs 11, Reacher-like).
 //!
-//! `cargo bench --bench gp_step`
+//! `cargo bench --bench gp_step`; `bash bench/gp_floor.sh` runs the mean benches beside the C
+//! floor kernel (../shared/bench/gp_floor.c) in one go and prints the ratios.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -40,6 +41,16 @@ fn bench(c: &mut Criterion) {
                 gp.predict_mean_into(black_box(&x), &mut scratch, &mut out);
                 black_box(out[0])
             })
+        });
+
+        // One output's mean alone: the vector path beside the format-3 scalar path it
+        // replaced (point-major, scalar exp), on the same standardised input.
+        let one = &gp.outputs[0];
+        c.bench_function(&format!("gp_mean_one_output/vector/m100_d{d}"), |b| {
+            b.iter(|| black_box(one.predict_mean(black_box(&x))))
+        });
+        c.bench_function(&format!("gp_mean_one_output/reference/m100_d{d}"), |b| {
+            b.iter(|| black_box(one.predict_mean_reference(black_box(&x))))
         });
 
         for detector in ["page-hinkley", "adwin", "kswin", "prob-cusum"] {

@@ -14,6 +14,7 @@
 
 mod cholesky;
 mod kernel;
+pub mod kernel_sum;
 mod model;
 mod sparse_gp;
 mod standardize;

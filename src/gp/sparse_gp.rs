@@ -3,6 +3,7 @@ use faer::linalg::solvers::Solve;
 use serde::{Deserialize, Serialize};
 
 use super::kernel::positive;
+use super::kernel_sum::{padded, weighted_kernel_sum};
 use super::{GpError, SeArd, cholesky_jittered};
 
 /// One output dimension's sparse variational GP: kernel, constant mean, Gaussian noise,
@@ -27,13 +28,17 @@ pub struct SparseGp {
     cache: Cache,
 }
 
+/// Model format 4 lays this out for the vectorised mean (`kernel_sum.rs`); formats 1 to 3
+/// stored `z_scaled` point-major and `alpha` unpadded, and [`SparseGp::upgrade_cache`]
+/// converts them at load.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct Cache {
-    /// `Z / l`, row-major, so a step scales `x` once per dimension, not once per point.
+    /// `Z / l`, dimension-major (`d` rows of `padded(m)`), zero-padded: a step scales `x` once
+    /// per dimension, and the distances to four points accumulate in four SIMD lanes.
     z_scaled: Vec<f64>,
     /// `1 / l` per input dimension.
     inv_lengthscales: Vec<f64>,
-    /// `outputscale * K^{-1} m`.
+    /// `outputscale * K^{-1} m`, zero-padded to `padded(m)`.
     alpha: Vec<f64>,
     /// `K^{-1} - K^{-1} S K^{-1}`, row-major.
     var_b: Vec<f64>,
@@ -94,14 +99,15 @@ impl SparseGp {
             }
         }
         let inv_lengthscales: Vec<f64> = kernel.lengthscales.iter().map(|l| 1.0 / l).collect();
-        let z_scaled = inducing
+        let point_major: Vec<f64> = inducing
             .chunks_exact(d)
             .flat_map(|z| z.iter().zip(&inv_lengthscales).map(|(z, il)| z * il))
             .collect();
+        let alpha: Vec<f64> = (0..m).map(|i| kernel.outputscale * alpha[(i, 0)]).collect();
         let cache = Cache {
-            z_scaled,
+            z_scaled: dimension_major(&point_major, m, d),
             inv_lengthscales,
-            alpha: (0..m).map(|i| kernel.outputscale * alpha[(i, 0)]).collect(),
+            alpha: pad(alpha),
             var_b,
         };
         let gp = Self {
@@ -134,13 +140,53 @@ impl SparseGp {
         self.validate_cache()
     }
 
-    fn validate_cache(&self) -> Result<(), GpError> {
+    /// A GP read from a model file of format 1 to 3: its cache was point-major and unpadded.
+    /// Re-lays it out (the same numbers, moved), so old files serve exactly what they served.
+    pub(crate) fn upgrade_cache(&mut self) -> Result<(), GpError> {
         let (m, d) = (self.num_inducing(), self.input_dim());
-        let c = &self.cache;
+        let c = &mut self.cache;
         for (what, v, expected) in [
             ("cache z_scaled", &c.z_scaled, m * d),
-            ("cache inv_lengthscales", &c.inv_lengthscales, d),
             ("cache alpha", &c.alpha, m),
+        ] {
+            if v.len() != expected {
+                return Err(GpError::Dimension {
+                    what,
+                    expected,
+                    got: v.len(),
+                });
+            }
+        }
+        c.z_scaled = dimension_major(&c.z_scaled, m, d);
+        c.alpha = pad(std::mem::take(&mut c.alpha));
+        Ok(())
+    }
+
+    /// The cache as formats 1 to 3 stored it (point-major, unpadded): for the tests that write
+    /// old files.
+    #[cfg(test)]
+    pub(crate) fn downgrade_cache(&mut self) {
+        let (m, d) = (self.num_inducing(), self.input_dim());
+        let mp = padded(m);
+        let c = &mut self.cache;
+        let mut pm = vec![0.0; m * d];
+        for j in 0..m {
+            for k in 0..d {
+                pm[j * d + k] = c.z_scaled[k * mp + j];
+            }
+        }
+        c.z_scaled = pm;
+        c.alpha.truncate(m);
+    }
+
+    fn validate_cache(&self) -> Result<(), GpError> {
+        let (m, d) = (self.num_inducing(), self.input_dim());
+        let mp = padded(m);
+        let c = &self.cache;
+        for (what, v, expected) in [
+            ("cache z_scaled", &c.z_scaled, mp * d),
+            ("cache inv_lengthscales", &c.inv_lengthscales, d),
+            ("cache alpha", &c.alpha, mp),
             ("cache var_b", &c.var_b, m * m),
         ] {
             if v.len() != expected {
@@ -154,6 +200,10 @@ impl SparseGp {
                 return Err(GpError::NonFinite { what });
             }
         }
+        // Padding must weigh nothing.
+        if c.alpha[m..].iter().any(|a| *a != 0.0) {
+            return Err(GpError::Invalid("cache alpha: padding is not zero".into()));
+        }
         Ok(())
     }
 
@@ -165,21 +215,49 @@ impl SparseGp {
         self.q_mean.len()
     }
 
-    /// Latent predictive mean at a standardised input: `m` exponentials, no allocation.
+    /// Latent predictive mean at a standardised input: `m` exponentials, four at a time
+    /// where the CPU allows (`kernel_sum.rs`), no allocation.
     #[inline]
     pub fn predict_mean(&self, x: &[f64]) -> f64 {
         let c = &self.cache;
+        self.mean + weighted_kernel_sum(&c.z_scaled, x, &c.inv_lengthscales, &c.alpha)
+    }
+
+    /// The predictive mean as envdrift computed it up to model format 3: point by point from
+    /// the inducing inputs, with scalar `exp`. The reference the vectorised path is measured
+    /// and checked against (benches, tests); not for serving.
+    pub fn predict_mean_reference(&self, x: &[f64]) -> f64 {
+        let c = &self.cache;
         let d = c.inv_lengthscales.len();
         let mut acc = 0.0;
-        for (z, a) in c.z_scaled.chunks_exact(d).zip(&c.alpha) {
+        for (z, a) in self.inducing.chunks_exact(d).zip(&c.alpha) {
             let mut r = 0.0;
             for ((xk, zk), il) in x.iter().zip(z).zip(&c.inv_lengthscales) {
-                let t = xk * il - zk;
+                let t = xk * il - zk * il;
                 r += t * t;
             }
             acc += a * (-0.5 * r).exp();
         }
         self.mean + acc
+    }
+
+    /// `sum_j |alpha_j k_j(x)|`: the scale of the mean's terms. Against `|mean - c|` it is the
+    /// prediction's condition number (a fit that cancels large terms has one of thousands),
+    /// and floating-point sums of those terms in any order agree to a few ulp of it, not of
+    /// the mean. Diagnostics and tests; not for serving.
+    pub fn mean_term_scale(&self, x: &[f64]) -> f64 {
+        let c = &self.cache;
+        let d = c.inv_lengthscales.len();
+        let mut acc = 0.0;
+        for (z, a) in self.inducing.chunks_exact(d).zip(&c.alpha) {
+            let mut r = 0.0;
+            for ((xk, zk), il) in x.iter().zip(z).zip(&c.inv_lengthscales) {
+                let t = xk * il - zk * il;
+                r += t * t;
+            }
+            acc += (a * (-0.5 * r).exp()).abs();
+        }
+        acc
     }
 
     /// Latent predictive mean and variance at a standardised input, allocation-free: `kbuf`
@@ -188,17 +266,25 @@ impl SparseGp {
     #[inline]
     pub fn predict_mean_var(&self, x: &[f64], kbuf: &mut [f64]) -> (f64, f64) {
         let c = &self.cache;
-        let d = c.inv_lengthscales.len();
-        let m = c.alpha.len();
+        let m = self.q_mean.len();
+        let mp = c.alpha.len();
         let k = &mut kbuf[..m];
-        let mut acc = 0.0;
-        for ((z, a), kz) in c.z_scaled.chunks_exact(d).zip(&c.alpha).zip(k.iter_mut()) {
-            let mut r = 0.0;
-            for ((xk, zk), il) in x.iter().zip(z).zip(&c.inv_lengthscales) {
-                let t = xk * il - zk;
-                r += t * t;
+        k.fill(0.0);
+        // Dimension-major, as the cache is laid out: the inner loop runs over points.
+        for (row, (xk, il)) in c
+            .z_scaled
+            .chunks_exact(mp)
+            .zip(x.iter().zip(&c.inv_lengthscales))
+        {
+            let xs = xk * il;
+            for (r, z) in k.iter_mut().zip(row) {
+                let t = xs - z;
+                *r += t * t;
             }
-            *kz = (-0.5 * r).exp();
+        }
+        let mut acc = 0.0;
+        for (kz, a) in k.iter_mut().zip(&c.alpha) {
+            *kz = (-0.5 * *kz).exp();
             acc += a * *kz;
         }
         let mut quad = 0.0;
@@ -216,6 +302,23 @@ impl SparseGp {
         let mut kbuf = vec![0.0; self.num_inducing()];
         self.predict_mean_var(x, &mut kbuf).1
     }
+}
+
+/// `m x d` row-major into `d` rows of `padded(m)`, zero-padded.
+fn dimension_major(point_major: &[f64], m: usize, d: usize) -> Vec<f64> {
+    let mp = padded(m);
+    let mut out = vec![0.0; d * mp];
+    for (j, z) in point_major.chunks_exact(d).enumerate() {
+        for (k, zk) in z.iter().enumerate() {
+            out[k * mp + j] = *zk;
+        }
+    }
+    out
+}
+
+fn pad(mut v: Vec<f64>) -> Vec<f64> {
+    v.resize(padded(v.len()), 0.0);
+    v
 }
 
 fn check_parts(

@@ -3,7 +3,7 @@
 //! ```text
 //! offset  size  field
 //! 0       8     magic  b"ENVDRIFT"
-//! 8       4     format version, u32 little-endian (this build writes 3, reads 1 to 3)
+//! 8       4     format version, u32 little-endian (this build writes 4, reads 1 to 4)
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      32    SHA-256 of the payload
 //! 52      ...   payload: the ModelSnapshot, bincode 2 (standard config) via serde
@@ -21,9 +21,10 @@ use super::ModelSnapshot;
 use crate::gp::GpError;
 
 pub const MAGIC: &[u8; 8] = b"ENVDRIFT";
-pub const FORMAT_VERSION: u32 = 3;
-/// Older versions this build still reads, converting them on load (`v1.rs`, `v2.rs`).
-pub const READS_VERSIONS: [u32; 3] = [1, 2, 3];
+pub const FORMAT_VERSION: u32 = 4;
+/// Older versions this build still reads, converting them on load (`v1.rs`, `v2.rs`; up to
+/// 3 the GP prediction cache is re-laid out, `SparseGp::upgrade_cache`).
+pub const READS_VERSIONS: [u32; 4] = [1, 2, 3, 4];
 const HEADER_LEN: usize = 8 + 4 + 8 + 32;
 
 #[derive(Debug, thiserror::Error)]
@@ -104,7 +105,7 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
     if Sha256::digest(body).as_slice() != &bytes[20..52] {
         return Err(SnapshotError::Checksum);
     }
-    let (snapshot, used): (ModelSnapshot, usize) = match version {
+    let (mut snapshot, used): (ModelSnapshot, usize) = match version {
         1 => {
             let (old, used): (super::v1::SnapshotV1, usize) = decode_payload(body)?;
             (old.upgrade()?, used)
@@ -120,6 +121,14 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
             "payload has {} bytes after the snapshot",
             body.len() - used
         )));
+    }
+    if version < 4
+        && let Some(gp) = snapshot.gp.as_mut()
+    {
+        // Formats 1 to 3 laid the prediction cache out point-major.
+        for output in &mut gp.outputs {
+            output.upgrade_cache()?;
+        }
     }
     snapshot.validate()?;
     Ok(snapshot)
@@ -298,7 +307,7 @@ mod tests {
     #[test]
     fn reads_format_version_1_as_the_papers_scoring() {
         let s = sample_snapshot();
-        let body = crate::model::v1::encode_v1_payload(&s);
+        let body = crate::model::v1::encode_v1_payload(&point_major(&s));
         let mut bytes = MAGIC.to_vec();
         bytes.extend_from_slice(&1u32.to_le_bytes());
         bytes.extend_from_slice(&(body.len() as u64).to_le_bytes());
@@ -326,6 +335,31 @@ mod tests {
         ));
     }
 
+    /// `s` with its GP caches as formats 1 to 3 laid them out.
+    fn point_major(s: &ModelSnapshot) -> ModelSnapshot {
+        let mut o = s.clone();
+        if let Some(gp) = o.gp.as_mut() {
+            for g in &mut gp.outputs {
+                g.downgrade_cache();
+            }
+        }
+        o
+    }
+
+    #[test]
+    fn reads_format_version_3_and_lays_its_cache_out_for_the_vector_path() {
+        let s = sample_snapshot();
+        let old = point_major(&s);
+        let body = bincode::serde::encode_to_vec(&old, bincode::config::standard()).unwrap();
+        let back = ModelSnapshot::from_bytes(&file_of_version(3, &body)).unwrap();
+        assert_eq!(back, s, "a v3 file upgrades to the same snapshot");
+        // Read as if it were v4, the old layout is refused rather than misread (unless the
+        // sizes happen to agree, which the padding rules out for this model's m).
+        let gp = s.gp.as_ref().unwrap();
+        assert_ne!(gp.outputs[0].num_inducing() % 4, 0);
+        assert!(ModelSnapshot::from_bytes(&file_of_version(4, &body)).is_err());
+    }
+
     fn file_of_version(version: u32, body: &[u8]) -> Vec<u8> {
         let mut bytes = MAGIC.to_vec();
         bytes.extend_from_slice(&version.to_le_bytes());
@@ -340,7 +374,7 @@ mod tests {
         let mut s = sample_snapshot();
         s.score.skip_after_reset = 3;
         s.score.kind = crate::model::ScoreKind::Ssr;
-        let bytes = file_of_version(2, &crate::model::v2::encode_v2_payload(&s));
+        let bytes = file_of_version(2, &crate::model::v2::encode_v2_payload(&point_major(&s)));
         let back = ModelSnapshot::from_bytes(&bytes).unwrap();
         assert_eq!(back, s, "a v2 file upgrades to the same snapshot");
         assert_eq!(back.score.compress, 0.0);

@@ -1,0 +1,198 @@
+//! The predictive mean's inner sum, `sum_j alpha_j exp(-r_j / 2)` with
+//! `r_j = sum_k (x_k - z_kj)^2`, over inducing points laid out dimension-major and padded to a
+//! multiple of [`LANES`]: the distances accumulate over four points at once in independent
+//! SIMD lanes, and the exponential is evaluated four at a time.
+//!
+//! Runtime CPU dispatch through `pulp` (faer's SIMD layer): AVX2 + FMA when the CPU has them
+//! (`pulp::x86::V3`), else a scalar loop over the same layout. The vector exponential is ours
+//! (pulp has none): range reduction `x = n ln 2 + r`, `|r| <= ln 2 / 2`, a degree-13 Taylor
+//! polynomial for `e^r` (truncation below 1e-17 relative), and `2^n` built in the exponent
+//! bits. Its error is a few ulp, against `f64::exp`'s correctly rounded-or-so result; the
+//! agreement of whole predictions with the scalar path is tested at 1e-12 relative.
+
+/// Inducing points per vector: the cache is padded to a multiple of this.
+pub const LANES: usize = 4;
+
+/// Points padded up to whole vectors.
+pub const fn padded(m: usize) -> usize {
+    m.div_ceil(LANES) * LANES
+}
+
+/// `sum_j alpha[j] * exp(-0.5 * sum_k (x[k] * il[k] - z[k * mp + j])^2)` for `j < mp`,
+/// where `mp = alpha.len()` is a multiple of [`LANES`] and padding has `alpha = 0`. `x` and
+/// `il` (inverse lengthscales) have one entry per input dimension.
+#[inline]
+pub fn weighted_kernel_sum(z: &[f64], x: &[f64], il: &[f64], alpha: &[f64]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(simd) = pulp::x86::V3::try_new() {
+        return simd.vectorize(|| v3::sum(simd, z, x, il, alpha));
+    }
+    scalar(z, x, il, alpha)
+}
+
+/// The same sum, one point at a time: the fallback on CPUs without AVX2 and FMA.
+pub fn scalar(z: &[f64], x: &[f64], il: &[f64], alpha: &[f64]) -> f64 {
+    let mp = alpha.len();
+    let mut acc = 0.0;
+    for (j, a) in alpha.iter().enumerate() {
+        let mut r = 0.0;
+        for (k, (xk, ilk)) in x.iter().zip(il).enumerate() {
+            let t = xk * ilk - z[k * mp + j];
+            r += t * t;
+        }
+        acc += a * (-0.5 * r).exp();
+    }
+    acc
+}
+
+#[cfg(target_arch = "x86_64")]
+mod v3 {
+    use pulp::x86::V3;
+    use pulp::{f64x4, u64x4};
+
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // ln 2 split so that `n * LN2_HI` is exact for the `n` that occur (|n| < 2^11).
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    /// Below this `exp` is under f64's smallest normal; the result is flushed to 0 (what
+    /// `f64::exp` returns there is a subnormal under 2.3e-308, far below any weight's ulp).
+    const MIN_ARG: f64 = -708.0;
+
+    #[inline(always)]
+    pub fn sum(simd: V3, z: &[f64], x: &[f64], il: &[f64], alpha: &[f64]) -> f64 {
+        let mp = alpha.len();
+        let mut acc = simd.splat_f64x4(0.0);
+        let mut j = 0;
+        while j + super::LANES <= mp {
+            let mut r = simd.splat_f64x4(0.0);
+            for (k, (&xk, &ilk)) in x.iter().zip(il).enumerate() {
+                let zk = load(&z[k * mp + j..k * mp + j + 4]);
+                let t = simd.sub_f64x4(simd.splat_f64x4(xk * ilk), zk);
+                // Multiply, then add (no FMA): the distance rounds exactly as the scalar
+                // path's, so the two differ only by the exponential and the summation order.
+                r = simd.add_f64x4(r, simd.mul_f64x4(t, t));
+            }
+            let e = exp(simd, simd.mul_f64x4(simd.splat_f64x4(-0.5), r));
+            acc = simd.mul_add_f64x4(load(&alpha[j..j + 4]), e, acc);
+            j += super::LANES;
+        }
+        let a: [f64; 4] = pulp::cast(acc);
+        (a[0] + a[1]) + (a[2] + a[3])
+    }
+
+    #[inline(always)]
+    fn load(s: &[f64]) -> f64x4 {
+        f64x4(s[0], s[1], s[2], s[3])
+    }
+
+    /// `e^x` for `x <= 0` (and moderately positive `x`), four lanes.
+    #[inline(always)]
+    pub fn exp(simd: V3, x: f64x4) -> f64x4 {
+        let tiny = simd.cmp_lt_f64x4(x, simd.splat_f64x4(MIN_ARG));
+        let x = simd.max_f64x4(x, simd.splat_f64x4(MIN_ARG));
+        let n = simd.round_f64x4(simd.mul_f64x4(x, simd.splat_f64x4(LOG2E)));
+        let r = simd.negate_mul_add_f64x4(n, simd.splat_f64x4(LN2_HI), x);
+        let r = simd.negate_mul_add_f64x4(n, simd.splat_f64x4(LN2_LO), r);
+        // e^r, |r| <= ln2/2: Horner on 1/k!, k = 13 down to 0.
+        const C: [f64; 14] = [
+            1.0 / 6_227_020_800.0,
+            1.0 / 479_001_600.0,
+            1.0 / 39_916_800.0,
+            1.0 / 3_628_800.0,
+            1.0 / 362_880.0,
+            1.0 / 40_320.0,
+            1.0 / 5_040.0,
+            1.0 / 720.0,
+            1.0 / 120.0,
+            1.0 / 24.0,
+            1.0 / 6.0,
+            0.5,
+            1.0,
+            1.0,
+        ];
+        let mut p = simd.splat_f64x4(C[0]);
+        for &c in &C[1..] {
+            p = simd.mul_add_f64x4(p, r, simd.splat_f64x4(c));
+        }
+        // 2^n: n + 1023 in the exponent field. n is a whole number in [-1022, 1024): adding
+        // 2^52 + 1023 puts n + 1023 in the low mantissa bits exactly.
+        let biased = simd.add_f64x4(n, simd.splat_f64x4(4_503_599_627_370_496.0 + 1023.0));
+        let bits: u64x4 = pulp::cast(biased);
+        let bits = simd.shl_const_u64x4::<52>(bits);
+        let scale: f64x4 = pulp::cast(bits);
+        let y = simd.mul_f64x4(p, scale);
+        simd.select_f64x4(tiny, simd.splat_f64x4(0.0), y)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn layout(m: usize, d: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let mp = padded(m);
+        let mut s = seed;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut z = vec![0.0; d * mp];
+        let mut alpha = vec![0.0; mp];
+        for j in 0..m {
+            alpha[j] = next() * 4.0;
+            for k in 0..d {
+                z[k * mp + j] = next() * 6.0;
+            }
+        }
+        let xs = (0..d).map(|_| next() * 3.0).collect();
+        (z, xs, alpha)
+    }
+
+    #[test]
+    fn vector_and_scalar_paths_agree() {
+        for (m, d) in [
+            (1, 1),
+            (3, 2),
+            (4, 6),
+            (22, 3),
+            (100, 6),
+            (101, 22),
+            (257, 14),
+        ] {
+            for seed in 0..20 {
+                let (z, xs, alpha) = layout(m, d, seed);
+                let il: Vec<f64> = (0..d).map(|k| 0.5 + 0.1 * k as f64).collect();
+                let v = weighted_kernel_sum(&z, &xs, &il, &alpha);
+                let s = scalar(&z, &xs, &il, &alpha);
+                let scale: f64 = alpha.iter().map(|a| a.abs()).sum::<f64>().max(1e-300);
+                assert!(
+                    (v - s).abs() <= 1e-13 * scale,
+                    "m {m} d {d} seed {seed}: {v} vs {s}"
+                );
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    proptest! {
+        #[test]
+        fn the_vector_exponential_is_within_a_few_ulp(x in -745.0f64..5.0) {
+            if let Some(simd) = pulp::x86::V3::try_new() {
+                let got: [f64; 4] = pulp::cast(simd.vectorize(
+                    || v3::exp(simd, pulp::f64x4(x, x * 0.5, x * 0.25, x * 0.125)),
+                ));
+                for (g, x) in got.iter().zip([x, x * 0.5, x * 0.25, x * 0.125]) {
+                    let want = x.exp();
+                    if x < -708.0 {
+                        prop_assert!(*g == 0.0 && want < 3e-308);
+                    } else {
+                        prop_assert!((g - want).abs() <= 4.0 * f64::EPSILON * want, "{x}: {g} vs {want}");
+                    }
+                }
+            }
+        }
+    }
+}
