@@ -14,7 +14,7 @@ for d in 6 22; do
     cc -O3 -march=native -ffast-math -DM=100 -DD="$d" -o "$out/floor$d" "$src" -lm
     "$out/floor$d" 2000000 | tee "$out/floor$d.txt"
 done
-cargo bench --bench gp_step -- 'gp_mean_one_output' 2>&1 | tee "$out/bench.txt" | grep -E "^gp_mean|time:" || true
+cargo bench --no-default-features --bench gp_step -- 'gp_mean_one_output' 2>&1 | tee "$out/bench.txt" | grep -E "^gp_mean|time:" || true
 python3 - "$out" <<'PY'
 import re, sys, pathlib
 out = pathlib.Path(sys.argv[1])
