@@ -26,6 +26,12 @@ pub const FORMAT_VERSION: u32 = 4;
 /// 3 the GP prediction cache is re-laid out, `SparseGp::upgrade_cache`).
 pub const READS_VERSIONS: [u32; 4] = [1, 2, 3, 4];
 const HEADER_LEN: usize = 8 + 4 + 8 + 32;
+/// The largest payload this build reads (1 GiB; a GP of 1,000 inducing points at input
+/// dimension 22 with 11 outputs is under 200 MB), and the top of bincode's decoding limit
+/// (`decode_payload`): bincode allocates a string's bytes before reading them, so without a
+/// limit a length prefix in a crafted payload (the checksum is no secret) asked for any amount
+/// of memory, and one above `isize::MAX` panicked (found by fuzz/fuzz_targets/model.rs).
+pub const MAX_PAYLOAD: u64 = 1 << 30;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
@@ -43,6 +49,8 @@ pub enum SnapshotError {
     UnsupportedVersion { found: u32 },
     #[error("model file is truncated: expected {expected} bytes, found {found}")]
     Truncated { expected: u64, found: u64 },
+    #[error("model payload of {len} bytes is larger than this build reads ({MAX_PAYLOAD})")]
+    TooLarge { len: u64 },
     #[error("model file has {extra} unexpected trailing bytes")]
     TrailingBytes { extra: u64 },
     #[error("model file is corrupted: checksum mismatch")]
@@ -91,6 +99,9 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
     let mut len = [0u8; 8];
     len.copy_from_slice(&bytes[12..20]);
     let len = u64::from_le_bytes(len);
+    if len > MAX_PAYLOAD {
+        return Err(SnapshotError::TooLarge { len });
+    }
     let body = &bytes[HEADER_LEN..];
     let found = body.len() as u64;
     if found < len {
@@ -134,11 +145,27 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
     Ok(snapshot)
 }
 
+/// The payload, with bincode's allocation limit set from its length: a valid payload's strings
+/// hold at most its own length in bytes, so the next power of two at or above it (at least
+/// 64 KiB; `MAX_PAYLOAD` at most, which `decode` has checked) refuses none, and bounds what a
+/// damaged length prefix can claim.
 fn decode_payload<T: serde::de::DeserializeOwned>(
     body: &[u8],
 ) -> Result<(T, usize), SnapshotError> {
-    bincode::serde::decode_from_slice(body, bincode::config::standard())
-        .map_err(|e| SnapshotError::Decode(e.to_string()))
+    fn limited<T: serde::de::DeserializeOwned, const L: usize>(
+        body: &[u8],
+    ) -> Result<(T, usize), SnapshotError> {
+        let config = bincode::config::standard().with_limit::<L>();
+        bincode::serde::decode_from_slice(body, config)
+            .map_err(|e| SnapshotError::Decode(e.to_string()))
+    }
+    match body.len() {
+        0..=0xFFFF => limited::<T, { 1 << 16 }>(body),
+        0x1_0000..=0xF_FFFF => limited::<T, { 1 << 20 }>(body),
+        0x10_0000..=0xFF_FFFF => limited::<T, { 1 << 24 }>(body),
+        0x100_0000..=0xFFF_FFFF => limited::<T, { 1 << 28 }>(body),
+        _ => limited::<T, { MAX_PAYLOAD as usize }>(body),
+    }
 }
 
 /// The id names the model's content: what it computes and what it was fitted from. When and by
@@ -281,6 +308,35 @@ mod tests {
         assert!(matches!(
             ModelSnapshot::from_bytes(&longer),
             Err(SnapshotError::TrailingBytes { extra: 1 })
+        ));
+    }
+
+    /// A file whose header and checksum are right but whose payload declares a string longer
+    /// than itself (here `meta.created_by`, "test", given a length of `u64::MAX`): an error,
+    /// not a capacity-overflow panic or an allocation of that size.
+    #[test]
+    fn a_length_prefix_beyond_the_payload_is_an_error() {
+        let bytes = sample_snapshot().to_bytes().unwrap();
+        let body = &bytes[HEADER_LEN..];
+        let at = body.windows(5).position(|w| w == b"\x04test").unwrap();
+        for prefix in [
+            &[253u8, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff][..],
+            &[252, 0xff, 0xff, 0xff, 0x7f],
+        ] {
+            let mut evil = body[..at].to_vec();
+            evil.extend_from_slice(prefix);
+            evil.extend_from_slice(&body[at + 1..]);
+            let err = ModelSnapshot::from_bytes(&file_of_version(3, &evil)).unwrap_err();
+            assert!(matches!(err, SnapshotError::Decode(_)), "{err}");
+        }
+        let err = decode_payload::<String>(&[253, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff])
+            .unwrap_err();
+        assert!(matches!(err, SnapshotError::Decode(_)), "{err}");
+        let mut huge = bytes.clone();
+        huge[12..20].copy_from_slice(&(MAX_PAYLOAD + 1).to_le_bytes());
+        assert!(matches!(
+            ModelSnapshot::from_bytes(&huge),
+            Err(SnapshotError::TooLarge { .. })
         ));
     }
 
