@@ -19,3 +19,8 @@ fi
 cargo build --bin envdrift
 ENVDRIFT_BIN="${ENVDRIFT_BIN:-${CARGO_TARGET_DIR:-$PWD/target}/debug/envdrift}" PATH="$PWD/.venv/bin:$PATH" \
     .venv/bin/python -m pytest clients/python/tests deploy/tests
+
+# Fuzzing, bounded (docs/fuzzing.md): every decoder's target for a fixed number of inputs from
+# the committed seeds, with a fixed seed; a crash or a broken invariant fails the suite. Built
+# in fuzz/target, never the root's target dir (other flags), after the root build is done.
+bash fuzz/run.sh bounded
