@@ -56,10 +56,12 @@ fuzz_target!(|data: &[u8]| {
     let spec = DetectorSpec::default_for("adwin").expect("adwin");
     let mut p = Pipeline::new(model.clone(), &spec, PipelineOptions::default())
         .expect("a pipeline on a loaded model");
-    let (od, ad) = (
-        model.snapshot.obs_dim.max(1),
-        model.snapshot.action_dim.max(1),
-    );
+    // AveStepRew reads rewards only: its declared dimensions (0 by convention) are unused.
+    let (od, ad) = match model.snapshot.gp {
+        Some(_) => (model.snapshot.obs_dim, model.snapshot.action_dim),
+        None => (3, 1),
+    };
+    assert!(od <= envdrift::model::MAX_DIM && ad <= envdrift::model::MAX_DIM);
     let obs = vec![0.5; od];
     let next_obs = vec![-0.25; od];
     let action = vec![0.1; ad];

@@ -188,6 +188,10 @@ pub struct TrainingMeta {
     pub notes: Vec<(String, String)>,
 }
 
+/// The largest observation or action dimension a model may declare (what the binary step
+/// batch's header can carry).
+pub const MAX_DIM: usize = u16::MAX as usize;
+
 /// A trained monitor, as stored on disk.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelSnapshot {
@@ -208,6 +212,15 @@ impl ModelSnapshot {
     /// Checks that the parts fit together: GP dimensions match the monitor kind and agent
     /// dimensions, reference statistics are usable.
     pub fn validate(&self) -> Result<(), SnapshotError> {
+        // The binary wire format's bound too. Past it a file of a few hundred bytes (the
+        // standardiser's raw width is a number, not a list) declared a GP input that every
+        // agent's pipeline then allocated: an out-of-memory abort at load (found by fuzzing).
+        if self.obs_dim > MAX_DIM || self.action_dim > MAX_DIM {
+            return Err(SnapshotError::Invalid(format!(
+                "observation and action dimensions must be at most {MAX_DIM}, got {} and {}",
+                self.obs_dim, self.action_dim
+            )));
+        }
         let needs_dims = !matches!(self.kind, MonitorKind::AvgReward { .. });
         if needs_dims && (self.obs_dim == 0 || self.action_dim == 0) {
             return Err(SnapshotError::Invalid(format!(

@@ -447,6 +447,21 @@ mod tests {
         assert!(err.to_string().contains("score compression"), "{err}");
     }
 
+    /// A GP whose standardiser declares a raw input billions wide (it reads one column of
+    /// it) fits a GPAction of as many observations: refused, where it used to validate and
+    /// have every pipeline allocate that input.
+    #[test]
+    fn rejects_dimensions_beyond_the_wire_format() {
+        let mut s = sample_snapshot();
+        s.obs_dim = 1 << 32;
+        s.gp.as_mut().unwrap().standardizer.input_dim = 2 << 32;
+        let err = s.validate().unwrap_err();
+        assert!(err.to_string().contains("at most 65535"), "{err}");
+        let mut s = sample_snapshot();
+        s.action_dim = 70_000;
+        assert!(s.validate().is_err());
+    }
+
     #[test]
     fn rejects_a_gp_of_the_wrong_shape() {
         let mut s = sample_snapshot();
