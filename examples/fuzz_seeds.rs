@@ -40,13 +40,61 @@ fn model_seeds(dir: &Path, name: &str, s: &ModelSnapshot) -> anyhow::Result<()> 
     )
 }
 
+/// A checkpoint of one Pendulum agent watched through the four detectors, after 120 steps,
+/// on the model the checkpoint target restores into (its id must match for the state's own
+/// checks to run).
+fn checkpoint_seeds(dir: &Path) -> anyhow::Result<()> {
+    use envdrift::daemon::checkpoint::{
+        self, AgentCheckpoint, Checkpoint, SlotCheckpoint, detector_text,
+    };
+    use envdrift::detect::DetectorSpec;
+    use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions};
+    let model = LoadedModel::new(synthetic_snapshot(MonitorKind::GpAction, 3, 1, 3, 1)?)?;
+    let run = steps(EnvKind::Pendulum, 120, 4)?;
+    let mut slots = Vec::new();
+    for det in ["adwin", "kswin", "page-hinkley", "prob-cusum"] {
+        let spec = DetectorSpec::default_for(det)?;
+        let options = PipelineOptions::default();
+        let mut p = Pipeline::new(model.clone(), &spec, options)?;
+        for s in &run {
+            let _ = p.step(&s.as_ref());
+        }
+        slots.push(SlotCheckpoint {
+            monitor: det.into(),
+            model_id: model.id.clone(),
+            detector: detector_text(&spec),
+            options,
+            state: p.checkpoint(),
+        });
+    }
+    let c = Checkpoint {
+        taken_unix_ms: 1,
+        written_by: "fuzz_seeds".into(),
+        agents: vec![AgentCheckpoint {
+            name: "pendulum-0".into(),
+            slots,
+        }],
+    };
+    let file = checkpoint::encode(&c)?;
+    write(dir, "four-detectors-file", &[&[0u8][..], &file].concat())?;
+    write(
+        dir,
+        "four-detectors-payload",
+        &[&[1u8][..], &file[52..]].concat(),
+    )
+}
+
 /// Every seed is accepted whole by its decoder (a seed the decoder refuses would only teach
 /// the fuzzer the first error path).
 fn check(out: &Path) -> anyhow::Result<()> {
     use envdrift::wire::{Reason, Sink, decode_action, decode_binary_steps, decode_json_steps};
     struct Count(usize, Vec<Reason>);
     impl Sink for Count {
-        fn transition(&mut self, _: &envdrift::data::TransitionRef<'_>, _: Option<u64>) {
+        fn transition(
+            &mut self,
+            _: &envdrift::data::TransitionRef<'_>,
+            _: envdrift::wire::StepMeta,
+        ) {
             self.0 += 1;
         }
         fn reject(&mut self, reason: Reason, _: &dyn std::fmt::Display) {
@@ -72,6 +120,9 @@ fn check(out: &Path) -> anyhow::Result<()> {
                 }
                 Some("model") if b[0] == 0 => ModelSnapshot::from_bytes(&b[1..]).is_ok(),
                 Some("model") => true,
+                Some("checkpoint") if b[0] == 0 => {
+                    envdrift::daemon::checkpoint::decode(&b[1..]).is_ok()
+                }
                 Some("config") => {
                     let text = std::str::from_utf8(&b)?;
                     envdrift::daemon::Config::from_toml(text, None, [])
@@ -151,6 +202,7 @@ fn main() -> anyhow::Result<()> {
     let mut flags = car.clone();
     flags[1].truncated = true;
     flags[2].t = None;
+    flags[0].episode_start = true;
     write(&d, "flags", &encode_binary_steps(&flags)?)?;
 
     let d = out.join("model");
@@ -170,6 +222,9 @@ fn main() -> anyhow::Result<()> {
     avg.reference =
         ReferenceStats::from_scores(&[-1.0, -0.5, -0.75]).map_err(anyhow::Error::msg)?;
     model_seeds(&d, "avg-reward", &avg)?;
+
+    let d = out.join("checkpoint");
+    checkpoint_seeds(&d)?;
 
     let d = out.join("config");
     let example = include_str!("../config/envdrift.toml");

@@ -22,7 +22,7 @@ unset CARGO_TARGET_DIR
 TGT=${FUZZ_TARGET_DIR:-$FUZZ/target}
 HOST=$(rustc -vV | sed -n 's/^host: //p')
 BIN=$TGT/$HOST/release
-ALL="json_state json_action json_steps binary_steps config model"
+ALL="json_state json_action json_steps binary_steps config model checkpoint"
 TARGETS=${TARGETS:-$ALL}
 
 # `--target` keeps RUSTFLAGS off build scripts and proc macros (they run in the compiler and

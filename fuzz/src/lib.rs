@@ -2,7 +2,7 @@
 //! every emitted step must pass whichever encoding carried it.
 
 use envdrift::data::{Transition, TransitionRef};
-use envdrift::wire::{Reason, Sink, StepMsg, check_step, decode_json_steps, encode_json};
+use envdrift::wire::{Reason, Sink, StepMeta, StepMsg, check_step, decode_json_steps, encode_json};
 
 /// The steps and rejections of one decode, in order.
 #[derive(Debug, Default, PartialEq)]
@@ -12,7 +12,7 @@ pub struct Collect {
 }
 
 impl Sink for Collect {
-    fn transition(&mut self, tr: &TransitionRef<'_>, t: Option<u64>) {
+    fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
         self.steps.push(Transition {
             obs: tr.obs.to_vec(),
             action: tr.action.to_vec(),
@@ -21,7 +21,8 @@ impl Sink for Collect {
             terminated: tr.terminated,
             truncated: tr.truncated,
             agent: None,
-            t,
+            t: meta.t,
+            episode_start: meta.episode_start,
         });
     }
     fn reject(&mut self, reason: Reason, _detail: &dyn std::fmt::Display) {
@@ -57,7 +58,8 @@ pub fn same_bits(a: &[Transition], b: &[Transition]) -> bool {
                 && bits(&x.action) == bits(&y.action)
                 && bits(&x.next_obs) == bits(&y.next_obs)
                 && x.reward.to_bits() == y.reward.to_bits()
-                && (x.terminated, x.truncated, x.t) == (y.terminated, y.truncated, y.t)
+                && (x.terminated, x.truncated, x.t, x.episode_start)
+                    == (y.terminated, y.truncated, y.t, y.episode_start)
         })
 }
 
@@ -65,7 +67,7 @@ pub fn same_bits(a: &[Transition], b: &[Transition]) -> bool {
 pub fn assert_json_round_trip(steps: &[Transition]) {
     let msgs: Vec<StepMsg> = steps
         .iter()
-        .map(|s| StepMsg::new(s.t, &s.as_ref()))
+        .map(|s| StepMsg::new(s.t, &s.as_ref()).starting(s.episode_start))
         .collect();
     let bytes = encode_json(&msgs);
     let mut back = Collect::default();

@@ -192,6 +192,9 @@ pub struct TrainingMeta {
 /// batch's header can carry).
 pub const MAX_DIM: usize = u16::MAX as usize;
 
+/// The longest AveStepRew window a model may declare (the configuration's bound too).
+pub const MAX_AVG_REWARD_WINDOW: usize = 1_000_000;
+
 /// A trained monitor, as stored on disk.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelSnapshot {
@@ -260,6 +263,15 @@ impl ModelSnapshot {
             return Err(SnapshotError::Invalid(
                 "avg-reward window must be at least 1".into(),
             ));
+        }
+        // Each agent's monitor allocates its window: a file claiming a window of 2^60 was an
+        // out-of-memory abort at load (found by fuzzing).
+        if let MonitorKind::AvgReward { window } = self.kind
+            && window > MAX_AVG_REWARD_WINDOW
+        {
+            return Err(SnapshotError::Invalid(format!(
+                "avg-reward window must be at most {MAX_AVG_REWARD_WINDOW}, got {window}"
+            )));
         }
         self.score.validate().map_err(SnapshotError::Invalid)?;
         self.reference.validate().map_err(SnapshotError::Invalid)

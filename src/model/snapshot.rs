@@ -462,6 +462,19 @@ mod tests {
         assert!(s.validate().is_err());
     }
 
+    /// An AveStepRew window of 2^60 (each agent's monitor allocates its window): refused,
+    /// where it used to validate and abort the loading process out of memory.
+    #[test]
+    fn rejects_an_avg_reward_window_no_monitor_could_hold() {
+        let mut s = sample_snapshot();
+        (s.kind, s.obs_dim, s.action_dim, s.gp) =
+            (MonitorKind::AvgReward { window: 1 << 60 }, 0, 0, None);
+        let err = s.validate().unwrap_err();
+        assert!(err.to_string().contains("at most 1000000"), "{err}");
+        s.kind = MonitorKind::AvgReward { window: 1_000_000 };
+        s.validate().unwrap();
+    }
+
     #[test]
     fn rejects_a_gp_of_the_wrong_shape() {
         let mut s = sample_snapshot();

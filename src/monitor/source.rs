@@ -10,7 +10,7 @@ use crate::data::read_transitions;
 use crate::model::{GivenStatsError, ReferenceStats, SnapshotError};
 
 /// The largest AveStepRew window: each agent keeps that many rewards.
-pub const MAX_WINDOW: usize = 1_000_000;
+pub const MAX_WINDOW: usize = crate::model::MAX_AVG_REWARD_WINDOW;
 
 /// A monitor's model: a trained file, or AveStepRew, which needs only reference statistics.
 #[derive(Debug, Clone, PartialEq)]
