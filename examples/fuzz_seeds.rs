@@ -14,7 +14,9 @@ use std::path::Path;
 
 use anyhow::Context;
 use envdrift::data::Transition;
-use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, synthetic_snapshot};
+use envdrift::model::{
+    FORMAT_VERSION, ModelSnapshot, MonitorKind, ReferenceStats, synthetic_snapshot,
+};
 use envdrift::sim::{EnvKind, EnvParams, Rollout};
 use envdrift::wire::{ActionMsg, StateMsg, StepMsg, encode_binary_steps, encode_json};
 
@@ -29,14 +31,15 @@ fn write(dir: &Path, name: &str, bytes: &[u8]) -> anyhow::Result<()> {
 }
 
 /// A model file as the model target reads it: a mode byte (even: the file as it is), or the
-/// mode byte 1, a version selector (2: format version 3) and the payload alone.
+/// mode byte 1, a version selector (v stands for format version v % FORMAT_VERSION + 1: the
+/// current one here) and the payload alone.
 fn model_seeds(dir: &Path, name: &str, s: &ModelSnapshot) -> anyhow::Result<()> {
     let file = s.to_bytes()?;
     write(dir, &format!("{name}-file"), &[&[0u8][..], &file].concat())?;
     write(
         dir,
         &format!("{name}-payload"),
-        &[&[1u8, 2][..], &file[52..]].concat(),
+        &[&[1u8, u8::try_from(FORMAT_VERSION - 1)?][..], &file[52..]].concat(),
     )
 }
 

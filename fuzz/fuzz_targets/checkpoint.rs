@@ -42,7 +42,9 @@ fuzz_target!(|data: &[u8]| {
         [_, rest @ ..] => rest.to_vec(),
         [] => return,
     };
-    let Ok(c) = checkpoint::decode(&file) else { return };
+    let Ok(c) = checkpoint::decode(&file) else {
+        return;
+    };
     for a in &c.agents {
         assert!(is_name(&a.name), "{:?}", a.name);
         for s in &a.slots {
@@ -51,7 +53,11 @@ fuzz_target!(|data: &[u8]| {
     }
     let bytes = checkpoint::encode(&c).expect("a decoded checkpoint encodes");
     let back = checkpoint::decode(&bytes).expect("and decodes again");
-    assert_eq!(checkpoint::encode(&back).expect("encodes"), bytes, "write/read is a fixed point");
+    assert_eq!(
+        checkpoint::encode(&back).expect("encodes"),
+        bytes,
+        "write/read is a fixed point"
+    );
 
     let (obs, next_obs, action) = ([0.1, -0.2, 0.3], [0.12, -0.1, 0.2], [0.5]);
     let tr = TransitionRef {
@@ -63,7 +69,9 @@ fuzz_target!(|data: &[u8]| {
         truncated: false,
     };
     for slot in c.agents.into_iter().flat_map(|a| a.slots) {
-        let Some(spec) = slot.detector_spec() else { continue };
+        let Some(spec) = slot.detector_spec() else {
+            continue;
+        };
         let Ok(mut p) = Pipeline::new(Arc::clone(model()), &spec, slot.state.options) else {
             continue;
         };

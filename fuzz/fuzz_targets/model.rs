@@ -1,6 +1,6 @@
 //! The model file: `ModelSnapshot::from_bytes` never panics. Its SHA-256 would stop almost
 //! every mutated input before the payload decoder, so an input whose first byte is odd is
-//! taken as a payload instead: the target writes a header of format version 1, 2 or 3 (the
+//! taken as a payload instead: the target writes a header of a format version this build reads (the
 //! second byte) with the right length and checksum around the rest. A snapshot that decodes
 //! is valid, has the GP its kind and dimensions call for, writes out and reads back to the
 //! same bytes, has an id, and serves a step of its declared dimensions without a panic.
@@ -8,7 +8,7 @@
 
 use envdrift::data::TransitionRef;
 use envdrift::detect::DetectorSpec;
-use envdrift::model::{MAGIC, ModelSnapshot};
+use envdrift::model::{FORMAT_VERSION, MAGIC, ModelSnapshot};
 use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions};
 use libfuzzer_sys::fuzz_target;
 use sha2::{Digest, Sha256};
@@ -25,7 +25,7 @@ fn with_header(version: u32, body: &[u8]) -> Vec<u8> {
 fuzz_target!(|data: &[u8]| {
     let file = match data {
         [mode, version, body @ ..] if mode & 1 == 1 => {
-            with_header(u32::from(version % 3) + 1, body)
+            with_header(u32::from(*version) % FORMAT_VERSION + 1, body)
         }
         [_, rest @ ..] => rest.to_vec(),
         [] => return,
