@@ -203,7 +203,10 @@ async fn drift_raises_one_alarm_seen_on_zenoh_sse_http_and_metrics() {
     let mut agent = Agent::new(&r.session, "walker-1").await;
     let mut sse = None;
     healthy_then_drift(&mut agent, || {
-        sse = Some(sse_client(addr, "/alarms/stream?agent=walker-1"));
+        sse = Some(sse_client(
+            addr,
+            "/alarms/stream?agent=walker-1&detections=true",
+        ));
     });
 
     let sample = tokio::time::timeout(WAIT, alarms.recv_async())
@@ -373,16 +376,20 @@ async fn a_restart_serves_the_logged_alarms() {
     r.session.close().await.unwrap();
     r.daemon.shutdown().await.unwrap();
 
-    // The same alarms from the log, and the log holds exactly them.
+    // The same alarms from the log, and the log holds exactly them and the one incident
+    // record (firing) of the drift.
     let daemon = Daemon::start(config).await.unwrap();
     let alarms_after = get_json(daemon.http_addr(), "/alarms");
     assert_eq!(alarms_after["alarms"], alarms_before["alarms"]);
     assert!(!alarms_after["alarms"].as_array().unwrap().is_empty());
-    let log = std::fs::read_to_string(dir.path().join("alarms.jsonl")).unwrap();
+    let path = dir.path().join("alarms.jsonl");
+    let logged = daemon::alarms::read_log(&path).unwrap();
     assert_eq!(
-        log.lines().count(),
+        logged.len(),
         alarms_before["alarms"].as_array().unwrap().len()
     );
+    let log = std::fs::read_to_string(&path).unwrap();
+    assert_eq!(log.lines().count(), logged.len() + 1);
     daemon.shutdown().await.unwrap();
 }
 

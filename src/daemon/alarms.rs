@@ -1,6 +1,7 @@
 //! Alarms: the record, the durable log (JSON Lines, synced to disk before an alarm is
 //! published anywhere, reloaded at start) and the in-memory store that `GET /alarms` pages
-//! through.
+//! through. The log also holds the incident records (`super::incidents`), one line each,
+//! numbered in the same sequence.
 
 use std::collections::VecDeque;
 use std::fs::{File, OpenOptions};
@@ -10,6 +11,8 @@ use std::sync::RwLock;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
+
+use super::incidents::{Incident, Ledger};
 
 /// One alarm, as published on `<prefix>/<agent>/alarm`, logged and served over HTTP.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -27,6 +30,9 @@ pub struct Alarm {
     pub raw_score: f64,
     pub time: String,
     pub time_unix_ms: u64,
+    /// The incident it opened or was counted into (absent in logs of older versions).
+    #[serde(default)]
+    pub incident: Option<u64>,
 }
 
 impl Alarm {
@@ -52,12 +58,43 @@ impl Alarm {
             raw_score: outcome.raw.unwrap_or(f64::NAN),
             time,
             time_unix_ms,
+            incident: None,
         }
     }
 }
 
-/// The time fields of an alarm raised now.
-fn now() -> (String, u64) {
+/// What the alarm writer logs, then publishes: an alarm, or an incident opening or resolving.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Record {
+    Alarm(Alarm),
+    Incident(Incident),
+}
+
+/// The format version of an incident line.
+const INCIDENT_LINE_VERSION: u32 = 1;
+
+/// An incident's line in the log: `{"record": "incident", "v": 1, ...the incident}`. It lacks
+/// an alarm's `step` and `raw_score`, so a reader that knows only alarms (an older daemon,
+/// [`read_log`]) skips it as unreadable instead of taking it for one.
+#[derive(Serialize, Deserialize)]
+struct IncidentLine {
+    record: LineKind,
+    v: u32,
+    #[serde(flatten)]
+    incident: Incident,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum LineKind {
+    Incident,
+}
+
+/// The tag every incident line carries and no alarm line can (names hold no quotes).
+const INCIDENT_TAG: &str = r#""record":"incident""#;
+
+/// The time fields of an alarm raised (or an incident resolved) now.
+pub(super) fn now() -> (String, u64) {
     let now = SystemTime::now();
     let ms = now
         .duration_since(UNIX_EPOCH)
@@ -92,6 +129,10 @@ pub struct Loaded {
     pub total: u64,
     /// Lines that could not be read (a torn last line after a crash, for example).
     pub bad_lines: u64,
+    /// The incidents, as the log's records and alarms left them.
+    pub incidents: Ledger,
+    /// Incident records read.
+    pub incident_records: u64,
 }
 
 impl AlarmLog {
@@ -117,7 +158,10 @@ impl AlarmLog {
             file.sync_all().map_err(io)?;
             sync_dir(path);
         }
-        let mut loaded = Loaded::default();
+        let mut loaded = Loaded {
+            incidents: Ledger::new(memory),
+            ..Loaded::default()
+        };
         let mut recent = VecDeque::new();
         let mut max_seq: Option<u64> = None;
         let mut reader = BufReader::new(&mut file);
@@ -134,10 +178,30 @@ impl AlarmLog {
             if text.is_empty() {
                 continue;
             }
+            if text.contains(INCIDENT_TAG) {
+                match serde_json::from_str::<IncidentLine>(text) {
+                    Ok(l) if l.v == INCIDENT_LINE_VERSION => {
+                        loaded.incident_records += 1;
+                        let seq = l.incident.seq;
+                        max_seq = Some(max_seq.map_or(seq, |m| m.max(seq)));
+                        loaded.incidents.record(&l.incident);
+                    }
+                    Ok(l) => {
+                        loaded.bad_lines += 1;
+                        tracing::warn!(path = %path.display(), version = l.v, "skipping an incident record of an unknown version");
+                    }
+                    Err(e) => {
+                        loaded.bad_lines += 1;
+                        tracing::warn!(path = %path.display(), error = %e, "skipping unreadable incident record");
+                    }
+                }
+                continue;
+            }
             match serde_json::from_str::<Alarm>(text) {
                 Ok(a) => {
                     loaded.total += 1;
                     max_seq = Some(max_seq.map_or(a.seq, |m| m.max(a.seq)));
+                    loaded.incidents.alarm(&a);
                     if recent.len() == memory {
                         recent.pop_front();
                     }
@@ -166,14 +230,27 @@ impl AlarmLog {
         ))
     }
 
-    /// Numbers, writes and syncs the alarms; when this returns Ok they survive a crash.
-    pub fn append(&mut self, alarms: &mut [Alarm]) -> Result<(), AlarmLogError> {
-        let mut buf = Vec::with_capacity(256 * alarms.len());
-        for a in alarms.iter_mut() {
-            a.seq = self.next_seq;
-            self.next_seq += 1;
+    /// Numbers, writes and syncs the records; when this returns Ok they survive a crash.
+    pub fn append(&mut self, records: &mut [Record]) -> Result<(), AlarmLogError> {
+        let mut buf = Vec::with_capacity(256 * records.len());
+        for r in records.iter_mut() {
             // Serialising plain data to a Vec cannot fail.
-            let _ = serde_json::to_writer(&mut buf, a);
+            match r {
+                Record::Alarm(a) => {
+                    a.seq = self.next_seq;
+                    let _ = serde_json::to_writer(&mut buf, a);
+                }
+                Record::Incident(i) => {
+                    i.seq = self.next_seq;
+                    let line = IncidentLine {
+                        record: LineKind::Incident,
+                        v: INCIDENT_LINE_VERSION,
+                        incident: i.clone(),
+                    };
+                    let _ = serde_json::to_writer(&mut buf, &line);
+                }
+            }
+            self.next_seq += 1;
             buf.push(b'\n');
         }
         let io = |source| AlarmLogError::Io {
@@ -318,7 +395,18 @@ mod tests {
             raw_score: -1.0,
             time: "2026-01-01T00:00:00.000Z".into(),
             time_unix_ms: ms,
+            incident: None,
         }
+    }
+
+    fn seqs(records: &[Record]) -> Vec<u64> {
+        records
+            .iter()
+            .map(|r| match r {
+                Record::Alarm(a) => a.seq,
+                Record::Incident(i) => i.seq,
+            })
+            .collect()
     }
 
     #[test]
@@ -327,9 +415,9 @@ mod tests {
         let path = dir.path().join("sub/alarms.jsonl");
         let (mut log, loaded) = AlarmLog::open(&path, 10).unwrap();
         assert_eq!(loaded.total, 0);
-        let mut batch = vec![alarm("a", 1), alarm("b", 2)];
+        let mut batch = vec![Record::Alarm(alarm("a", 1)), Record::Alarm(alarm("b", 2))];
         log.append(&mut batch).unwrap();
-        assert_eq!((batch[0].seq, batch[1].seq), (0, 1));
+        assert_eq!(seqs(&batch), vec![0, 1]);
         drop(log);
         // A crash in the middle of a write leaves half a line.
         OpenOptions::new()
@@ -341,14 +429,90 @@ mod tests {
         let (mut log, loaded) = AlarmLog::open(&path, 10).unwrap();
         assert_eq!((loaded.total, loaded.bad_lines), (2, 1));
         assert_eq!(loaded.recent[1].agent, "b");
-        let mut more = vec![alarm("c", 3)];
+        let mut more = vec![Record::Alarm(alarm("c", 3))];
         log.append(&mut more).unwrap();
-        assert_eq!(more[0].seq, 2);
+        assert_eq!(seqs(&more), vec![2]);
         let all = read_log(&path).unwrap();
         assert_eq!(all.iter().map(|a| a.seq).collect::<Vec<_>>(), vec![0, 1, 2]);
         let (_, loaded) = AlarmLog::open(&path, 2).unwrap();
         assert_eq!(loaded.recent.len(), 2);
         assert_eq!(loaded.recent[0].seq, 1);
+    }
+
+    /// Incident records share the log and its numbering; a reopened log rebuilds the
+    /// incidents, and readers of alarms alone skip them.
+    #[test]
+    fn incident_records_survive_reopen_and_are_not_alarms() {
+        use super::super::incidents::{Carried, How, IncidentState};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("alarms.jsonl");
+        let (mut log, _) = AlarmLog::open(&path, 10).unwrap();
+        let first = Alarm {
+            incident: Some(4),
+            ..alarm("a", 1)
+        };
+        let mut ledger = Ledger::new(10);
+        ledger.alarm(&first);
+        let firing = ledger.open().remove(0);
+        let mut batch = vec![
+            Record::Alarm(first.clone()),
+            Record::Incident(firing.clone()),
+            Record::Alarm(Alarm {
+                score: -9.0,
+                ..first.clone()
+            }),
+        ];
+        log.append(&mut batch).unwrap();
+        assert_eq!(seqs(&batch), vec![0, 1, 2]);
+        drop(log);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.lines()
+                .nth(1)
+                .unwrap()
+                .starts_with(r#"{"record":"incident","v":1,"seq":1,"id":4,"state":"firing""#),
+            "{text}"
+        );
+        assert_eq!(read_log(&path).unwrap().len(), 2);
+        let (mut log, loaded) = AlarmLog::open(&path, 10).unwrap();
+        assert_eq!(
+            (loaded.total, loaded.incident_records, loaded.bad_lines),
+            (2, 1, 0)
+        );
+        let open = loaded.incidents.open();
+        assert_eq!(open.len(), 1);
+        assert_eq!(
+            (open[0].id, open[0].seq, open[0].count, open[0].peak_score),
+            (4, 1, 2, -9.0)
+        );
+        assert_eq!(loaded.incidents.next_id(), 5);
+        // Resolved: nothing open after the next reopen; a record of an unknown version is
+        // skipped and counted.
+        let mut batch = vec![Record::Incident(
+            Carried::from_record(&open[0]).resolve(How::Api),
+        )];
+        log.append(&mut batch).unwrap();
+        drop(log);
+        OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .unwrap()
+            .write_all(b"{\"record\":\"incident\",\"v\":9,\"seq\":9}\n")
+            .unwrap();
+        let (log, loaded) = AlarmLog::open(&path, 10).unwrap();
+        assert!(loaded.incidents.open().is_empty());
+        assert_eq!((loaded.incident_records, loaded.bad_lines), (2, 1));
+        assert_eq!(log.next_seq(), 4);
+        let (page, _) = super::super::incidents::IncidentStore::new(loaded.incidents).query(
+            &super::super::incidents::Query {
+                limit: 10,
+                ..Default::default()
+            },
+        );
+        assert_eq!(
+            (page[0].state, page[0].how, page[0].count),
+            (IncidentState::Resolved, Some(How::Api), 2)
+        );
     }
 
     #[test]

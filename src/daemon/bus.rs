@@ -14,6 +14,7 @@ use zenoh::sample::Sample;
 use super::alarms::Alarm;
 use super::config::ZenohConfig;
 use super::fleet::Fleet;
+use super::incidents::Incident;
 use super::ingest::{IngestTx, Shed};
 use super::metrics::Metrics;
 use super::ratelog::RateLog;
@@ -120,7 +121,7 @@ pub struct Intake {
 
 /// Subscribes to `intake.keys`: the agents this daemon watches, all of `<prefix>/**` when a
 /// pattern is `*`, so a message on a key that is not ours is counted (`unknown_key`) rather
-/// than unseen. Alarms (ours, or another daemon's) are skipped here, and in a fleet so is what
+/// than unseen. Alarms and incidents (ours, or another daemon's) are skipped here, and in a fleet so is what
 /// another member owns (`envdrift_fleet_skipped_messages_total`). The callback never blocks:
 /// a payload over `max_message_bytes` is refused and counted (`too_large`), and one that does
 /// not fit the ingest queue is shed and counted
@@ -159,11 +160,12 @@ async fn subscribe_one(
         });
     let log = Arc::new(Mutex::new(RateLog::new(Duration::from_secs(1))));
     let alarm_suffix = format!("/{}", Topic::Alarm.as_str());
+    let incident_suffix = format!("/{}", Topic::Incident.as_str());
     session
         .declare_subscriber(key)
         .callback(move |sample| {
             let k = sample.key_expr().as_str();
-            if k.ends_with(&alarm_suffix) {
+            if k.ends_with(&alarm_suffix) || k.ends_with(&incident_suffix) {
                 return;
             }
             if let Some(f) = &fleet {
@@ -215,10 +217,26 @@ pub fn binary_encoding() -> Encoding {
 /// Publishes an alarm on `<prefix>/<agent>/alarm`, blocking under congestion rather than
 /// dropping it. Runs on the alarm writer's thread.
 pub fn publish_alarm(session: &zenoh::Session, prefix: &str, alarm: &Alarm) {
-    let key = wire::key(prefix, &alarm.agent, Topic::Alarm);
-    let payload = match serde_json::to_vec(alarm) {
+    put_json(
+        session,
+        wire::key(prefix, &alarm.agent, Topic::Alarm),
+        alarm,
+    );
+}
+
+/// Publishes an incident (firing or resolved) on `<prefix>/<agent>/incident`, as alarms are.
+pub fn publish_incident(session: &zenoh::Session, prefix: &str, incident: &Incident) {
+    put_json(
+        session,
+        wire::key(prefix, &incident.agent, Topic::Incident),
+        incident,
+    );
+}
+
+fn put_json(session: &zenoh::Session, key: String, value: &impl serde::Serialize) {
+    let payload = match serde_json::to_vec(value) {
         Ok(p) => p,
-        Err(e) => return tracing::error!(error = %e, "cannot encode an alarm"),
+        Err(e) => return tracing::error!(key = %key, error = %e, "cannot encode a record"),
     };
     if let Err(e) = session
         .put(&key, payload)
@@ -226,7 +244,7 @@ pub fn publish_alarm(session: &zenoh::Session, prefix: &str, alarm: &Alarm) {
         .congestion_control(CongestionControl::Block)
         .wait()
     {
-        tracing::error!(key = %key, error = %e, "cannot publish an alarm");
+        tracing::error!(key = %key, error = %e, "cannot publish a record");
     }
 }
 

@@ -9,7 +9,7 @@ use std::time::Duration;
 use serde::Deserialize;
 
 use crate::detect::DetectorSpec;
-use crate::monitor::{ModelSource, PipelineOptions, RewardReference, SourceError};
+use crate::monitor::{IncidentPolicy, ModelSource, PipelineOptions, RewardReference, SourceError};
 use crate::wire::{is_name, is_name_char};
 
 #[derive(Debug, thiserror::Error)]
@@ -250,6 +250,8 @@ pub struct MonitorConfig {
     pub source: ModelSource,
     pub detector: DetectorSpec,
     pub options: PipelineOptions,
+    /// When its incidents resolve by themselves (`crate::monitor::incident`).
+    pub incidents: IncidentPolicy,
 }
 
 /// A `[[monitor]]` table as written: `model = "file"` or an `avg_reward` table.
@@ -264,6 +266,8 @@ struct RawMonitorConfig {
     detector: DetectorSpec,
     #[serde(default)]
     options: PipelineOptions,
+    #[serde(default)]
+    incidents: IncidentPolicy,
 }
 
 impl TryFrom<RawMonitorConfig> for MonitorConfig {
@@ -302,6 +306,7 @@ impl TryFrom<RawMonitorConfig> for MonitorConfig {
             source,
             detector: r.detector,
             options: r.options,
+            incidents: r.incidents,
         })
     }
 }
@@ -607,6 +612,9 @@ impl Config {
             m.options
                 .validate()
                 .map_err(|e| invalid(format!("{key}.options"), e.to_string()))?;
+            m.incidents
+                .validate()
+                .map_err(|e| invalid(format!("{key}.incidents"), e.to_string()))?;
             m.source.validate().map_err(|e| {
                 invalid(
                     format!("{key}.{}", source_key(&m.source, &e)),
@@ -985,6 +993,28 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert_eq!(c.monitors[0].options.alarm_holdoff, 0);
         let e = err(&with_options("{ alarm_holdoff = 1000000000 }"));
         assert!(e.contains("alarm_holdoff"), "{e}");
+    }
+
+    #[test]
+    fn incident_policies_are_read_and_checked() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.monitors[0].incidents, IncidentPolicy::DEFAULT);
+        let with = |i: &str| MINIMAL.replace("detector =", &format!("incidents = {i}\ndetector ="));
+        let c = parse(&with("{ resolve_after = 50, resolve_band = 1.5 }")).unwrap();
+        let p = c.monitors[0].incidents;
+        assert_eq!((p.resolve_after, p.resolve_band), (50, 1.5));
+        for (bad, why) in [
+            ("{ resolve_after = 0 }", "resolve_after"),
+            ("{ resolve_band = -1.0 }", "resolve_band"),
+            ("{ resolve_band = nan }", "resolve_band"),
+        ] {
+            let e = err(&with(bad));
+            assert!(
+                e.starts_with("monitor[0].incidents:") && e.contains(why),
+                "{e}"
+            );
+        }
+        assert!(err(&with("{ cooldown = 3 }")).contains("cooldown"));
     }
 
     #[test]

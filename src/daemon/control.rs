@@ -1,5 +1,6 @@
-//! Reset and reload: what the HTTP handlers and the signal loop ask of a running daemon. The
-//! commands go to the processing thread, which applies them between messages.
+//! Reset, reload and resolving an incident: what the HTTP handlers and the signal loop ask of
+//! a running daemon. The commands go to the processing thread, which applies them between
+//! messages.
 
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -50,6 +51,24 @@ impl Control {
     pub async fn reset(&self, agent: String) -> Option<bool> {
         let (reply, rx) = oneshot::channel();
         self.send(Command::Reset { agent, reply })?;
+        rx.await.ok()
+    }
+
+    /// Ends an open incident (`POST /incidents/<id>/resolve`): the resolved record, or
+    /// `Some(None)` when it is not open any more; `None` when the daemon is stopping.
+    pub async fn resolve_incident(
+        &self,
+        agent: String,
+        monitor: String,
+        id: u64,
+    ) -> Option<Option<super::incidents::Incident>> {
+        let (reply, rx) = oneshot::channel();
+        self.send(Command::ResolveIncident {
+            agent,
+            monitor,
+            id,
+            reply,
+        })?;
         rx.await.ok()
     }
 
@@ -136,4 +155,5 @@ pub(super) fn set_model_info(metrics: &Metrics, old: &[Arc<MonitorDef>], new: &[
     for m in new {
         metrics.model_info.get_or_create(&model_labels(m)).set(1);
     }
+    metrics.zero_incidents(new.iter().map(|m| m.name.as_str()));
 }

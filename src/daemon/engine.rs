@@ -1,7 +1,7 @@
 //! The processing engine: one entry per agent (joiner plus one pipeline per matching
 //! monitor), fed decoded messages by the processing thread. Every metric handle an agent needs
-//! is resolved when it appears, so a step only bumps atomics. Alarms leave through a channel
-//! to the alarm writer.
+//! is resolved when it appears, so a step only bumps atomics. Alarms, and the incidents they
+//! open and that resolve (`super::incidents`), leave through a channel to the alarm writer.
 //!
 //! What bounds it (`[limits]`, docs/operations.md): at most `max_agents` agents; a name gets
 //! a slot only with its first valid message, so junk under many names takes none; an agent
@@ -18,10 +18,11 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::time::{Duration, Instant};
 
-use super::alarms::Alarm;
+use super::alarms::{Alarm, Record};
 use super::checkpoint::{self, AgentCheckpoint, Checkpoint, RestoreOutcome, SlotCheckpoint};
 use super::config::LimitsConfig;
 use super::fleet::Fleet;
+use super::incidents::{Carried, How, Incident, SlotIncidents};
 use super::join::Joiner;
 use super::metrics::{AgentMonitor, AgentMonitorDetector, Metrics};
 use super::monitor_def::MonitorDef;
@@ -106,12 +107,21 @@ pub enum Command {
         monitors: Vec<Arc<MonitorDef>>,
         reply: tokio::sync::oneshot::Sender<()>,
     },
+    /// Ends incident `id` of `agent` and `monitor` (the operator's resolve); answers with the
+    /// resolved record, or `None` when that incident is not open.
+    ResolveIncident {
+        agent: String,
+        monitor: String,
+        id: u64,
+        reply: tokio::sync::oneshot::Sender<Option<Incident>>,
+    },
 }
 
 struct Slot {
     monitor: Arc<MonitorDef>,
     pipeline: Pipeline,
     view: Arc<SlotView>,
+    incidents: SlotIncidents,
 }
 
 /// Order of `t` on the `step` topic.
@@ -137,13 +147,18 @@ pub struct Engine {
     limits: EngineLimits,
     metrics: Metrics,
     view: Arc<AgentsView>,
-    alarms: SyncSender<Alarm>,
+    alarms: SyncSender<Record>,
     log: RateLog,
     scratch: Vec<f64>,
     /// In a fleet: who owns which agent, and the membership epoch the agents were last
     /// checked against.
     fleet: Option<Arc<Fleet>>,
     fleet_epoch: u64,
+    /// The id the next incident gets.
+    next_incident: u64,
+    /// Open incidents whose agent has no slot now (after a restart, until it sends again),
+    /// by agent and monitor, with the time they began to wait.
+    waiting: HashMap<(Box<str>, Box<str>), (Carried, Instant)>,
 }
 
 /// Judges a new name's first message without giving it a slot: it earns one only if some
@@ -180,7 +195,7 @@ impl Engine {
         limits: EngineLimits,
         metrics: Metrics,
         view: Arc<AgentsView>,
-        alarms: SyncSender<Alarm>,
+        alarms: SyncSender<Record>,
     ) -> Self {
         Self {
             prefix,
@@ -194,6 +209,8 @@ impl Engine {
             scratch: Vec::new(),
             fleet: None,
             fleet_epoch: 0,
+            next_incident: 0,
+            waiting: HashMap::new(),
         }
     }
 
@@ -222,9 +239,15 @@ impl Engine {
             .cloned()
             .collect();
         for name in &moved {
-            let Some(agent) = self.agents.remove(name) else {
+            let Some(mut agent) = self.agents.remove(name) else {
                 continue;
             };
+            // Its new owner opens an incident of its own if the drift goes on.
+            for s in &mut agent.slots {
+                if let Some(r) = s.incidents.resolve(How::Gone) {
+                    self.emit(Record::Incident(r));
+                }
+            }
             for s in &agent.slots {
                 self.forget_series(name, &s.view);
             }
@@ -235,6 +258,31 @@ impl Engine {
         }
         if !moved.is_empty() {
             self.metrics.active_agents.set(self.agents.len() as i64);
+        }
+    }
+
+    /// Takes over the incidents the alarm log left open: each waits for its agent's next
+    /// message (then goes on in its slot), at most `agent_idle_timeout` from `now`; one whose
+    /// monitor is no longer configured is resolved (`gone`) at once. New incidents are
+    /// numbered from `next_id`.
+    pub fn restore_incidents(&mut self, open: Vec<Incident>, next_id: u64, now: Instant) {
+        self.next_incident = self.next_incident.max(next_id);
+        for i in open {
+            let c = Carried::from_record(&i);
+            if self.monitors.iter().any(|m| m.name == i.monitor) {
+                let key = (Box::from(i.agent.as_str()), Box::from(i.monitor.as_str()));
+                self.waiting.insert(key, (c, now));
+            } else {
+                tracing::info!(incident = i.id, monitor = %i.monitor, "incident of a monitor no longer configured: resolved");
+                self.emit(Record::Incident(c.resolve(How::Gone)));
+            }
+        }
+    }
+
+    /// Hands a record to the alarm writer; blocks when it is behind (never dropped).
+    fn emit(&self, r: Record) {
+        if self.alarms.send(r).is_err() {
+            tracing::error!("the alarm writer has stopped; record not logged");
         }
     }
 
@@ -255,7 +303,7 @@ impl Engine {
             Ok(x) => x,
             Err(r) => return self.reject(r, "", &format_args!("key `{key}`")),
         };
-        if topic == Topic::Alarm {
+        if matches!(topic, Topic::Alarm | Topic::Incident) {
             return;
         }
         self.check_fleet();
@@ -278,6 +326,7 @@ impl Engine {
             order: None,
             metrics: &self.metrics,
             alarms: &self.alarms,
+            next_incident: &mut self.next_incident,
             log: &mut self.log,
         };
         match topic {
@@ -303,7 +352,7 @@ impl Engine {
                     wire::decode_json_steps(payload, &mut sink);
                 }
             }
-            Topic::Alarm => {}
+            Topic::Alarm | Topic::Incident => {}
         }
     }
 
@@ -366,7 +415,7 @@ impl Engine {
                 wire::decode_binary_steps(payload, &mut self.scratch, &mut probe);
             }
             Topic::Step => wire::decode_json_steps(payload, &mut probe),
-            Topic::Alarm => return false,
+            Topic::Alarm | Topic::Incident => return false,
         }
         if !probe.usable {
             for r in &probe.rejected {
@@ -402,7 +451,13 @@ impl Engine {
         let mut slots = Vec::with_capacity(monitors.len());
         for m in monitors {
             match self.make_slot(&name, m) {
-                Ok(s) => slots.push(s),
+                Ok(mut s) => {
+                    let key = (Box::from(&*name), Box::from(s.monitor.name.as_str()));
+                    if let Some((c, _)) = self.waiting.remove(&key) {
+                        s.incidents.restore(c);
+                    }
+                    slots.push(s)
+                }
                 Err(e) => {
                     tracing::error!(agent = %name, error = %e, "cannot build a pipeline");
                 }
@@ -441,9 +496,14 @@ impl Engine {
             .map(|(k, _)| k.clone())
             .collect();
         for name in &idle {
-            let Some(agent) = self.agents.remove(name) else {
+            let Some(mut agent) = self.agents.remove(name) else {
                 continue;
             };
+            for s in &mut agent.slots {
+                if let Some(r) = s.incidents.resolve(How::Gone) {
+                    self.emit(Record::Incident(r));
+                }
+            }
             for s in &agent.slots {
                 self.forget_series(name, &s.view);
             }
@@ -453,6 +513,18 @@ impl Engine {
         }
         if !idle.is_empty() {
             self.metrics.active_agents.set(self.agents.len() as i64);
+        }
+        let expired: Vec<_> = self
+            .waiting
+            .iter()
+            .filter(|(_, (_, since))| now.saturating_duration_since(*since) >= timeout)
+            .map(|(k, _)| k.clone())
+            .collect();
+        for k in expired {
+            if let Some((c, _)) = self.waiting.remove(&k) {
+                tracing::info!(incident = c.meta.id, agent = %c.meta.agent, "the agent of an open incident did not come back: resolved");
+                self.emit(Record::Incident(c.resolve(How::Gone)));
+            }
         }
         idle.len()
     }
@@ -485,6 +557,7 @@ impl Engine {
             pipeline_steps: AtomicU64::new(0),
         });
         Ok(Slot {
+            incidents: SlotIncidents::new(monitor.config.incidents),
             monitor,
             pipeline,
             view,
@@ -528,7 +601,37 @@ impl Engine {
                 self.swap(monitors);
                 let _ = reply.send(());
             }
+            Command::ResolveIncident {
+                agent,
+                monitor,
+                id,
+                reply,
+            } => {
+                let _ = reply.send(self.resolve_incident(&agent, &monitor, id));
+            }
         }
+    }
+
+    fn resolve_incident(&mut self, agent: &str, monitor: &str, id: u64) -> Option<Incident> {
+        let in_slot = self
+            .agents
+            .get_mut(agent)
+            .and_then(|a| a.slots.iter_mut().find(|s| s.monitor.name == monitor))
+            .filter(|s| s.incidents.id() == Some(id));
+        let record = match in_slot {
+            Some(s) => s.incidents.resolve(How::Api),
+            None => {
+                let key = (Box::from(agent), Box::from(monitor));
+                match self.waiting.get(&key) {
+                    Some((c, _)) if c.meta.id == id => {
+                        self.waiting.remove(&key).map(|(c, _)| c.resolve(How::Api))
+                    }
+                    _ => None,
+                }
+            }
+        }?;
+        self.emit(Record::Incident(record.clone()));
+        Some(record)
     }
 
     fn swap(&mut self, monitors: Vec<Arc<MonitorDef>>) {
@@ -546,11 +649,14 @@ impl Engine {
                     continue;
                 }
                 let mut before = None;
+                let mut carried = None;
                 if let Some(i) = old.iter().position(|s| s.monitor.name == m.name) {
-                    let gone = old.swap_remove(i);
+                    let mut gone = old.swap_remove(i);
                     if gone.view.detector != m.detector.name() {
                         self.forget_series(&name, &gone.view);
                     }
+                    // The monitor's new pipelines go on with its open incident.
+                    carried = gone.incidents.take();
                     before = Some(gone);
                 }
                 match self.make_slot(&name, Arc::clone(m)) {
@@ -558,12 +664,18 @@ impl Engine {
                         if let Some(gone) = before {
                             carry_over(&name, &gone, &mut s);
                         }
+                        if let Some(c) = carried {
+                            s.incidents.restore(c);
+                        }
                         slots.push(s);
                     }
                     Err(e) => tracing::error!(agent = %name, error = %e, "cannot build a pipeline"),
                 }
             }
-            for gone in &old {
+            for gone in &mut old {
+                if let Some(r) = gone.incidents.resolve(How::Gone) {
+                    self.emit(Record::Incident(r));
+                }
                 self.forget_series(&name, &gone.view);
             }
             if slots.is_empty() {
@@ -759,7 +871,8 @@ struct AgentSink<'a> {
     /// Set on the `step` topic, where `t` must increase.
     order: Option<&'a mut StepOrder>,
     metrics: &'a Metrics,
-    alarms: &'a SyncSender<Alarm>,
+    alarms: &'a SyncSender<Record>,
+    next_incident: &'a mut u64,
     log: &'a mut RateLog,
 }
 
@@ -820,14 +933,23 @@ impl Sink for AgentSink<'_> {
                     if o.held {
                         v.held.inc();
                     }
-                    if o.alarm {
+                    let mut alarm = o.alarm.then(|| {
                         v.alarms.inc();
-                        let alarm = Alarm::raised(self.agent, v, &o, t);
-                        tracing::info!(agent = %alarm.agent, monitor = %alarm.monitor, step = alarm.step, score = alarm.score, "alarm");
-                        // Blocks when the writer is behind: alarms are never dropped.
-                        if self.alarms.send(alarm).is_err() {
+                        Alarm::raised(self.agent, v, &o, t)
+                    });
+                    let incident = slot.incidents.step(&o, alarm.as_mut(), self.next_incident);
+                    // Blocks when the writer is behind: alarms are never dropped. The alarm
+                    // goes first, so it is logged before the incident it opens.
+                    if let Some(alarm) = alarm {
+                        tracing::info!(agent = %alarm.agent, monitor = %alarm.monitor, step = alarm.step, score = alarm.score, incident = alarm.incident, "alarm");
+                        if self.alarms.send(Record::Alarm(alarm)).is_err() {
                             tracing::error!("the alarm writer has stopped; alarm not recorded");
                         }
+                    }
+                    if let Some(i) = incident
+                        && self.alarms.send(Record::Incident(i)).is_err()
+                    {
+                        tracing::error!("the alarm writer has stopped; incident not recorded");
                     }
                 }
                 Err(e) => {
@@ -1037,6 +1159,85 @@ detector = { kind = "adwin" }
         e.handle_at("envdrift/y-2/step", false, s.as_bytes(), t0);
         assert_eq!(e.agents(), 1);
         assert_eq!(steps(&m, "y-2", "b"), 1);
+    }
+
+    /// One drift of a running agent: its alarms carry one incident id, one firing record;
+    /// an operator's resolve needs the right id; eviction resolves what is open as gone.
+    #[test]
+    fn an_agents_incidents_open_once_and_go_with_it() {
+        let one = r#"
+[[monitor]]
+name = "r"
+avg_reward = { window = 2, mu = 0.0, sigma = 1.0 }
+detector = { kind = "page-hinkley", threshold = 5.0 }
+options = { alarm_holdoff = 0 }
+"#;
+        let (metrics, _) = Metrics::new();
+        let (tx, rx) = std::sync::mpsc::sync_channel(1024);
+        let mut e = Engine::new(
+            "envdrift".into(),
+            defs(one),
+            limits(4),
+            metrics,
+            Arc::new(AgentsView::default()),
+            tx,
+        );
+        let t0 = Instant::now();
+        e.restore_incidents(Vec::new(), 5, t0);
+        for t in 0..200u64 {
+            let reward = if t < 100 {
+                0.0
+            } else {
+                (100.0 - t as f64) * 0.5
+            };
+            let s = format!(
+                r#"{{"obs":[0.0],"action":[0.0],"reward":{reward},"next_obs":[0.0],"t":{t}}}"#
+            );
+            e.handle_at("envdrift/y-1/step", false, s.as_bytes(), t0);
+        }
+        let records: Vec<Record> = rx.try_iter().collect();
+        let alarms: Vec<&Alarm> = records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Alarm(a) => Some(a),
+                Record::Incident(_) => None,
+            })
+            .collect();
+        let incidents: Vec<&Incident> = records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Incident(i) => Some(i),
+                Record::Alarm(_) => None,
+            })
+            .collect();
+        assert!(alarms.len() > 2, "{records:?}");
+        assert!(alarms.iter().all(|a| a.incident == Some(5)));
+        assert_eq!(incidents.len(), 1);
+        assert!(
+            matches!(records[1], Record::Incident(_)),
+            "the alarm goes first"
+        );
+        let resolve = |e: &mut Engine, id| {
+            let (reply, rx) = tokio::sync::oneshot::channel();
+            e.command(Command::ResolveIncident {
+                agent: "y-1".into(),
+                monitor: "r".into(),
+                id,
+                reply,
+            });
+            rx.blocking_recv().unwrap()
+        };
+        assert_eq!(resolve(&mut e, 4), None);
+        assert!(rx.try_recv().is_err());
+        assert_eq!(e.evict_idle(t0 + Duration::from_secs(60)), 1);
+        let Ok(Record::Incident(gone)) = rx.try_recv() else {
+            panic!("no record on eviction");
+        };
+        assert_eq!(
+            (gone.id, gone.how, gone.count),
+            (5, Some(How::Gone), alarms.len() as u64)
+        );
+        assert_eq!(resolve(&mut e, 5), None, "resolved once");
     }
 
     #[test]

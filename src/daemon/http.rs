@@ -1,5 +1,6 @@
-//! The HTTP API (axum): health, Prometheus metrics, agents, alarms (paged, and live as
-//! server-sent events), and the bearer-token endpoints that change state (reset, reload).
+//! The HTTP API (axum): health, Prometheus metrics, agents, alarms and incidents (paged, and
+//! live as server-sent events), and the bearer-token endpoints that change state (reset,
+//! reload, resolving an incident).
 //! See `docs/operations.md` for the reference.
 
 use std::convert::Infallible;
@@ -22,8 +23,10 @@ use tokio::sync::{broadcast, watch};
 use tokio_stream::wrappers::BroadcastStream;
 
 use super::Control;
-use super::alarms::{self, Alarm, AlarmStore};
+use super::alarms::{self, AlarmStore};
+use super::incidents::{self, IncidentState, IncidentStore};
 use super::metrics::Metrics;
+use super::outlet::Live;
 use super::view::AgentsView;
 
 #[derive(Clone)]
@@ -33,7 +36,8 @@ pub struct AppState {
     pub metrics: Metrics,
     pub view: Arc<AgentsView>,
     pub store: Arc<AlarmStore>,
-    pub live: broadcast::Sender<Arc<Alarm>>,
+    pub incidents: Arc<IncidentStore>,
+    pub live: broadcast::Sender<Arc<Live>>,
     pub token: Option<Arc<str>>,
     pub control: Arc<Control>,
     /// Turns true when the daemon stops, to end live streams.
@@ -52,6 +56,9 @@ pub fn router(state: AppState) -> Router {
         .route("/agents/{agent}/reset", post(reset))
         .route("/alarms", get(alarms_page))
         .route("/alarms/stream", get(alarm_stream))
+        .route("/incidents", get(incidents_page))
+        .route("/incidents/{id}", get(incident_one))
+        .route("/incidents/{id}/resolve", post(resolve_incident))
         .route("/reload", post(reload))
         .with_state(state)
 }
@@ -132,6 +139,28 @@ fn parse_time(name: &str, s: &str) -> Result<u64, String> {
         .ok_or_else(|| format!("`{name}`: `{s}` is neither RFC 3339 (UTC) nor Unix milliseconds"))
 }
 
+/// `order` and `limit` of a paged query.
+fn page(order: Option<&str>, limit: Option<usize>) -> Result<(bool, usize), Response> {
+    let descending = match order {
+        None | Some("asc") => false,
+        Some("desc") => true,
+        Some(o) => {
+            return Err(error(
+                StatusCode::BAD_REQUEST,
+                format!("`order`: `{o}` is not asc or desc"),
+            ));
+        }
+    };
+    let limit = limit.unwrap_or(100);
+    if limit == 0 || limit > MAX_PAGE {
+        return Err(error(
+            StatusCode::BAD_REQUEST,
+            format!("`limit` must be in 1..={MAX_PAGE}"),
+        ));
+    }
+    Ok((descending, limit))
+}
+
 async fn alarms_page(
     State(s): State<AppState>,
     params: Result<Query<AlarmParams>, axum::extract::rejection::QueryRejection>,
@@ -145,23 +174,10 @@ async fn alarms_page(
         (Ok(a), Ok(b)) => (a, b),
         (Err(e), _) | (_, Err(e)) => return error(StatusCode::BAD_REQUEST, e),
     };
-    let descending = match p.order.as_deref() {
-        None | Some("asc") => false,
-        Some("desc") => true,
-        Some(o) => {
-            return error(
-                StatusCode::BAD_REQUEST,
-                format!("`order`: `{o}` is not asc or desc"),
-            );
-        }
+    let (descending, limit) = match page(p.order.as_deref(), p.limit) {
+        Ok(x) => x,
+        Err(r) => return r,
     };
-    let limit = p.limit.unwrap_or(100);
-    if limit == 0 || limit > MAX_PAGE {
-        return error(
-            StatusCode::BAD_REQUEST,
-            format!("`limit` must be in 1..={MAX_PAGE}"),
-        );
-    }
     let q = alarms::Query {
         agent: p.agent,
         monitor: p.monitor,
@@ -180,18 +196,24 @@ async fn alarms_page(
 #[serde(deny_unknown_fields)]
 struct StreamParams {
     agent: Option<String>,
+    /// Also every alarm (raw detection), not only the incidents they open and close.
+    detections: Option<bool>,
 }
 
-fn event(a: &Alarm) -> Event {
-    Event::default()
-        .event("alarm")
-        .id(a.seq.to_string())
-        .json_data(a)
-        .unwrap_or_else(|_| Event::default().comment("unencodable alarm"))
+fn event(e: &Live) -> Event {
+    let base = |name| Event::default().event(name).id(e.seq().to_string());
+    match e {
+        Live::Alarm(a) => base("alarm").json_data(a),
+        Live::Incident(i) => base("incident").json_data(i),
+    }
+    .unwrap_or_else(|_| Event::default().comment("unencodable record"))
 }
 
-/// Live alarms as server-sent events (`event: alarm`, `id: <seq>`, `data: <alarm JSON>`).
-/// A client reconnecting with `Last-Event-ID` first gets the alarms it missed (from memory).
+/// Live incidents as server-sent events (`event: incident`, `id: <seq>`, `data: <incident
+/// JSON>`), one when an incident opens (`firing`) and one when it resolves; with
+/// `detections=true` also every alarm (`event: alarm`). Ids are alarm-log positions, shared
+/// by both kinds. A client reconnecting with `Last-Event-ID` first gets what it missed (from
+/// memory).
 async fn alarm_stream(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -201,38 +223,46 @@ async fn alarm_stream(
         Ok(p) => p,
         Err(e) => return error(StatusCode::BAD_REQUEST, e.body_text()),
     };
+    let detections = p.detections.unwrap_or(false);
     let rx = s.live.subscribe();
     let last_id = headers
         .get("last-event-id")
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.trim().parse::<u64>().ok());
     let agent = p.agent;
-    let backlog = match last_id {
-        Some(id) => {
-            s.store
-                .query(&alarms::Query {
-                    agent: agent.clone(),
-                    cursor: Some(id.saturating_add(1)),
-                    limit: usize::MAX,
-                    ..Default::default()
-                })
-                .0
+    let mut backlog: Vec<Live> = Vec::new();
+    if let Some(id) = last_id {
+        if detections {
+            let (missed, _) = s.store.query(&alarms::Query {
+                agent: agent.clone(),
+                cursor: Some(id.saturating_add(1)),
+                limit: usize::MAX,
+                ..Default::default()
+            });
+            backlog.extend(missed.into_iter().map(Live::Alarm));
         }
-        None => Vec::new(),
-    };
-    let replayed = backlog.last().map(|a| a.seq);
-    let backlog = stream::iter(backlog.into_iter().map(|a| Ok(event(&a))));
+        backlog.extend(
+            s.incidents
+                .records_after(id, agent.as_deref())
+                .into_iter()
+                .map(Live::Incident),
+        );
+        backlog.sort_by_key(Live::seq);
+    }
+    let replayed = backlog.last().map(Live::seq);
+    let backlog = stream::iter(backlog.into_iter().map(|e| Ok(event(&e))));
     let live = BroadcastStream::new(rx).filter_map(move |item| {
         let agent = agent.clone();
         async move {
             match item {
-                Ok(a) => {
-                    if replayed.is_some_and(|r| a.seq <= r)
-                        || agent.as_deref().is_some_and(|g| g != a.agent)
+                Ok(e) => {
+                    if replayed.is_some_and(|r| e.seq() <= r)
+                        || agent.as_deref().is_some_and(|g| g != e.agent())
+                        || (!detections && matches!(*e, Live::Alarm(_)))
                     {
                         None
                     } else {
-                        Some(Ok::<_, Infallible>(event(&a)))
+                        Some(Ok::<_, Infallible>(event(&e)))
                     }
                 }
                 Err(tokio_stream::wrappers::errors::BroadcastStreamRecvError::Lagged(n)) => {
@@ -250,6 +280,59 @@ async fn alarm_stream(
     Sse::new(stream)
         .keep_alive(KeepAlive::new().interval(Duration::from_secs(15)))
         .into_response()
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct IncidentParams {
+    agent: Option<String>,
+    monitor: Option<String>,
+    state: Option<String>,
+    cursor: Option<u64>,
+    limit: Option<usize>,
+    order: Option<String>,
+}
+
+/// Open and recent incidents by id, paged like `/alarms`.
+async fn incidents_page(
+    State(s): State<AppState>,
+    params: Result<Query<IncidentParams>, axum::extract::rejection::QueryRejection>,
+) -> Response {
+    let Query(p) = match params {
+        Ok(p) => p,
+        Err(e) => return error(StatusCode::BAD_REQUEST, e.body_text()),
+    };
+    let state = match p.state.as_deref() {
+        None => None,
+        Some("firing") => Some(IncidentState::Firing),
+        Some("resolved") => Some(IncidentState::Resolved),
+        Some(x) => {
+            return error(
+                StatusCode::BAD_REQUEST,
+                format!("`state`: `{x}` is not firing or resolved"),
+            );
+        }
+    };
+    let (descending, limit) = match page(p.order.as_deref(), p.limit) {
+        Ok(x) => x,
+        Err(r) => return r,
+    };
+    let (found, next) = s.incidents.query(&incidents::Query {
+        agent: p.agent,
+        monitor: p.monitor,
+        state,
+        cursor: p.cursor,
+        limit,
+        descending,
+    });
+    Json(json!({ "incidents": found, "next_cursor": next })).into_response()
+}
+
+async fn incident_one(State(s): State<AppState>, Path(id): Path<u64>) -> Response {
+    match s.incidents.get(id) {
+        Some(i) => Json(i).into_response(),
+        None => error(StatusCode::NOT_FOUND, format!("no incident {id} in memory")),
+    }
 }
 
 /// Checks `Authorization: Bearer <token>`. No token configured: the endpoint is disabled.
@@ -309,4 +392,34 @@ async fn reload(State(s): State<AppState>, headers: HeaderMap) -> Response {
         StatusCode::UNPROCESSABLE_ENTITY
     };
     (status, Json(report)).into_response()
+}
+
+/// Token; ends an open incident as an operator decides (`how: "api"`): 200 with the resolved
+/// incident, 404 for an unknown one, 409 for one already resolved.
+async fn resolve_incident(
+    State(s): State<AppState>,
+    Path(id): Path<u64>,
+    headers: HeaderMap,
+) -> Response {
+    if let Err(r) = authorize(&s, &headers) {
+        return r;
+    }
+    let Some(found) = s.incidents.get(id) else {
+        return error(StatusCode::NOT_FOUND, format!("no incident {id} in memory"));
+    };
+    if found.state == IncidentState::Resolved {
+        return (StatusCode::CONFLICT, Json(found)).into_response();
+    }
+    match s
+        .control
+        .resolve_incident(found.agent, found.monitor, id)
+        .await
+    {
+        Some(Some(i)) => Json(i).into_response(),
+        Some(None) => error(
+            StatusCode::CONFLICT,
+            format!("incident {id} is no longer open"),
+        ),
+        None => error(StatusCode::SERVICE_UNAVAILABLE, "the daemon is stopping"),
+    }
 }

@@ -41,6 +41,17 @@ pub struct ModelInfo {
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct MonitorLabel {
+    pub monitor: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct MonitorHow {
+    pub monitor: String,
+    pub how: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct ReloadResult {
     pub result: String,
 }
@@ -187,6 +198,15 @@ const HELP: &[(&str, &str)] = &[
         "envdrift_checkpoint_pipelines",
         "Pipelines of the checkpoint read at start, by outcome (restored, or why they started fresh or were dropped)",
     ),
+    (
+        "envdrift_open_incidents",
+        "Incidents firing (opened by an alarm, not resolved yet), per monitor",
+    ),
+    ("envdrift_incidents_opened", "Incidents opened, per monitor"),
+    (
+        "envdrift_incidents_resolved",
+        "Incidents resolved, per monitor and how (score, api, gone)",
+    ),
 ];
 
 fn help(name: &str) -> &'static str {
@@ -224,6 +244,9 @@ pub struct Metrics {
     pub checkpoint_last_success: Gauge,
     pub checkpoint_loads: Family<CheckpointResult, Counter>,
     pub checkpoint_pipelines: Family<Outcome, Counter>,
+    pub open_incidents: Family<MonitorLabel, Gauge>,
+    pub incidents_opened: Family<MonitorLabel, Counter>,
+    pub incidents_resolved: Family<MonitorHow, Counter>,
 }
 
 /// The HTTP server's connection accounting (`http_server.rs`).
@@ -374,6 +397,21 @@ impl Metrics {
             help("envdrift_checkpoint_pipelines"),
             m.checkpoint_pipelines.clone(),
         );
+        r.register(
+            "envdrift_open_incidents",
+            help("envdrift_open_incidents"),
+            m.open_incidents.clone(),
+        );
+        r.register(
+            "envdrift_incidents_opened",
+            help("envdrift_incidents_opened"),
+            m.incidents_opened.clone(),
+        );
+        r.register(
+            "envdrift_incidents_resolved",
+            help("envdrift_incidents_resolved"),
+            m.incidents_resolved.clone(),
+        );
         m.zero_series();
         (m, r)
     }
@@ -420,6 +458,57 @@ impl Metrics {
                 outcome: outcome.into(),
             })
             .inc();
+    }
+
+    /// Counts an incident record as the alarm writer delivers it.
+    pub fn incident(&self, i: &super::incidents::Incident) {
+        let monitor = MonitorLabel {
+            monitor: i.monitor.clone(),
+        };
+        match i.how {
+            None => {
+                self.incidents_opened.get_or_create(&monitor).inc();
+                self.open_incidents.get_or_create(&monitor).inc();
+            }
+            Some(how) => {
+                self.incidents_resolved
+                    .get_or_create(&MonitorHow {
+                        monitor: i.monitor.clone(),
+                        how: how.as_str().into(),
+                    })
+                    .inc();
+                self.open_incidents.get_or_create(&monitor).dec();
+            }
+        }
+    }
+
+    /// Every monitor's incident series from 0, so `increase()` in alert rules sees the first
+    /// incident. Called at start and for the monitors a reload adds.
+    pub fn zero_incidents<'a>(&self, monitors: impl IntoIterator<Item = &'a str>) {
+        for m in monitors {
+            let monitor = MonitorLabel {
+                monitor: m.to_string(),
+            };
+            let _ = self.incidents_opened.get_or_create(&monitor);
+            let _ = self.open_incidents.get_or_create(&monitor);
+            for how in super::incidents::How::ALL {
+                let _ = self.incidents_resolved.get_or_create(&MonitorHow {
+                    monitor: m.to_string(),
+                    how: how.as_str().into(),
+                });
+            }
+        }
+    }
+
+    /// The open incidents the alarm log held at start.
+    pub fn count_open(&self, open: &[super::incidents::Incident]) {
+        for i in open {
+            self.open_incidents
+                .get_or_create(&MonitorLabel {
+                    monitor: i.monitor.clone(),
+                })
+                .inc();
+        }
     }
 
     pub fn reject(&self, reason: crate::wire::Reason) {
@@ -476,6 +565,21 @@ impl Metrics {
             ("envdrift_score", "gauge", self.score.is_empty()),
             ("envdrift_model_info", "gauge", self.model_info.is_empty()),
             ("envdrift_reloads", "counter", self.reloads.is_empty()),
+            (
+                "envdrift_open_incidents",
+                "gauge",
+                self.open_incidents.is_empty(),
+            ),
+            (
+                "envdrift_incidents_opened",
+                "counter",
+                self.incidents_opened.is_empty(),
+            ),
+            (
+                "envdrift_incidents_resolved",
+                "counter",
+                self.incidents_resolved.is_empty(),
+            ),
         ] {
             if empty {
                 out.push((name, kind));

@@ -2,8 +2,8 @@
 //!
 //! ```text
 //! Zenoh callbacks --try_send--> bounded ingest queue --> processing thread (Engine: decode,
-//!   join, one Pipeline per agent x monitor) --alarms--> alarm writer thread (log + fsync,
-//!   then Zenoh publish, /alarms store, SSE broadcast)
+//!   join, one Pipeline per agent x monitor, incidents) --alarms, incidents--> alarm writer
+//!   thread (log + fsync, then Zenoh publish, /alarms and /incidents stores, SSE broadcast)
 //! HTTP (axum, tokio) reads shared views and metrics; reset and reload are commands the
 //!   processing thread applies between messages.
 //! processing thread --every checkpoint.interval and at stop: encoded pipeline states-->
@@ -23,10 +23,12 @@ pub mod engine;
 pub mod fleet;
 pub mod http;
 mod http_server;
+pub mod incidents;
 pub mod ingest;
 pub mod join;
 pub mod metrics;
 pub mod monitor_def;
+pub mod outlet;
 mod ratelog;
 pub mod reload;
 pub mod shard;
@@ -47,7 +49,7 @@ pub use config::{Config, ConfigError};
 pub use control::{Control, ReloadError};
 pub use reload::ReloadReport;
 
-use alarms::{Alarm, AlarmLog, AlarmStore};
+use alarms::{AlarmLog, AlarmStore, Record};
 use bus::Inbound;
 use checkpoint::Checkpointer;
 use control::set_model_info;
@@ -123,6 +125,15 @@ impl Daemon {
         let (log, loaded) = AlarmLog::open(&config.alarms.log, config.alarms.memory)?;
         tracing::info!(path = %config.alarms.log.display(), alarms = loaded.total, unreadable_lines = loaded.bad_lines, "alarm log opened");
         let store = Arc::new(AlarmStore::new(loaded.recent, config.alarms.memory));
+        let open_incidents = loaded.incidents.open();
+        let next_incident = loaded.incidents.next_id();
+        tracing::info!(
+            records = loaded.incident_records,
+            open = open_incidents.len(),
+            "incidents rebuilt from the alarm log"
+        );
+        metrics.count_open(&open_incidents);
+        let incidents = Arc::new(incidents::IncidentStore::new(loaded.incidents));
         let (live, _) = broadcast::channel(config.limits.sse_buffer);
 
         let session = bus::open(&config.zenoh, config.limits.max_message_bytes).await?;
@@ -145,29 +156,20 @@ impl Daemon {
             }
         };
         let fleet = membership.as_ref().map(|m| Arc::clone(&m.fleet));
-        let (alarm_tx, alarm_rx) = mpsc::sync_channel::<Alarm>(1024);
+        let (alarm_tx, alarm_rx) = mpsc::sync_channel::<Record>(1024);
         let writer = {
-            let (session, prefix, store, live, metrics) = (
-                session.clone(),
-                prefix.clone(),
-                Arc::clone(&store),
-                live.clone(),
-                metrics.clone(),
-            );
+            let outlets = outlet::Outlets {
+                session: session.clone(),
+                prefix: prefix.clone(),
+                alarms: Arc::clone(&store),
+                incidents: Arc::clone(&incidents),
+                live: live.clone(),
+                metrics: metrics.clone(),
+            };
+            let metrics = metrics.clone();
             std::thread::Builder::new()
                 .name("envdrift-alarms".into())
-                .spawn(move || {
-                    alarm_writer(
-                        alarm_rx,
-                        log,
-                        |a| {
-                            bus::publish_alarm(&session, &prefix, a);
-                            store.push(a.clone());
-                            let _ = live.send(Arc::new(a.clone()));
-                        },
-                        &metrics,
-                    )
-                })
+                .spawn(move || alarm_writer(alarm_rx, log, |r| outlets.deliver(r), &metrics))
                 .map_err(|e| DaemonError::Internal(e.to_string()))?
         };
 
@@ -184,6 +186,7 @@ impl Daemon {
             alarm_tx,
         )
         .with_fleet(fleet.clone());
+        engine.restore_incidents(open_incidents, next_incident, Instant::now());
         let sweep_every = (config.limits.agent_idle_timeout / 8)
             .clamp(Duration::from_millis(100), Duration::from_secs(10));
         let checkpointer = start_checkpoints(&config, &mut engine, &metrics).await?;
@@ -221,6 +224,7 @@ impl Daemon {
             metrics: metrics.clone(),
             view: Arc::clone(&view),
             store,
+            incidents,
             live,
             token,
             control: Arc::clone(&control),
@@ -426,11 +430,12 @@ fn process(
     tracing::info!(agents = engine.agents(), "processing stopped");
 }
 
-/// The alarm writer thread: each batch of alarms is written and synced, then handed on.
+/// The alarm writer thread: each batch of records (alarms, incidents) is written and synced,
+/// then handed on.
 fn alarm_writer(
-    rx: mpsc::Receiver<Alarm>,
+    rx: mpsc::Receiver<Record>,
     mut log: AlarmLog,
-    mut deliver: impl FnMut(&Alarm),
+    mut deliver: impl FnMut(&Record),
     metrics: &Metrics,
 ) {
     while let Ok(first) = rx.recv() {

@@ -6,9 +6,12 @@
 //! - [`GpMonitor`] for GPState: MSE over state dimensions between the true `S_{t+1} - S_t` and
 //!   the GP's prediction from `(S_t, A_t)`. A baseline. ([`gp_example`] defines both.)
 //! - [`AvgRewardMonitor`]: mean of the last `W` step rewards (AveStepRew-W). A baseline.
+//!
+//! [`IncidentTracker`] groups a pipeline's alarms into incidents (one per drift).
 
 mod avg_reward;
 mod gp;
+pub mod incident;
 mod loaded;
 mod pipeline;
 mod source;
@@ -16,6 +19,7 @@ mod state;
 
 pub use avg_reward::AvgRewardMonitor;
 pub use gp::{GpMonitor, gp_example};
+pub use incident::{IncidentChange, IncidentPolicy, IncidentTracker, OpenIncident};
 pub use loaded::{LoadedModel, avg_reward_reference};
 pub use pipeline::{
     MAX_SIGN_WINDOW, OptionsError, Pipeline, PipelineError, PipelineOptions, PipelineState,

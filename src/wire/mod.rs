@@ -29,6 +29,8 @@ pub enum Topic {
     Step,
     /// Our own output; ignored on input.
     Alarm,
+    /// Our own output too (an incident firing or resolved); ignored on input.
+    Incident,
 }
 
 impl Topic {
@@ -39,6 +41,7 @@ impl Topic {
             Topic::Action => "action",
             Topic::Step => "step",
             Topic::Alarm => "alarm",
+            Topic::Incident => "incident",
         }
     }
 }
@@ -60,6 +63,7 @@ pub fn parse_key<'a>(key: &'a str, prefix: &str) -> Result<(&'a str, Topic), Rea
         "action" => Topic::Action,
         "step" => Topic::Step,
         "alarm" => Topic::Alarm,
+        "incident" => Topic::Incident,
         _ => return Err(Reason::UnknownKey),
     };
     if !is_name(agent) {
@@ -203,7 +207,13 @@ pub(crate) mod tests {
             parse_key("envdrift/a b/state", "envdrift"),
             Err(Reason::InvalidAgent)
         );
-        for topic in [Topic::State, Topic::Action, Topic::Step, Topic::Alarm] {
+        for topic in [
+            Topic::State,
+            Topic::Action,
+            Topic::Step,
+            Topic::Alarm,
+            Topic::Incident,
+        ] {
             assert_eq!(parse_key(&key("p/q", "a", topic), "p/q"), Ok(("a", topic)));
         }
     }
