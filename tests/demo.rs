@@ -50,6 +50,23 @@ fn demo_catches_the_drift_and_reports_it() {
     assert!(first >= 800, "{stdout}");
     let delay: u64 = field("delay").trim_end_matches(" steps").parse().unwrap();
     assert_eq!(delay, first - 800);
+    // The alarms make incidents: the drift's is still firing at the end, and every alarm is
+    // counted in exactly one.
+    let alarms: usize = field("alarms in all").parse().unwrap();
+    let incidents = field("incidents in all");
+    assert!(incidents.contains("firing since step"), "{stdout}");
+    let counted: usize = incidents
+        .split(';')
+        .filter_map(|i| {
+            i.trim()
+                .rsplit(", ")
+                .next()?
+                .strip_suffix(" alarms")?
+                .parse::<usize>()
+                .ok()
+        })
+        .sum();
+    assert_eq!(counted, alarms, "{stdout}");
     // What the demo leaves behind is a real model, config and alarm log.
     for f in ["gp-action.envdrift", "envdrift.toml", "alarms.jsonl"] {
         assert!(dir.path().join(f).is_file(), "{f} missing");

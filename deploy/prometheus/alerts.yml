@@ -5,24 +5,22 @@
 groups:
   - name: envdrift-drift
     rules:
-      # The point of the daemon: an agent's environment drifted. Fires on a new alarm and stays
-      # for 30 minutes so that a person sees it; the alarm itself is in GET /alarms. The second
-      # arm catches an alarm series that is new to Prometheus already above 0 (raised before a
-      # scrape saw its 0, which increase() alone reads as no increase); so a Prometheus that
-      # starts watching a daemon with alarms since its start reports them once too.
-      - alert: EnvdriftDriftAlarm
-        expr: >-
-          (increase(envdrift_alarms_total[30m]) > 0)
-          or (envdrift_alarms_total > 0 unless envdrift_alarms_total offset 30m)
+      # The point of the daemon: an agent's environment drifted. One incident per drift: it
+      # opens with the drift's first alarm and resolves when the score is back to the
+      # reference's behaviour (or an operator resolves it), so this alert fires and resolves
+      # with it, however many alarms (raw detections) the drift raises meanwhile. The
+      # incidents themselves, with their agents: GET /incidents?state=firing on the daemon.
+      - alert: EnvdriftDriftIncident
+        expr: envdrift_open_incidents > 0
         labels:
           severity: critical
         annotations:
-          summary: "Drift alarm for agent {{ $labels.agent }} ({{ $labels.monitor }}, {{ $labels.detector }})"
+          summary: "{{ $value }} drift incident(s) open on monitor {{ $labels.monitor }}"
           description: >-
-            envdrift reports {{ $value | humanize }} new drift alarm(s) for
-            agent {{ $labels.agent }}, monitor {{ $labels.monitor }}, detector
-            {{ $labels.detector }}: the environment no longer behaves as in training.
-            Details: GET /alarms?agent={{ $labels.agent }} on the daemon.
+            envdrift has {{ $value }} open drift incident(s) on monitor {{ $labels.monitor }}:
+            an agent's environment no longer behaves as in training. The agents, first steps
+            and alarm counts: GET /incidents?state=firing&monitor={{ $labels.monitor }} on the
+            daemon; resolve one by hand with POST /incidents/<id>/resolve.
 
   - name: envdrift-daemon
     rules:

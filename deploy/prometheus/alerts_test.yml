@@ -5,50 +5,34 @@ rule_files:
 evaluation_interval: 1m
 
 tests:
-  # The drift alarm: a counter that goes up (a), an agent's first alarm raised before a scrape
-  # saw its 0 (b appears at 1 at 40m), and old alarms with nothing new (c): reported during the
-  # first 30 minutes only.
+  # The drift incident: fires while an incident is open on a monitor (m from 10 to 40 minutes,
+  # two at once from 20 to 30), not before nor after, and not for a monitor with none (n).
   - interval: 1m
     input_series:
-      - series: 'up{job="envdrift",instance="i"}'
-        values: '1x120'
-      - series: 'envdrift_alarms_total{job="envdrift",instance="i",agent="a",monitor="m",detector="page-hinkley"}'
-        values: '0x50 1x70'
-      - series: 'envdrift_alarms_total{job="envdrift",instance="i",agent="b",monitor="m",detector="adwin"}'
-        values: '_x40 1x80'
-      - series: 'envdrift_alarms_total{job="envdrift",instance="i",agent="c",monitor="m",detector="adwin"}'
-        values: '3x120'
+      - series: 'envdrift_open_incidents{job="envdrift",instance="i",monitor="m"}'
+        values: '0x10 1x10 2x10 1x10 0x20'
+      - series: 'envdrift_open_incidents{job="envdrift",instance="i",monitor="n"}'
+        values: '0x60'
     alert_rule_test:
-      - eval_time: 10m
-        alertname: EnvdriftDriftAlarm
-        exp_alerts:
-          - exp_labels: {severity: critical, job: envdrift, instance: i, agent: c, monitor: m, detector: adwin}
-            exp_annotations:
-              summary: "Drift alarm for agent c (m, adwin)"
-              description: "envdrift reports 3 new drift alarm(s) for agent c, monitor m, detector adwin: the environment no longer behaves as in training. Details: GET /alarms?agent=c on the daemon."
-      - eval_time: 35m
-        alertname: EnvdriftDriftAlarm
+      - eval_time: 5m
+        alertname: EnvdriftDriftIncident
         exp_alerts: []
+      - eval_time: 15m
+        alertname: EnvdriftDriftIncident
+        exp_alerts:
+          - exp_labels: {severity: critical, job: envdrift, instance: i, monitor: m}
+            exp_annotations:
+              summary: "1 drift incident(s) open on monitor m"
+              description: "envdrift has 1 open drift incident(s) on monitor m: an agent's environment no longer behaves as in training. The agents, first steps and alarm counts: GET /incidents?state=firing&monitor=m on the daemon; resolve one by hand with POST /incidents/<id>/resolve."
+      - eval_time: 25m
+        alertname: EnvdriftDriftIncident
+        exp_alerts:
+          - exp_labels: {severity: critical, job: envdrift, instance: i, monitor: m}
+            exp_annotations:
+              summary: "2 drift incident(s) open on monitor m"
+              description: "envdrift has 2 open drift incident(s) on monitor m: an agent's environment no longer behaves as in training. The agents, first steps and alarm counts: GET /incidents?state=firing&monitor=m on the daemon; resolve one by hand with POST /incidents/<id>/resolve."
       - eval_time: 45m
-        alertname: EnvdriftDriftAlarm
-        exp_alerts:
-          - exp_labels: {severity: critical, job: envdrift, instance: i, agent: b, monitor: m, detector: adwin}
-            exp_annotations:
-              summary: "Drift alarm for agent b (m, adwin)"
-              description: "envdrift reports 1 new drift alarm(s) for agent b, monitor m, detector adwin: the environment no longer behaves as in training. Details: GET /alarms?agent=b on the daemon."
-      - eval_time: 55m
-        alertname: EnvdriftDriftAlarm
-        exp_alerts:
-          - exp_labels: {severity: critical, job: envdrift, instance: i, agent: a, monitor: m, detector: page-hinkley}
-            exp_annotations:
-              summary: "Drift alarm for agent a (m, page-hinkley)"
-              description: "envdrift reports 1 new drift alarm(s) for agent a, monitor m, detector page-hinkley: the environment no longer behaves as in training. Details: GET /alarms?agent=a on the daemon."
-          - exp_labels: {severity: critical, job: envdrift, instance: i, agent: b, monitor: m, detector: adwin}
-            exp_annotations:
-              summary: "Drift alarm for agent b (m, adwin)"
-              description: "envdrift reports 1 new drift alarm(s) for agent b, monitor m, detector adwin: the environment no longer behaves as in training. Details: GET /alarms?agent=b on the daemon."
-      - eval_time: 100m
-        alertname: EnvdriftDriftAlarm
+        alertname: EnvdriftDriftIncident
         exp_alerts: []
 
   - interval: 1m

@@ -41,6 +41,9 @@ DAEMON_METRICS = {
     "envdrift_up",
     "envdrift_reloads_total",
     "envdrift_alarm_log_errors_total",
+    "envdrift_open_incidents",
+    "envdrift_incidents_opened_total",
+    "envdrift_incidents_resolved_total",
 }
 
 
@@ -199,7 +202,8 @@ def test_dashboard_is_a_grafana_dashboard() -> None:
 
 def test_dashboard_covers_the_promised_panels() -> None:
     titles = " | ".join(p["title"].lower() for p in panels(dashboard()))
-    for needed in ["steps / s per agent", "normalised score", "alarms", "rejected", "step processing time",
+    for needed in ["steps / s per agent", "normalised score", "alarms", "open incidents",
+                   "incidents opened and resolved", "rejected", "step processing time",
                    "active agents", "models"]:
         assert needed in titles, f"no panel about {needed!r}: {titles}"
 

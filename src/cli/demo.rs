@@ -1,7 +1,9 @@
 //! `envdrift demo`: the first minute with envdrift. Simulate an agent's training environment,
 //! fit a GPAction model on it, start the daemon embedded, drive a simulated agent over Zenoh
-//! whose environment drifts, and show the daemon catching it.
+//! whose environment drifts, and show the daemon catching it: the alarms (raw detections) and
+//! the incident they make, one per drift.
 
+use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -160,7 +162,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let daemon = Daemon::start(config).await?;
         let http = daemon.http_addr();
         say(&format!(
-            "3/4 daemon ready: Zenoh tcp/127.0.0.1:{zenoh_port}, HTTP http://{http} (/metrics, /agents, /alarms)"
+            "3/4 daemon ready: Zenoh tcp/127.0.0.1:{zenoh_port}, HTTP http://{http} (/metrics, /agents, /alarms, /incidents)"
         ));
         let run = drive_agent(&args, &train_env, &drifted, zenoh_port, &daemon).await;
         let run = match run {
@@ -190,7 +192,43 @@ const AGENT: &str = "demo-agent";
 struct RunResult {
     sent: u64,
     alarm_steps: Vec<u64>,
+    seen: Seen,
     elapsed: Duration,
+}
+
+/// What the demo's subscriber saw on the agent's alarm and incident keys.
+#[derive(Debug, Default, Clone)]
+struct Seen {
+    /// Each alarm's step and the incident it was counted into.
+    alarms: Vec<(u64, Option<u64>)>,
+    /// Each incident as last published (firing, then resolved), by id.
+    incidents: BTreeMap<u64, serde_json::Value>,
+}
+
+impl Seen {
+    fn count(&self, id: u64) -> usize {
+        self.alarms.iter().filter(|(_, i)| *i == Some(id)).count()
+    }
+
+    fn firing(&self) -> usize {
+        self.incidents
+            .values()
+            .filter(|i| i["state"] == "firing")
+            .count()
+    }
+
+    /// One incident in a line: its state, steps and the alarms counted into it.
+    fn describe(&self, id: u64, i: &serde_json::Value) -> String {
+        let first = i["first_step"].as_u64().unwrap_or(0);
+        let alarms = self.count(id);
+        match i["how"].as_str() {
+            None => format!("#{id} firing since step {first}, {alarms} alarms"),
+            Some(how) => format!(
+                "#{id} resolved ({how}) after {} steps from step {first}, {alarms} alarms",
+                i["duration_steps"].as_u64().unwrap_or(0)
+            ),
+        }
+    }
 }
 
 /// Publishes the agent's run over Zenoh, exactly as a Python agent with the client would
@@ -206,22 +244,32 @@ async fn drive_agent(
     let session = zenoh::open(zenoh_client_config(std::slice::from_ref(&endpoint))?)
         .await
         .map_err(|e| anyhow::anyhow!("opening the agent's Zenoh session: {e}"))?;
-    let alarms: Arc<Mutex<Vec<u64>>> = Arc::default();
-    let subscriber = {
-        let alarms = Arc::clone(&alarms);
-        session
-            .declare_subscriber(wire::key("envdrift", AGENT, Topic::Alarm))
+    let alarms: Arc<Mutex<Seen>> = Arc::default();
+    let mut subscribers = Vec::new();
+    for topic in [Topic::Alarm, Topic::Incident] {
+        let seen = Arc::clone(&alarms);
+        let sub = session
+            .declare_subscriber(wire::key("envdrift", AGENT, topic))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
-                if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&bytes)
-                    && let Some(step) = v.get("step").and_then(|s| s.as_u64())
-                {
-                    alarms.lock().unwrap_or_else(|p| p.into_inner()).push(step);
+                let Ok(v) = serde_json::from_slice::<serde_json::Value>(&bytes) else {
+                    return;
+                };
+                let mut seen = seen.lock().unwrap_or_else(|p| p.into_inner());
+                match (topic, v["step"].as_u64(), v["id"].as_u64()) {
+                    (Topic::Alarm, Some(step), _) => {
+                        seen.alarms.push((step, v["incident"].as_u64()));
+                    }
+                    (Topic::Incident, _, Some(id)) => {
+                        seen.incidents.insert(id, v);
+                    }
+                    _ => {}
                 }
             })
             .await
-            .map_err(|e| anyhow::anyhow!("subscribing to alarms: {e}"))?
-    };
+            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", topic.as_str()))?;
+        subscribers.push(sub);
+    }
     let mut publisher =
         AgentPublisher::new(&session, "envdrift", AGENT, PublishMode::StateAction).await?;
     publisher.wait_matched(Duration::from_secs(10)).await?;
@@ -274,13 +322,17 @@ async fn drive_agent(
     tokio::time::sleep(Duration::from_millis(300)).await;
     update_bar(&bar, daemon, &alarms, args.drift_at);
     bar.finish();
-    let _ = subscriber.undeclare().await;
+    for s in subscribers {
+        let _ = s.undeclare().await;
+    }
     let _ = session.close().await;
-    let mut alarm_steps = alarms.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let seen = alarms.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let mut alarm_steps: Vec<u64> = seen.alarms.iter().map(|(s, _)| *s).collect();
     alarm_steps.sort_unstable();
     Ok(RunResult {
         sent: args.steps,
         alarm_steps,
+        seen,
         elapsed: start.elapsed(),
     })
 }
@@ -308,7 +360,7 @@ fn progress_bar(steps: u64) -> ProgressBar {
     bar
 }
 
-fn update_bar(bar: &ProgressBar, daemon: &Daemon, alarms: &Mutex<Vec<u64>>, drift_at: u64) {
+fn update_bar(bar: &ProgressBar, daemon: &Daemon, seen: &Mutex<Seen>, drift_at: u64) {
     let agents = daemon.agents();
     let Some(slot) = agents
         .iter()
@@ -317,7 +369,8 @@ fn update_bar(bar: &ProgressBar, daemon: &Daemon, alarms: &Mutex<Vec<u64>>, drif
     else {
         return;
     };
-    let alarms = alarms.lock().unwrap_or_else(|p| p.into_inner());
+    let seen = seen.lock().unwrap_or_else(|p| p.into_inner());
+    let (alarms, incidents, firing) = (seen.alarms.len(), seen.incidents.len(), seen.firing());
     let phase = if slot.steps >= drift_at {
         "drifted"
     } else {
@@ -325,17 +378,15 @@ fn update_bar(bar: &ProgressBar, daemon: &Daemon, alarms: &Mutex<Vec<u64>>, drif
     };
     bar.set_position(slot.steps);
     bar.set_message(format!(
-        "{phase}  score {:+6.2}  alarms {}",
+        "{phase}  score {:+6.2}  alarms {alarms}  incidents {incidents} ({firing} firing)",
         slot.last_score.unwrap_or(0.0),
-        alarms.len()
     ));
     if bar.is_hidden() && slot.steps > 0 && slot.steps % 1000 < 100 {
         // Not a terminal: a line now and then instead of a bar.
         eprintln!(
-            "    {} steps scored ({phase}), score {:+.2}, alarms {}",
+            "    {} steps scored ({phase}), score {:+.2}, alarms {alarms}, incidents {incidents} ({firing} firing)",
             slot.steps,
             slot.last_score.unwrap_or(0.0),
-            alarms.len()
         );
     }
 }
@@ -365,9 +416,22 @@ fn summarise(
     }
     println!("  false alarms before it {}", outcome.false_alarms);
     println!("  alarms in all          {}", run.alarm_steps.len());
+    let incidents: Vec<String> = run
+        .seen
+        .incidents
+        .iter()
+        .map(|(id, i)| run.seen.describe(*id, i))
+        .collect();
+    println!(
+        "  incidents in all       {}{}{}",
+        incidents.len(),
+        if incidents.is_empty() { "" } else { ": " },
+        incidents.join("; ")
+    );
     println!("  detector               {}", args.detector);
     println!("  metrics                http://{http}/metrics");
     println!("  alarms                 http://{http}/alarms");
+    println!("  incidents              http://{http}/incidents");
     println!("  files                  {}", dir.display());
     println!(
         "  total time             {:.1} s",

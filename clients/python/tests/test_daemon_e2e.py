@@ -34,7 +34,14 @@ from gymnasium import spaces
 
 import zenoh
 
-from envdrift_client import Alarm, EnvdriftMonitor, Publisher, alarm_stream
+from envdrift_client import (
+    Alarm,
+    EnvdriftMonitor,
+    Incident,
+    Publisher,
+    alarm_stream,
+    incident_stream,
+)
 
 from conftest import free_port
 
@@ -248,6 +255,43 @@ def test_drifting_agent_raises_an_alarm_over_zenoh_and_http(daemon: Daemon) -> N
     assert steps and float(steps.group(1)) > DRIFT_AT, metrics
 
 
+def test_a_drift_is_one_incident_that_counts_its_alarms(daemon: Daemon) -> None:
+    with incident_stream(agent=AGENT, connect=[daemon.zenoh]) as incidents:
+        run_agent(daemon, AGENT, -3.0)
+        firing = incidents.get(timeout=30)
+        assert firing is not None, f"no incident over Zenoh:\n{daemon.log.read_text()[-4000:]}"
+    assert isinstance(firing, Incident) and firing.is_firing and firing.count == 1
+    assert (firing.agent, firing.monitor, firing.detector) == (AGENT, "avg-reward-20", "page-hinkley")
+    assert firing.first_score < 0 and firing.first_step >= DRIFT_AT - 1
+
+    def settled() -> Optional[tuple]:
+        metrics = http_get(f"{daemon.http}/metrics")
+        steps = re.search(rf'^envdrift_steps_total\{{[^}}]*agent="{AGENT}"[^}}]*\}} (\S+)',
+                          metrics, re.M)
+        if not steps or float(steps.group(1)) < STEPS:
+            return None
+        alarms = http_get(f"{daemon.http}/alarms?agent={AGENT}")["alarms"]
+        served = http_get(f"{daemon.http}/incidents?agent={AGENT}")["incidents"]
+        return (alarms, served) if served and served[0]["count"] == len(alarms) else None
+
+    alarms, served = wait_for(settled, "every step scored and its alarms counted")
+    assert len(served) == 1, served
+    incident = Incident.from_dict(served[0])
+    assert incident.id == firing.id and incident.is_firing and incident.first_step == firing.first_step
+    assert all(Alarm.from_dict(a).incident == firing.id for a in alarms)
+    metrics = http_get(f"{daemon.http}/metrics")
+    assert re.search(r'^envdrift_open_incidents\{monitor="avg-reward-20"\} 1$', metrics, re.M), metrics
+    # The operator resolves it: refused without the token, then resolved once.
+    url = f"{daemon.http}/incidents/{incident.id}/resolve"
+    with pytest.raises(urllib.error.HTTPError) as refused:
+        urllib.request.urlopen(urllib.request.Request(url, method="POST"), timeout=30)
+    assert refused.value.code == 401
+    req = urllib.request.Request(url, method="POST", headers={"Authorization": f"Bearer {TOKEN}"})
+    with urllib.request.urlopen(req, timeout=30) as r:
+        done = Incident.from_dict(json.loads(r.read()))
+    assert done.is_resolved and done.how == "api" and done.count == len(alarms)
+
+
 @pytest.mark.parametrize("messages, batch", [("step", 1), ("step", 64)])
 def test_step_messages_and_binary_batches_raise_the_alarm(
     daemon: Daemon, messages: str, batch: int
@@ -373,11 +417,11 @@ def test_prometheus_scrapes_the_daemon_and_fires_the_drift_alert(
 
         def drift_alert_firing() -> Optional[dict]:
             alerts = http_get(f"{base}/api/v1/alerts")["data"]["alerts"]
-            return next((a for a in alerts if a["labels"]["alertname"] == "EnvdriftDriftAlarm"
+            return next((a for a in alerts if a["labels"]["alertname"] == "EnvdriftDriftIncident"
                          and a["state"] == "firing"), None)
 
-        alert = wait_for(drift_alert_firing, "EnvdriftDriftAlarm to fire", timeout=60)
-        assert alert["labels"]["agent"] == AGENT and alert["labels"]["monitor"] == "avg-reward-20"
+        alert = wait_for(drift_alert_firing, "EnvdriftDriftIncident to fire", timeout=60)
+        assert alert["labels"]["monitor"] == "avg-reward-20"
         time.sleep(3)  # a few more scrapes, so that rate() has two samples in its window
 
         dash = json.loads((deploy / "grafana" / "envdrift-dashboard.json").read_text())
@@ -388,6 +432,7 @@ def test_prometheus_scrapes_the_daemon_and_fires_the_drift_alert(
                 expr = re.sub(r"\$\w+", ".*", expr)
                 results.setdefault(p["title"], []).append(prom_query(base, expr))
         must_have_data = ["Ready", "Active agents", "Steps / s", "Alarms (24 h)",
+                          "Open incidents", "Incidents (24 h)", "Open incidents per monitor",
                           "Normalised score per agent and monitor",
                           "Alarms per agent, monitor and detector", "Steps / s per agent",
                           "Step processing time", "Models"]

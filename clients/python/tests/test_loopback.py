@@ -20,10 +20,13 @@ from envdrift_client import (
     Alarm,
     DimensionError,
     EnvdriftMonitor,
+    Incident,
     OrderError,
     Publisher,
     alarm_stream,
+    incident_stream,
     subscribe_alarms,
+    subscribe_incidents,
     zenoh_config,
 )
 
@@ -153,6 +156,47 @@ def test_alarm_stream_filters_by_agent(port: int, listener: zenoh.Session) -> No
         assert alarm is not None and alarm.agent == "agent-3" and alarm.score == 3.5
         assert stream.get(timeout=0.3) is None  # the other agent's alarm is not in this stream
         assert stream.subscription.key_expr == "envdrift/agent-3/alarm"
+        pub.undeclare()
+
+
+INCIDENT = {"seq": 1, "id": 0, "state": "firing", "agent": "agent-3", "monitor": "gp",
+            "kind": "gp-action", "detector": "adwin", "model_id": "3f2a9c0d1e4b",
+            "first_step": 12, "first_t": 13, "first_score": 3.5,
+            "opened": "2026-12-12T13:00:00.000Z", "opened_unix_ms": 1796994000000, "count": 1,
+            "last_step": 12, "last_score": 3.5, "peak_score": 3.5, "resolved": None,
+            "resolved_unix_ms": None, "how": None, "duration_steps": None, "duration_ms": None}
+
+
+def test_incident_subscriber_gets_firing_then_resolved(port: int, listener: zenoh.Session) -> None:
+    got: "queue.Queue[Incident]" = queue.Queue()
+    alarms: "queue.Queue[Alarm]" = queue.Queue()
+    connect = [f"tcp/127.0.0.1:{port}"]
+    with subscribe_incidents(got.put, connect=connect) as sub, subscribe_alarms(alarms.put, connect=connect):
+        pub = daemon_side_publisher(listener, "envdrift/agent-3/incident")
+        pub.put(json.dumps({**INCIDENT, "state": "open"}).encode())
+        pub.put(json.dumps(INCIDENT).encode())
+        resolved = {**INCIDENT, "seq": 9, "state": "resolved", "count": 4, "how": "api",
+                    "resolved": "2026-12-12T13:05:00.000Z", "duration_steps": 80}
+        pub.put(json.dumps(resolved).encode())
+        firing, done = got.get(timeout=10), got.get(timeout=10)
+        assert firing == Incident.from_dict(INCIDENT) and firing.is_firing
+        assert done.is_resolved and (done.id, done.count, done.how) == (0, 4, "api")
+        assert sub.malformed == 1 and sub.received == 2
+        assert sub.key_expr == "envdrift/*/incident"
+        # Incidents are not alarms: the alarm subscriber saw none of them.
+        assert alarms.empty()
+        pub.undeclare()
+
+
+def test_incident_stream_filters_by_agent(port: int, listener: zenoh.Session) -> None:
+    with incident_stream(agent="agent-3", connect=[f"tcp/127.0.0.1:{port}"]) as stream:
+        pub = daemon_side_publisher(listener, "envdrift/agent-3/incident")
+        listener.put("envdrift/other/incident", json.dumps({**INCIDENT, "agent": "other"}).encode())
+        pub.put(json.dumps(INCIDENT).encode())
+        incident = stream.get(timeout=10)
+        assert incident is not None and incident.agent == "agent-3" and incident.is_firing
+        assert stream.get(timeout=0.3) is None
+        assert stream.subscription.key_expr == "envdrift/agent-3/incident"
         pub.undeclare()
 
 

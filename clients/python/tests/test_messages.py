@@ -11,6 +11,7 @@ import pytest
 from envdrift_client import (
     Alarm,
     AlarmDecodeError,
+    Incident,
     DimensionError,
     NonFiniteError,
     ValidationError,
@@ -197,3 +198,52 @@ def test_agent_names_are_at_most_128_characters() -> None:
 def test_alarm_has_seq_and_kind() -> None:
     alarm = Alarm.from_dict({**ALARM, "seq": 41, "kind": "gp-action"})
     assert alarm.seq == 41 and alarm.kind == "gp-action" and alarm.extra == {}
+
+
+# An incident as the daemon publishes it when it resolves (docs/wire-protocol.md).
+INCIDENT = {
+    "seq": 155, "id": 3, "state": "resolved", "agent": "a1", "monitor": "gp",
+    "kind": "gp-action", "detector": "adwin", "model_id": "3f2a9c0d1e4b",
+    "first_step": 3011, "first_t": 3011, "first_score": 9.1,
+    "opened": "2026-12-12T13:14:15.123Z", "opened_unix_ms": 1797081255123,
+    "count": 14, "last_step": 5803, "last_score": 5.7, "peak_score": 11.6,
+    "resolved": "2026-12-12T13:20:00.000Z", "resolved_unix_ms": 1797081600000, "how": "score",
+    "duration_steps": 3493, "duration_ms": 344877,
+}
+
+
+def test_incident_decodes_firing_and_resolved() -> None:
+    done = Incident.from_json(json.dumps({**INCIDENT, "later": True}))
+    assert done.is_resolved and not done.is_firing
+    assert (done.id, done.count, done.how, done.duration_steps) == (3, 14, "score", 3493)
+    assert (done.first_step, done.peak_score, done.seq) == (3011, 11.6, 155)
+    assert done.extra == {"later": True}
+    firing = Incident.from_dict({**INCIDENT, "state": "firing", "count": 1, "resolved": None,
+                                 "resolved_unix_ms": None, "how": None, "duration_steps": None,
+                                 "duration_ms": None})
+    assert firing.is_firing and firing.how is None and firing.duration_ms is None
+    required = {k: INCIDENT[k] for k in Incident._REQUIRED}
+    minimal = Incident.from_dict(required)
+    assert minimal.kind is None and minimal.extra == {}
+
+
+@pytest.mark.parametrize(
+    "payload, match",
+    [
+        (b"{", "not valid JSON"),
+        (b"3", "JSON object"),
+        (json.dumps({"id": 1}).encode(), "lacks"),
+        (json.dumps({**INCIDENT, "state": "open"}).encode(), "not firing or resolved"),
+        (json.dumps({**INCIDENT, "count": "many"}).encode(), "wrong type"),
+        (json.dumps({**INCIDENT, "duration_ms": "long"}).encode(), "wrong type"),
+    ],
+)
+def test_bad_incidents_are_refused(payload: bytes, match: str) -> None:
+    with pytest.raises(AlarmDecodeError, match=match):
+        Incident.from_json(payload)
+
+
+def test_alarm_names_its_incident() -> None:
+    assert Alarm.from_dict({**ALARM, "incident": 3}).incident == 3
+    assert Alarm.from_dict(ALARM).incident is None
+    assert key_expr("envdrift", "*", "incident") == "envdrift/*/incident"

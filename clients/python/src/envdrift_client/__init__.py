@@ -14,7 +14,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from .alarms import AlarmStream, AlarmSubscription, alarm_stream, subscribe_alarms
+from .alarms import (
+    AlarmStream,
+    AlarmSubscription,
+    IncidentStream,
+    IncidentSubscription,
+    alarm_stream,
+    incident_stream,
+    subscribe_alarms,
+    subscribe_incidents,
+)
 from .config import DEFAULT_CONNECT, validate_endpoint, zenoh_config
 from .errors import (
     AlarmDecodeError,
@@ -28,6 +37,7 @@ from .errors import (
 from .messages import (
     DEFAULT_PREFIX,
     Alarm,
+    Incident,
     action_message,
     encode_json,
     key_expr,
@@ -50,6 +60,9 @@ __all__ = [
     "EndpointError",
     "EnvdriftClientError",
     "EnvdriftMonitor",
+    "Incident",
+    "IncidentStream",
+    "IncidentSubscription",
     "NonFiniteError",
     "OrderError",
     "Publisher",
@@ -57,10 +70,12 @@ __all__ = [
     "action_message",
     "alarm_stream",
     "encode_json",
+    "incident_stream",
     "key_expr",
     "state_message",
     "step_message",
     "subscribe_alarms",
+    "subscribe_incidents",
     "validate_agent",
     "validate_endpoint",
     "zenoh_config",

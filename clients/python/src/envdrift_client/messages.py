@@ -15,7 +15,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from numbers import Integral, Real
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Union, cast
+from typing import Any, ClassVar, Dict, List, Mapping, Optional, Sequence, Union, cast
 
 from .errors import (
     AlarmDecodeError,
@@ -28,6 +28,7 @@ __all__ = [
     "DEFAULT_PREFIX",
     "TOPICS",
     "Alarm",
+    "Incident",
     "as_vector",
     "action_message",
     "encode_json",
@@ -42,8 +43,9 @@ __all__ = [
 #: The key prefix the daemon subscribes under unless its config's ``[bus] prefix`` says otherwise.
 DEFAULT_PREFIX = "envdrift"
 
-#: The per-agent topics: what agents publish, and ``alarm``, which only the daemon publishes.
-TOPICS = ("state", "action", "step", "alarm")
+#: The per-agent topics: what agents publish, and ``alarm`` and ``incident``, which only the
+#: daemon publishes.
+TOPICS = ("state", "action", "step", "alarm", "incident")
 
 _AGENT_RE = re.compile(r"[A-Za-z0-9_.\-]{1,128}\Z")
 # A prefix is one or more plain key segments; wildcards and Zenoh's reserved characters would
@@ -297,10 +299,12 @@ class Alarm:
     seq: Optional[int] = None
     #: What the monitor scores: ``gp-action``, ``gp-state`` or ``avg-reward-W``.
     kind: Optional[str] = None
+    #: The id of the :class:`Incident` this alarm opened or was counted into.
+    incident: Optional[int] = None
     extra: Dict[str, Any] = field(default_factory=dict)
 
     _REQUIRED = ("agent", "monitor", "detector", "step", "score", "time")
-    _OPTIONAL = ("t", "raw_score", "time_unix_ms", "model_id", "seq", "kind")
+    _OPTIONAL = ("t", "raw_score", "time_unix_ms", "model_id", "seq", "kind", "incident")
 
     @classmethod
     def from_json(cls, payload: Union[bytes, str]) -> "Alarm":
@@ -336,7 +340,106 @@ class Alarm:
                 model_id=None if obj.get("model_id") is None else str(obj["model_id"]),
                 seq=None if obj.get("seq") is None else int(obj["seq"]),
                 kind=None if obj.get("kind") is None else str(obj["kind"]),
+                incident=_opt(int, obj.get("incident")),
                 extra={k: v for k, v in obj.items() if k not in known},
             )
         except (TypeError, ValueError) as e:
             raise AlarmDecodeError(f"alarm has a field of the wrong type: {e}") from e
+
+
+def _opt(kind: Any, value: Any) -> Any:
+    return None if value is None else kind(value)
+
+
+#: An incident's states: it opens ``firing`` and ends ``resolved``.
+INCIDENT_STATES = ("firing", "resolved")
+
+
+@dataclass(frozen=True)
+class Incident:
+    """A drift incident as the daemon publishes it on ``<prefix>/<agent>/incident``.
+
+    One per drift rather than one per detection: the first alarm of an agent and monitor opens
+    it (published with :attr:`state` ``"firing"``), further alarms are counted into it
+    (:attr:`count`), and it is published once more when it ends (``"resolved"``, with
+    :attr:`how`: ``"score"`` when the score behaved like the reference again, ``"api"`` when an
+    operator resolved it, ``"gone"`` when its agent or monitor went away) and its duration.
+    Unknown fields land in :attr:`extra`, as for :class:`Alarm`.
+    """
+
+    id: int
+    state: str
+    agent: str
+    monitor: str
+    first_step: int
+    first_score: float
+    count: int
+    #: The record's position in the daemon's alarm log (alarms and incidents share it).
+    seq: Optional[int] = None
+    kind: Optional[str] = None
+    detector: Optional[str] = None
+    model_id: Optional[str] = None
+    first_t: Optional[int] = None
+    opened: Optional[str] = None
+    opened_unix_ms: Optional[int] = None
+    last_step: Optional[int] = None
+    last_score: Optional[float] = None
+    peak_score: Optional[float] = None
+    resolved: Optional[str] = None
+    resolved_unix_ms: Optional[int] = None
+    how: Optional[str] = None
+    duration_steps: Optional[int] = None
+    duration_ms: Optional[int] = None
+    extra: Dict[str, Any] = field(default_factory=dict)
+
+    _REQUIRED = ("id", "state", "agent", "monitor", "first_step", "first_score", "count")
+    _OPTIONAL: ClassVar[Dict[str, Any]] = {
+        "seq": int, "kind": str, "detector": str, "model_id": str, "first_t": int,
+        "opened": str, "opened_unix_ms": int, "last_step": int, "last_score": float,
+        "peak_score": float, "resolved": str, "resolved_unix_ms": int, "how": str,
+        "duration_steps": int, "duration_ms": int,
+    }
+
+    @property
+    def is_firing(self) -> bool:
+        return self.state == "firing"
+
+    @property
+    def is_resolved(self) -> bool:
+        return self.state == "resolved"
+
+    @classmethod
+    def from_json(cls, payload: Union[bytes, str]) -> "Incident":
+        """Decode one incident; raises :class:`AlarmDecodeError` naming what is wrong."""
+        try:
+            obj = json.loads(payload)
+        except (ValueError, UnicodeDecodeError) as e:
+            raise AlarmDecodeError(f"incident is not valid JSON: {e}") from e
+        if not isinstance(obj, dict):
+            raise AlarmDecodeError(f"incident must be a JSON object, got {type(obj).__name__}")
+        return cls.from_dict(obj)
+
+    @classmethod
+    def from_dict(cls, obj: Mapping[str, Any]) -> "Incident":
+        """Build an incident from a decoded JSON object (as ``/incidents`` also returns them)."""
+        missing = [k for k in cls._REQUIRED if k not in obj]
+        if missing:
+            raise AlarmDecodeError(f"incident lacks field(s) {', '.join(missing)}")
+        state = obj["state"]
+        if state not in INCIDENT_STATES:
+            raise AlarmDecodeError(f"incident state {state!r} is not firing or resolved")
+        known = set(cls._REQUIRED) | set(cls._OPTIONAL)
+        try:
+            return cls(
+                id=int(obj["id"]),
+                state=str(state),
+                agent=str(obj["agent"]),
+                monitor=str(obj["monitor"]),
+                first_step=int(obj["first_step"]),
+                first_score=float(obj["first_score"]),
+                count=int(obj["count"]),
+                extra={k: v for k, v in obj.items() if k not in known},
+                **{k: _opt(kind, obj.get(k)) for k, kind in cls._OPTIONAL.items()},
+            )
+        except (TypeError, ValueError) as e:
+            raise AlarmDecodeError(f"incident has a field of the wrong type: {e}") from e
