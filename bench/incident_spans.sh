@@ -2,7 +2,8 @@
 # The figures behind the incident defaults (docs/operations.md, "Incidents"): the mean
 # normalised score over consecutive spans of SPAN steps, on undrifted Pendulum runs and on the
 # demo's drifted one (gravity 10 -> 10.5 from step 3000), scored with the model `envdrift demo`
-# trains (seed 0) and replayed with its detector (Prob CUSUM).
+# trains (seed 0) and replayed with its detector (Prob CUSUM); then the incident `replay` makes
+# of the drifted run followed by an undrifted one (the drift ends at step 6000).
 #
 #   bash bench/incident_spans.sh [ENVDRIFT_BINARY] [SPAN...]  # defaults: target/release, 500 250
 set -euo pipefail
@@ -33,3 +34,6 @@ for n in map(int, sys.argv[2:]):
     for name, m in (("undrifted", undrifted), ("drifted", drifted)):
         print(f"{name:9} {len(m):3} spans of {n}: mean score from {min(m):+.3f} to {max(m):+.3f}")
 PY
+cat "$dir/drift.jsonl" "$dir/ref11.jsonl" >"$dir/drift_then_ref.jsonl"
+"$bin" replay --model "$dir/gp-action.envdrift" --data "$dir/drift_then_ref.jsonl" \
+    --detector prob-cusum 2>&1 | grep -v '^alarm'

@@ -75,6 +75,16 @@ fn replay_avg_reward_detects_a_reward_drop_after_the_drift() {
     let first = alarms[0]["step"].as_u64().unwrap();
     assert!((1000..1200).contains(&first), "first alarm at {first}");
     assert!(alarms.iter().all(|a| a["score"].as_f64().unwrap() < 0.0));
+    // The alarms grouped as the daemon groups them: the drift lasts to the end, so its
+    // incident is still open, and every alarm is in one incident.
+    let incidents = report["incidents"].as_array().unwrap();
+    let last = incidents.last().unwrap();
+    assert!(last["resolved_step"].is_null(), "{report}");
+    let counted: u64 = incidents
+        .iter()
+        .map(|i| i["alarms"].as_u64().unwrap())
+        .sum();
+    assert_eq!(counted as usize, alarms.len());
     let csv = std::fs::read_to_string(&scores).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines[0], "agent,step,raw,score,alarm");

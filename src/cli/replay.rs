@@ -9,14 +9,16 @@ use anyhow::{Context, bail};
 use envdrift::data::TransitionReader;
 use envdrift::detect::DetectorSpec;
 use envdrift::monitor::{
-    LoadedModel, ModelSource, Pipeline, PipelineOptions, RewardReference, SignRule,
+    IncidentChange, IncidentPolicy, IncidentTracker, LoadedModel, ModelSource, Pipeline,
+    PipelineOptions, RewardReference, SignRule,
 };
 use serde::Serialize;
 
 use super::choices::ModelFreeMonitor;
 
 /// Run a monitor and a detector over a transition file, as the daemon would, and report the
-/// alarms. Agents in a file with an `agent` field each get their own pipeline.
+/// alarms and the incidents they make. Agents in a file with an `agent` field each get their
+/// own pipeline.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// A model snapshot from `envdrift train` (GPAction or GPState).
@@ -71,6 +73,14 @@ pub struct Args {
     /// resets, no holdoff); the flags above then refine them.
     #[arg(long)]
     pub paper_rules: bool,
+    /// Scored steps without a detection, averaging within --resolve-band of the reference
+    /// mean, after which an incident resolves (the daemon's `incidents.resolve_after`).
+    #[arg(long)]
+    pub resolve_after: Option<u64>,
+    /// How far from the reference mean (in reference standard deviations) such a span's mean
+    /// may lie (the daemon's `incidents.resolve_band`).
+    #[arg(long)]
+    pub resolve_band: Option<f64>,
     /// Write every step's scores as CSV (agent, step, raw, score, alarm) to this file.
     #[arg(long)]
     pub scores: Option<PathBuf>,
@@ -88,6 +98,19 @@ struct Report {
     alarms: Vec<AlarmRow>,
     suppressed: u64,
     held: u64,
+    /// The alarms grouped as the daemon groups them: one incident per drift.
+    incidents: Vec<IncidentRow>,
+}
+
+#[derive(Serialize)]
+struct IncidentRow {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    agent: Option<String>,
+    first_step: u64,
+    last_step: u64,
+    alarms: u64,
+    /// The step whose span resolved it; null when it was still open at the end.
+    resolved_step: Option<u64>,
 }
 
 #[derive(Serialize)]
@@ -152,6 +175,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         options.alarm_holdoff = h;
     }
     options.validate()?;
+    let mut policy = IncidentPolicy::DEFAULT;
+    if let Some(n) = args.resolve_after {
+        policy.resolve_after = n;
+    }
+    if let Some(b) = args.resolve_band {
+        policy.resolve_band = b;
+    }
+    policy.validate()?;
     // Fail on a bad detector before reading any data.
     Pipeline::new(Arc::clone(&model), &spec, options)?;
 
@@ -171,20 +202,32 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         None => None,
     };
-    let mut pipelines: BTreeMap<Option<String>, Pipeline> = BTreeMap::new();
+    let mut pipelines: BTreeMap<Option<String>, (Pipeline, IncidentTracker)> = BTreeMap::new();
     let mut alarms = Vec::new();
+    let mut incidents = Vec::new();
     for row in reader {
         let (line, tr) = row.with_context(|| args.data.display().to_string())?;
-        let pipeline = match pipelines.get_mut(&tr.agent) {
+        let (pipeline, tracker) = match pipelines.get_mut(&tr.agent) {
             Some(p) => p,
             None => {
                 let p = Pipeline::new(Arc::clone(&model), &spec, options)?;
-                pipelines.entry(tr.agent.clone()).or_insert(p)
+                pipelines
+                    .entry(tr.agent.clone())
+                    .or_insert((p, IncidentTracker::new(policy)))
             }
         };
         let out = pipeline
             .step(&tr.as_ref())
             .with_context(|| format!("{}: line {line}", args.data.display()))?;
+        if let Some(IncidentChange::Resolved(i)) = tracker.observe(&out) {
+            incidents.push(IncidentRow {
+                agent: tr.agent.clone(),
+                first_step: i.first_step,
+                last_step: i.last_step,
+                alarms: i.count,
+                resolved_step: Some(out.step),
+            });
+        }
         if let Some(w) = scores.as_mut() {
             let fmt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
             writeln!(
@@ -212,14 +255,26 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if pipelines.is_empty() {
         bail!("{}: the file holds no transitions", args.data.display());
     }
+    for (agent, (_, tracker)) in &pipelines {
+        if let Some(i) = tracker.open() {
+            incidents.push(IncidentRow {
+                agent: agent.clone(),
+                first_step: i.first_step,
+                last_step: i.last_step,
+                alarms: i.count,
+                resolved_step: None,
+            });
+        }
+    }
     let report = Report {
         model_id: model.id.clone(),
         monitor: model.kind().name(),
         detector: spec.name().to_string(),
-        steps: pipelines.values().map(Pipeline::steps).sum(),
-        suppressed: pipelines.values().map(Pipeline::suppressed).sum(),
-        held: pipelines.values().map(Pipeline::held).sum(),
+        steps: pipelines.values().map(|(p, _)| p.steps()).sum(),
+        suppressed: pipelines.values().map(|(p, _)| p.suppressed()).sum(),
+        held: pipelines.values().map(|(p, _)| p.held()).sum(),
         alarms,
+        incidents,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -230,12 +285,29 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 None => println!("alarm step {} score {:.4}", a.step, a.score),
             }
         }
+        for i in &report.incidents {
+            let who = i
+                .agent
+                .as_deref()
+                .map_or(String::new(), |a| format!("agent {a} "));
+            match i.resolved_step {
+                Some(r) => println!(
+                    "incident {who}steps {}..={} ({} alarms), resolved at step {r}",
+                    i.first_step, i.last_step, i.alarms
+                ),
+                None => println!(
+                    "incident {who}steps {}..={} ({} alarms), open at the end",
+                    i.first_step, i.last_step, i.alarms
+                ),
+            }
+        }
         eprintln!(
-            "{} steps, {} alarms ({} detections suppressed by the sign filter, {} held back by the alarm holdoff); monitor {}, detector {}, model {}",
+            "{} steps, {} alarms ({} detections suppressed by the sign filter, {} held back by the alarm holdoff) in {} incidents; monitor {}, detector {}, model {}",
             report.steps,
             report.alarms.len(),
             report.suppressed,
             report.held,
+            report.incidents.len(),
             report.monitor,
             report.detector,
             report.model_id
