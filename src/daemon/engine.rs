@@ -636,6 +636,17 @@ impl Engine {
 
     fn swap(&mut self, monitors: Vec<Arc<MonitorDef>>) {
         self.monitors = monitors;
+        let removed: Vec<_> = self
+            .waiting
+            .keys()
+            .filter(|(_, m)| !self.monitors.iter().any(|d| *d.name == **m))
+            .cloned()
+            .collect();
+        for k in removed {
+            if let Some((c, _)) = self.waiting.remove(&k) {
+                self.emit(Record::Incident(c.resolve(How::Gone)));
+            }
+        }
         let names: Vec<Box<str>> = self.agents.keys().cloned().collect();
         for name in names {
             let Some(mut agent) = self.agents.remove(&name) else {
@@ -1238,6 +1249,77 @@ options = { alarm_holdoff = 0 }
             (5, Some(How::Gone), alarms.len() as u64)
         );
         assert_eq!(resolve(&mut e, 5), None, "resolved once");
+    }
+
+    /// Incidents the log left open: one of a monitor no longer configured ends at once, one
+    /// whose monitor a reload removes ends then, one whose agent comes back goes on with it.
+    #[test]
+    fn incidents_left_open_by_the_log_go_on_or_end_as_gone() {
+        let (metrics, _) = Metrics::new();
+        let (tx, rx) = std::sync::mpsc::sync_channel(1024);
+        let mut e = Engine::new(
+            "envdrift".into(),
+            defs(TWO),
+            limits(4),
+            metrics,
+            Arc::new(AgentsView::default()),
+            tx,
+        );
+        let mut ledger = super::super::incidents::Ledger::new(10);
+        let open = [
+            (3, "x-1", "a"),
+            (4, "x-1", "b"),
+            (5, "x-2", "old"),
+            (6, "x-3", "a"),
+        ];
+        for (id, agent, monitor) in open {
+            let (time, ms) = super::super::alarms::now();
+            ledger.alarm(&Alarm {
+                seq: id,
+                agent: agent.into(),
+                monitor: monitor.into(),
+                kind: "avg-reward-2".into(),
+                detector: "adwin".into(),
+                model_id: "m".into(),
+                step: 10,
+                t: Some(10),
+                score: -4.0,
+                raw_score: -4.0,
+                time,
+                time_unix_ms: ms,
+                incident: Some(id),
+            });
+        }
+        e.restore_incidents(ledger.open(), ledger.next_id(), Instant::now());
+        let gone = |rx: &std::sync::mpsc::Receiver<Record>| -> Vec<u64> {
+            rx.try_iter()
+                .filter_map(|r| match r {
+                    Record::Incident(i) if i.how == Some(How::Gone) => Some(i.id),
+                    _ => None,
+                })
+                .collect()
+        };
+        assert_eq!(gone(&rx), vec![5], "monitor `old` is not configured");
+        // x-1 comes back: both its incidents go on in its slots, and its next alarm on `a`
+        // would be counted into 3 (no new incident is numbered below 7).
+        step(&mut e, "x-1", 0);
+        let a = &e.agents["x-1"].slots;
+        let ids: Vec<Option<u64>> = a.iter().map(|s| s.incidents.id()).collect();
+        assert_eq!(ids, vec![Some(3), Some(4)]);
+        assert_eq!(e.next_incident, 7);
+        // A reload without `a`: x-1's incident on it ends as gone, and so does x-3's, which
+        // still waits for its agent; x-1's on `b` goes on.
+        let b = e.monitors.iter().find(|d| d.name == "b").cloned().unwrap();
+        let (reply, _rx) = tokio::sync::oneshot::channel();
+        e.command(Command::Swap {
+            monitors: vec![b],
+            reply,
+        });
+        let mut ended = gone(&rx);
+        ended.sort_unstable();
+        assert_eq!(ended, vec![3, 6]);
+        assert_eq!(e.agents["x-1"].slots[0].incidents.id(), Some(4));
+        assert!(e.waiting.is_empty());
     }
 
     #[test]
