@@ -213,7 +213,7 @@ async fn an_idle_kept_alive_connection_is_closed_after_the_timeout() {
 fn alarm_stream(addr: SocketAddr) -> (TcpStream, String) {
     let mut s = connect(addr);
     s.write_all(
-        b"GET /alarms/stream?agent=walker-1 HTTP/1.1\r\nHost: envdrift\r\nAccept: text/event-stream\r\n\r\n",
+        b"GET /alarms/stream?agent=walker-1&detections=true HTTP/1.1\r\nHost: envdrift\r\nAccept: text/event-stream\r\n\r\n",
     )
     .unwrap();
     let mut raw = Vec::new();
