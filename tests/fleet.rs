@@ -72,6 +72,17 @@ detector = {{ kind = "page-hinkley" }}
     }
 }
 
+/// A client session attached only to the router on `rport` (no scouting).
+async fn router_client(rport: u16) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"client\"").unwrap();
+    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{rport}\"]"))
+        .unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
 fn ready(addr: SocketAddr) -> bool {
     std::net::TcpStream::connect(addr).is_ok()
         && common::http("GET", addr, "/readyz", None).0 == 200
@@ -209,13 +220,7 @@ async fn a_fleet_behind_a_router_splits_agents_fails_over_and_moves_them_back() 
     }
 
     // Agents and the alarm subscriber, both attached to the router only.
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"client\"").unwrap();
-    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{rport}\"]"))
-        .unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .unwrap();
-    let session = zenoh::open(c).await.unwrap();
+    let session = router_client(rport).await;
     let alarms = std::sync::Arc::new(std::sync::Mutex::new(Vec::<Value>::new()));
     let sink = std::sync::Arc::clone(&alarms);
     let _sub = session
@@ -369,13 +374,7 @@ detector = {{ kind = "page-hinkley" }}
     };
     let a = Daemon::start(shard("arm-*", "a.jsonl")).await.unwrap();
     let b = Daemon::start(shard("leg-*", "b.jsonl")).await.unwrap();
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"client\"").unwrap();
-    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{rport}\"]"))
-        .unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .unwrap();
-    let session = zenoh::open(c).await.unwrap();
+    let session = router_client(rport).await;
     for agent in ["arm-1", "arm-2", "leg-1"] {
         let p = session
             .declare_publisher(format!("envdrift/{agent}/step"))

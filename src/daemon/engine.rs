@@ -239,19 +239,10 @@ impl Engine {
             .cloned()
             .collect();
         for name in &moved {
-            let Some(mut agent) = self.agents.remove(name) else {
-                continue;
-            };
             // Its new owner opens an incident of its own if the drift goes on.
-            for s in &mut agent.slots {
-                if let Some(r) = s.incidents.resolve(How::Gone) {
-                    self.emit(Record::Incident(r));
-                }
+            if !self.remove_agent(name) {
+                continue;
             }
-            for s in &agent.slots {
-                self.forget_series(name, &s.view);
-            }
-            self.view.remove(name);
             self.metrics.fleet_released.inc();
             let to = fleet.owner(name).unwrap_or_default();
             tracing::info!(agent = %name, to = %to, "agent handed to another fleet member");
@@ -496,18 +487,9 @@ impl Engine {
             .map(|(k, _)| k.clone())
             .collect();
         for name in &idle {
-            let Some(mut agent) = self.agents.remove(name) else {
+            if !self.remove_agent(name) {
                 continue;
-            };
-            for s in &mut agent.slots {
-                if let Some(r) = s.incidents.resolve(How::Gone) {
-                    self.emit(Record::Incident(r));
-                }
             }
-            for s in &agent.slots {
-                self.forget_series(name, &s.view);
-            }
-            self.view.remove(name);
             self.metrics.evicted_agents.inc();
             tracing::info!(agent = %name, idle = %humantime::format_duration(timeout), "agent evicted after its idle timeout");
         }
@@ -562,6 +544,25 @@ impl Engine {
             pipeline,
             view,
         })
+    }
+
+    /// Stops watching an agent (evicted, or handed to another fleet member): its open
+    /// incidents resolve as gone, and its metric series and `/agents` entry go. Returns
+    /// whether it was watched.
+    fn remove_agent(&mut self, name: &str) -> bool {
+        let Some(mut agent) = self.agents.remove(name) else {
+            return false;
+        };
+        for s in &mut agent.slots {
+            if let Some(r) = s.incidents.resolve(How::Gone) {
+                self.emit(Record::Incident(r));
+            }
+        }
+        for s in &agent.slots {
+            self.forget_series(name, &s.view);
+        }
+        self.view.remove(name);
+        true
     }
 
     fn forget_series(&self, agent: &str, view: &SlotView) {
