@@ -67,6 +67,27 @@ fn demo_catches_the_drift_and_reports_it() {
         })
         .sum();
     assert_eq!(counted, alarms, "{stdout}");
+    // The daemon restarted half way through the drift (the default): the drift's incident
+    // carried on, nothing opened anew, and every alarm in the durable log was published once.
+    let restart = field("daemon restart");
+    assert!(restart.starts_with("before step 1200: "), "{stdout}");
+    let open: usize = restart
+        .trim_start_matches("before step 1200: ")
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(open >= 1, "{stdout}");
+    assert!(
+        restart.ends_with(", 0 incident(s) opened after it"),
+        "{stdout}"
+    );
+    assert_eq!(
+        field("alarms against the log"),
+        format!("{alarms} logged, 0 lost, 0 duplicated"),
+        "{stdout}"
+    );
     // What the demo leaves behind is a real model, config and alarm log.
     for f in ["gp-action.envdrift", "envdrift.toml", "alarms.jsonl"] {
         assert!(dir.path().join(f).is_file(), "{f} missing");
@@ -80,4 +101,30 @@ fn demo_catches_the_drift_and_reports_it() {
         .unwrap();
     assert!(inspect.status.success());
     assert!(String::from_utf8_lossy(&inspect.stdout).contains("gp-action"));
+}
+
+#[test]
+fn demo_refuses_a_restart_outside_the_run() {
+    for at in ["0", "1600"] {
+        let out = Command::new(env!("CARGO_BIN_EXE_envdrift"))
+            .args([
+                "demo",
+                "--steps",
+                "1600",
+                "--drift-at",
+                "800",
+                "--restart-at",
+                at,
+            ])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success());
+        assert!(
+            stderr.contains(&format!(
+                "--restart-at {at} must be between 1 and --steps 1600"
+            )),
+            "{stderr}"
+        );
+    }
 }

@@ -61,9 +61,30 @@ pub struct Args {
     /// Keep the model, data, config and alarm log in this directory (default: a temporary one).
     #[arg(long)]
     pub dir: Option<PathBuf>,
+    /// Restart the daemon gracefully before this step (default: half way between the drift
+    /// and the end), to show that its detectors and its open incident carry over: the drift
+    /// stays one incident, and no alarm is lost or published twice.
+    #[arg(long, conflicts_with = "no_restart")]
+    pub restart_at: Option<u64>,
+    /// Run the daemon straight through, without the restart.
+    #[arg(long)]
+    pub no_restart: bool,
     /// Keep serving after the run, until Ctrl-C, so the endpoints can be explored.
     #[arg(long)]
     pub serve_after: bool,
+}
+
+impl Args {
+    /// The step before which the daemon restarts, if it does.
+    fn restart(&self) -> Option<u64> {
+        if self.no_restart {
+            return None;
+        }
+        Some(
+            self.restart_at
+                .unwrap_or(self.drift_at + (self.steps - self.drift_at) / 2),
+        )
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -73,6 +94,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         bail!(
             "--drift-at {} must be below --steps {}",
             args.drift_at,
+            args.steps
+        );
+    }
+    if let Some(r) = args.restart_at
+        && !(1..args.steps).contains(&r)
+    {
+        bail!(
+            "--restart-at {r} must be between 1 and --steps {} (exclusive)",
             args.steps
         );
     }
@@ -158,28 +187,37 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .enable_all()
         .build()
         .context("starting the async runtime")?;
+    let log_path = dir.join("alarms.jsonl");
     let result = runtime.block_on(async {
-        let daemon = Daemon::start(config).await?;
-        let http = daemon.http_addr();
+        let daemon = Daemon::start(config.clone()).await?;
         say(&format!(
-            "3/4 daemon ready: Zenoh tcp/127.0.0.1:{zenoh_port}, HTTP http://{http} (/metrics, /agents, /alarms, /incidents)"
+            "3/4 daemon ready: Zenoh tcp/127.0.0.1:{zenoh_port}, HTTP http://{} (/metrics, /agents, /alarms, /incidents)",
+            daemon.http_addr()
         ));
-        let run = drive_agent(&args, &train_env, &drifted, zenoh_port, &daemon).await;
-        let run = match run {
-            Ok(r) => r,
-            Err(e) => {
-                let _ = daemon.shutdown().await;
-                return Err(e);
-            }
-        };
-        summarise(&args, &run, http, dir, started);
+        let (run, daemon) =
+            match drive_agent(&args, &train_env, &drifted, zenoh_port, daemon, &config).await {
+                Ok(r) => r,
+                Err((e, daemon)) => {
+                    if let Some(d) = daemon {
+                        let _ = d.shutdown().await;
+                    }
+                    return Err(e);
+                }
+            };
+        let http = daemon.http_addr();
+        let audit = audit(&run.seen, &log_path);
+        summarise(&args, &run, &audit, http, dir, started);
         if args.serve_after {
             say(&format!("serving on http://{http} until Ctrl-C"));
             let _ = tokio::signal::ctrl_c().await;
         }
         daemon.shutdown().await?;
-        anyhow::Ok(run)
+        anyhow::Ok((run, audit))
     })?;
+    let (result, audit) = result;
+    if audit.lost + audit.duplicated > 0 {
+        return Ok(ExitCode::from(1));
+    }
     Ok(if result.alarm_steps.iter().any(|&s| s >= args.drift_at) {
         ExitCode::SUCCESS
     } else {
@@ -194,27 +232,32 @@ struct RunResult {
     alarm_steps: Vec<u64>,
     seen: Seen,
     elapsed: Duration,
+    /// The restart's step, and the incidents open just before it (by id).
+    restart: Option<(u64, Vec<u64>)>,
 }
 
 /// What the demo's subscriber saw on the agent's alarm and incident keys.
 #[derive(Debug, Default, Clone)]
 struct Seen {
-    /// Each alarm's step and the incident it was counted into.
-    alarms: Vec<(u64, Option<u64>)>,
+    /// Each alarm by its log position: its step and the incident it was counted into.
+    alarms: BTreeMap<u64, (u64, Option<u64>)>,
+    /// Alarms that arrived a second time (the same log position).
+    repeated: usize,
     /// Each incident as last published (firing, then resolved), by id.
     incidents: BTreeMap<u64, serde_json::Value>,
 }
 
 impl Seen {
     fn count(&self, id: u64) -> usize {
-        self.alarms.iter().filter(|(_, i)| *i == Some(id)).count()
+        self.alarms.values().filter(|(_, i)| *i == Some(id)).count()
     }
 
-    fn firing(&self) -> usize {
+    fn firing_ids(&self) -> Vec<u64> {
         self.incidents
-            .values()
-            .filter(|i| i["state"] == "firing")
-            .count()
+            .iter()
+            .filter(|(_, i)| i["state"] == "firing")
+            .map(|(id, _)| *id)
+            .collect()
     }
 
     /// One incident in a line: its state, steps and the alarms counted into it.
@@ -231,61 +274,182 @@ impl Seen {
     }
 }
 
+/// The alarms the subscriber saw against the daemon's durable log: every logged alarm must
+/// have been published once, none twice, none that the log does not hold.
+#[derive(Debug, Default)]
+struct Audit {
+    logged: usize,
+    lost: usize,
+    duplicated: usize,
+    /// Set when the log could not be read (the audit then counts nothing as lost).
+    error: Option<String>,
+}
+
+fn audit(seen: &Seen, log: &Path) -> Audit {
+    match envdrift::daemon::alarms::read_log(log) {
+        Ok(logged) => {
+            let logged: Vec<u64> = logged
+                .iter()
+                .filter(|a| a.agent == AGENT)
+                .map(|a| a.seq)
+                .collect();
+            let lost = logged
+                .iter()
+                .filter(|s| !seen.alarms.contains_key(s))
+                .count();
+            // Published twice, or published without being in the log.
+            let strays = seen.alarms.keys().filter(|s| !logged.contains(s)).count();
+            Audit {
+                logged: logged.len(),
+                lost,
+                duplicated: seen.repeated + strays,
+                error: None,
+            }
+        }
+        Err(e) => Audit {
+            error: Some(format!("{}: {e}", log.display())),
+            ..Audit::default()
+        },
+    }
+}
+
+/// The agent's side: its Zenoh session, the subscriber that follows its alarms and incidents,
+/// and its publisher. Rebuilt after the daemon's restart, as a real agent's client would
+/// reconnect.
+struct AgentSide {
+    session: zenoh::Session,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    publisher: AgentPublisher,
+}
+
+impl AgentSide {
+    async fn connect(zenoh_port: u16, seen: &Arc<Mutex<Seen>>) -> anyhow::Result<Self> {
+        let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
+        let session = zenoh::open(zenoh_client_config(std::slice::from_ref(&endpoint))?)
+            .await
+            .map_err(|e| anyhow::anyhow!("opening the agent's Zenoh session: {e}"))?;
+        let mut subscribers = Vec::new();
+        for topic in [Topic::Alarm, Topic::Incident] {
+            let seen = Arc::clone(seen);
+            let sub = session
+                .declare_subscriber(wire::key("envdrift", AGENT, topic))
+                .callback(move |sample| {
+                    let bytes = sample.payload().to_bytes();
+                    let Ok(v) = serde_json::from_slice::<serde_json::Value>(&bytes) else {
+                        return;
+                    };
+                    let mut seen = seen.lock().unwrap_or_else(|p| p.into_inner());
+                    match (
+                        topic,
+                        v["step"].as_u64(),
+                        v["seq"].as_u64(),
+                        v["id"].as_u64(),
+                    ) {
+                        (Topic::Alarm, Some(step), Some(seq), _) => {
+                            let entry = (step, v["incident"].as_u64());
+                            if seen.alarms.insert(seq, entry).is_some() {
+                                seen.repeated += 1;
+                            }
+                        }
+                        (Topic::Incident, _, _, Some(id)) => {
+                            seen.incidents.insert(id, v);
+                        }
+                        _ => {}
+                    }
+                })
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", topic.as_str()))?;
+            subscribers.push(sub);
+        }
+        let publisher =
+            AgentPublisher::new(&session, "envdrift", AGENT, PublishMode::StateAction).await?;
+        publisher.wait_matched(Duration::from_secs(10)).await?;
+        Ok(Self {
+            session,
+            subscribers,
+            publisher,
+        })
+    }
+
+    async fn close(mut self) -> anyhow::Result<()> {
+        self.publisher.flush().await?;
+        for s in self.subscribers {
+            let _ = s.undeclare().await;
+        }
+        let _ = self.session.close().await;
+        Ok(())
+    }
+}
+
+/// Waits until the daemon has scored `steps` of the agent's steps and every alarm it logged
+/// has reached the subscriber (alarms are published after they are on disk).
+async fn settle(
+    daemon: &Daemon,
+    steps: u64,
+    seen: &Mutex<Seen>,
+    log: &Path,
+    bar: &ProgressBar,
+    drift_at: u64,
+) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while processed(daemon) < steps && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        update_bar(bar, daemon, seen, drift_at);
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let logged = envdrift::daemon::alarms::read_log(log)
+            .map_or(0, |l| l.iter().filter(|a| a.agent == AGENT).count());
+        let got = seen.lock().unwrap_or_else(|p| p.into_inner()).alarms.len();
+        if got >= logged || Instant::now() >= deadline {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    update_bar(bar, daemon, seen, drift_at);
+}
+
 /// Publishes the agent's run over Zenoh, exactly as a Python agent with the client would
-/// (state, action, next state), and follows the daemon's view of it.
+/// (state, action, next state), and follows the daemon's view of it. Restarts the daemon
+/// once on the way (unless `--no-restart`): gracefully, as systemd would on an upgrade, so
+/// its final checkpoint carries the detectors and its log the open incident. On error the
+/// daemon that was running (if any) is handed back to be shut down.
 async fn drive_agent(
     args: &Args,
     train_env: &EnvParams,
     drifted: &EnvParams,
     zenoh_port: u16,
-    daemon: &Daemon,
-) -> anyhow::Result<RunResult> {
-    let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
-    let session = zenoh::open(zenoh_client_config(std::slice::from_ref(&endpoint))?)
-        .await
-        .map_err(|e| anyhow::anyhow!("opening the agent's Zenoh session: {e}"))?;
-    let alarms: Arc<Mutex<Seen>> = Arc::default();
-    let mut subscribers = Vec::new();
-    for topic in [Topic::Alarm, Topic::Incident] {
-        let seen = Arc::clone(&alarms);
-        let sub = session
-            .declare_subscriber(wire::key("envdrift", AGENT, topic))
-            .callback(move |sample| {
-                let bytes = sample.payload().to_bytes();
-                let Ok(v) = serde_json::from_slice::<serde_json::Value>(&bytes) else {
-                    return;
-                };
-                let mut seen = seen.lock().unwrap_or_else(|p| p.into_inner());
-                match (topic, v["step"].as_u64(), v["id"].as_u64()) {
-                    (Topic::Alarm, Some(step), _) => {
-                        seen.alarms.push((step, v["incident"].as_u64()));
-                    }
-                    (Topic::Incident, _, Some(id)) => {
-                        seen.incidents.insert(id, v);
-                    }
-                    _ => {}
-                }
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", topic.as_str()))?;
-        subscribers.push(sub);
-    }
-    let mut publisher =
-        AgentPublisher::new(&session, "envdrift", AGENT, PublishMode::StateAction).await?;
-    publisher.wait_matched(Duration::from_secs(10)).await?;
-
+    daemon: Daemon,
+    config: &Config,
+) -> Result<(RunResult, Daemon), (anyhow::Error, Option<Daemon>)> {
+    let seen: Arc<Mutex<Seen>> = Arc::default();
+    let log = config.alarms.log.clone();
+    let mut daemon = daemon;
+    let mut agent = match AgentSide::connect(zenoh_port, &seen).await {
+        Ok(a) => a,
+        Err(e) => return Err((e, Some(daemon))),
+    };
     say(&format!(
-        "4/4 agent `{AGENT}` publishing {} steps at {}; its environment drifts at step {}",
+        "4/4 agent `{AGENT}` publishing {} steps at {}; its environment drifts at step {}{}",
         args.steps,
         if args.rate > 0.0 {
             format!("{} steps/s", args.rate)
         } else {
             "full speed".into()
         },
-        args.drift_at
+        args.drift_at,
+        match args.restart() {
+            Some(r) => format!("; the daemon restarts before step {r}"),
+            None => String::new(),
+        }
     ));
     let bar = progress_bar(args.steps);
-    let mut rollout = Rollout::new(train_env, args.seed + 2)?.with_drift(args.drift_at, drifted)?;
+    let mut rollout = match Rollout::new(train_env, args.seed + 2)
+        .and_then(|r| r.with_drift(args.drift_at, drifted))
+    {
+        Ok(r) => r,
+        Err(e) => return Err((e.into(), Some(daemon))),
+    };
     let mut tr = Transition {
         obs: Vec::new(),
         action: Vec::new(),
@@ -299,42 +463,79 @@ async fn drive_agent(
     };
     let start = Instant::now();
     let mut last_view = Instant::now();
+    let mut restart = None;
     for i in 0..args.steps {
-        rollout.step()?.fill(&mut tr);
-        publisher.send(&tr).await?;
+        if Some(i) == args.restart() {
+            // Everything sent so far is scored and its alarms are in; then the daemon stops
+            // (final checkpoint), and a new one starts from the same config.
+            if let Err(e) = agent.publisher.flush().await {
+                return Err((e.into(), Some(daemon)));
+            }
+            settle(&daemon, i, &seen, &log, &bar, args.drift_at).await;
+            let open = seen.lock().unwrap_or_else(|p| p.into_inner()).firing_ids();
+            if let Err(e) = agent.close().await {
+                return Err((e, Some(daemon)));
+            }
+            if let Err(e) = daemon.shutdown().await {
+                return Err((e.into(), None));
+            }
+            daemon = match Daemon::start(config.clone()).await {
+                Ok(d) => d,
+                Err(e) => return Err((e.into(), None)),
+            };
+            bar.suspend(|| {
+                say(&format!(
+                    "    daemon restarted before step {i}: HTTP now http://{}, {} incident(s) open before it",
+                    daemon.http_addr(),
+                    open.len()
+                ))
+            });
+            agent = match AgentSide::connect(zenoh_port, &seen).await {
+                Ok(a) => a,
+                Err(e) => return Err((e, Some(daemon))),
+            };
+            restart = Some((i, open));
+        }
+        let sent = match rollout.step() {
+            Ok(s) => {
+                s.fill(&mut tr);
+                agent.publisher.send(&tr).await.map_err(anyhow::Error::from)
+            }
+            Err(e) => Err(e.into()),
+        };
+        if let Err(e) = sent {
+            return Err((e, Some(daemon)));
+        }
         if args.rate > 0.0 {
             let due = start + Duration::from_secs_f64((i + 1) as f64 / args.rate);
             tokio::time::sleep_until(due.into()).await;
         }
         if last_view.elapsed() > Duration::from_millis(100) {
             last_view = Instant::now();
-            update_bar(&bar, daemon, &alarms, args.drift_at);
+            update_bar(&bar, &daemon, &seen, args.drift_at);
         }
     }
-    publisher.flush().await?;
-    // Wait until the daemon has scored everything it was sent.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while processed(daemon) < args.steps && Instant::now() < deadline {
-        tokio::time::sleep(Duration::from_millis(20)).await;
-        update_bar(&bar, daemon, &alarms, args.drift_at);
+    if let Err(e) = agent.publisher.flush().await {
+        return Err((e.into(), Some(daemon)));
     }
-    // Alarms are published after they are on disk; give the last one a moment to arrive.
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    update_bar(&bar, daemon, &alarms, args.drift_at);
+    settle(&daemon, args.steps, &seen, &log, &bar, args.drift_at).await;
     bar.finish();
-    for s in subscribers {
-        let _ = s.undeclare().await;
+    if let Err(e) = agent.close().await {
+        return Err((e, Some(daemon)));
     }
-    let _ = session.close().await;
-    let seen = alarms.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let mut alarm_steps: Vec<u64> = seen.alarms.iter().map(|(s, _)| *s).collect();
+    let seen = seen.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let mut alarm_steps: Vec<u64> = seen.alarms.values().map(|(s, _)| *s).collect();
     alarm_steps.sort_unstable();
-    Ok(RunResult {
-        sent: args.steps,
-        alarm_steps,
-        seen,
-        elapsed: start.elapsed(),
-    })
+    Ok((
+        RunResult {
+            sent: args.steps,
+            alarm_steps,
+            seen,
+            elapsed: start.elapsed(),
+            restart,
+        },
+        daemon,
+    ))
 }
 
 fn processed(daemon: &Daemon) -> u64 {
@@ -370,7 +571,11 @@ fn update_bar(bar: &ProgressBar, daemon: &Daemon, seen: &Mutex<Seen>, drift_at: 
         return;
     };
     let seen = seen.lock().unwrap_or_else(|p| p.into_inner());
-    let (alarms, incidents, firing) = (seen.alarms.len(), seen.incidents.len(), seen.firing());
+    let (alarms, incidents, firing) = (
+        seen.alarms.len(),
+        seen.incidents.len(),
+        seen.firing_ids().len(),
+    );
     let phase = if slot.steps >= drift_at {
         "drifted"
     } else {
@@ -394,6 +599,7 @@ fn update_bar(bar: &ProgressBar, daemon: &Daemon, seen: &Mutex<Seen>, drift_at: 
 fn summarise(
     args: &Args,
     run: &RunResult,
+    audit: &Audit,
     http: std::net::SocketAddr,
     dir: &Path,
     started: Instant,
@@ -428,6 +634,33 @@ fn summarise(
         if incidents.is_empty() { "" } else { ": " },
         incidents.join("; ")
     );
+    if let Some((step, open)) = &run.restart {
+        // After the restart: alarms counted into the incidents it left open, and incidents
+        // opened anew (a duplicate, if the drift's incident had been forgotten).
+        let carried = run
+            .seen
+            .alarms
+            .values()
+            .filter(|(s, i)| *s >= *step && i.is_some_and(|i| open.contains(&i)))
+            .count();
+        let opened_after = run
+            .seen
+            .incidents
+            .values()
+            .filter(|i| i["first_step"].as_u64().is_some_and(|f| f >= *step))
+            .count();
+        println!(
+            "  daemon restart         before step {step}: {} incident(s) open, then {carried} alarms counted into them, {opened_after} incident(s) opened after it",
+            open.len()
+        );
+    }
+    match &audit.error {
+        None => println!(
+            "  alarms against the log {} logged, {} lost, {} duplicated",
+            audit.logged, audit.lost, audit.duplicated
+        ),
+        Some(e) => println!("  alarms against the log not checked: {e}"),
+    }
     println!("  detector               {}", args.detector);
     println!("  metrics                http://{http}/metrics");
     println!("  alarms                 http://{http}/alarms");
