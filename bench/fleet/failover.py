@@ -145,7 +145,10 @@ def main() -> None:
     a = ap.parse_args()
     dir = Path(tempfile.mkdtemp(prefix="envdrift-fleet-"))
     f = Fleet(a.bin, a.agents, dir)
-    result: dict = {"agents": a.agents, "rate": a.rate, "binary": a.bin}
+    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                            capture_output=True, text=True).stdout.strip()
+    result: dict = {"agents": a.agents, "rate": a.rate, "binary": a.bin, "commit": commit,
+                    "load_average_at_start": os.getloadavg()}
     try:
         f.start("d-1")
         f.start("d-2")
@@ -168,11 +171,18 @@ def main() -> None:
             t = f.metrics(m)
             shares[m] = {"steps": metric_sum(t, "envdrift_steps_total"),
                          "agents": metric_sum(t, "envdrift_active_agents"),
-                         "skipped": metric_sum(t, "envdrift_fleet_skipped_messages_total")}
+                         "skipped": metric_sum(t, "envdrift_fleet_skipped_messages_total"),
+                         "dropped": metric_sum(t, "envdrift_dropped_messages_total"),
+                         "rejected": metric_sum(t, "envdrift_rejected_messages_total")}
+            # One step per message (--batch 1): what reached this daemon at all.
+            s = shares[m]
+            s["received"] = s["steps"] + s["skipped"] + s["dropped"] + s["rejected"]
         total = sum(s["steps"] for s in shares.values())
         result["split"] = {"sent": report["steps"], "scored": total, "members": shares}
         print(f"split: sent {report['steps']}, scored {total:.0f}: " + ", ".join(
-            f"{m} {s['steps'] / total:.1%} of the steps, {s['agents']:.0f} agents" for m, s in shares.items()))
+            f"{m} {s['steps'] / total:.1%} of the steps, {s['agents']:.0f} agents, received "
+            f"{s['received']:.0f} (dropped {s['dropped']:.0f}, rejected {s['rejected']:.0f})"
+            for m, s in shares.items()))
         # 2. Failovers under load.
         kills = []
         lg = loadgen(f, a.rate, 40 * a.kills + 30)
@@ -201,6 +211,7 @@ def main() -> None:
         worst = max(k["takeover_s"] for k in kills)
         print(f"failover (SIGKILL to every agent watched again): worst {worst:.3f} s of {len(kills)}")
         result["worst_takeover_s"] = worst
+        result["load_average_at_end"] = os.getloadavg()
     finally:
         f.stop()
     Path(a.out).write_text(json.dumps(result, indent=2) + "\n")
