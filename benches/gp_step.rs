@@ -8,9 +8,10 @@
 use std::hint::black_box;
 use std::sync::Arc;
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use envdrift::data::TransitionRef;
 use envdrift::detect::DetectorSpec;
+use envdrift::gp::MeanBatch;
 use envdrift::model::{MonitorKind, synthetic_snapshot};
 use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions};
 
@@ -52,6 +53,34 @@ fn bench(c: &mut Criterion) {
         c.bench_function(&format!("gp_mean_one_output/reference/m100_d{d}"), |b| {
             b.iter(|| black_box(one.predict_mean_reference(black_box(&x))))
         });
+
+        // Many inputs at once: one at a time against the batched product (`gp/batch.rs`), per
+        // input, on the same raw inputs.
+        let din = gp.input_dim();
+        let mut g = c.benchmark_group(format!("gp_mean_batch/m100_d{d}"));
+        for n in [16usize, 64, 256] {
+            let xs: Vec<f64> = (0..n * din)
+                .map(|i| 0.37 * ((i * 7919) % 101) as f64 / 101.0 - 0.18)
+                .collect();
+            let mut out = vec![0.0; n * action_dim];
+            g.throughput(Throughput::Elements(n as u64));
+            g.bench_function(format!("one_at_a_time/{n}"), |b| {
+                b.iter(|| {
+                    for (x, o) in xs.chunks_exact(din).zip(out.chunks_exact_mut(action_dim)) {
+                        gp.predict_mean_into(black_box(x), &mut scratch, o);
+                    }
+                    black_box(out[0])
+                })
+            });
+            let mut batch = MeanBatch::new(gp, n);
+            g.bench_function(format!("batched/{n}"), |b| {
+                b.iter(|| {
+                    let _ = gp.predict_mean_batch(black_box(&xs), &mut batch, &mut out);
+                    black_box(out[0])
+                })
+            });
+        }
+        g.finish();
 
         for detector in ["page-hinkley", "adwin", "kswin", "prob-cusum"] {
             let spec = DetectorSpec::parse(detector, &[]).expect("spec");

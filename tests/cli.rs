@@ -282,3 +282,104 @@ fn replay_and_serve_give_avg_reward_the_same_model_id() {
         measured
     );
 }
+
+/// `replay` sends consecutive rows of one agent through its pipeline together (batched GP
+/// prediction): a file with each agent's rows in one block gives the alarms of the same rows
+/// interleaved (one row at a time), agent by agent, and the same raw scores to rounding.
+#[test]
+fn replay_in_blocks_and_interleaved_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m.envdrift");
+    synthetic_snapshot(MonitorKind::GpAction, 3, 1, 30, 9)
+        .unwrap()
+        .save(&model)
+        .unwrap();
+    let row = |agent: &str, i: usize| {
+        let x = (i as f64 * 0.13).sin();
+        Transition {
+            obs: vec![x, 0.5 * x, 1.0],
+            action: vec![if i < 200 { 0.1 * x } else { 2.0 + x }],
+            reward: 0.0,
+            next_obs: vec![x + 0.1, 0.4 * x, 1.0],
+            terminated: i % 50 == 49,
+            truncated: false,
+            agent: Some(agent.into()),
+            t: None,
+            episode_start: false,
+        }
+    };
+    let write = |name: &str, rows: Vec<Transition>| {
+        let path = dir.path().join(name);
+        let mut w = TransitionWriter::new(std::fs::File::create(&path).unwrap());
+        for r in rows {
+            w.write(&r).unwrap();
+        }
+        w.finish().unwrap();
+        path
+    };
+    let n = 333;
+    let blocks = write(
+        "blocks.jsonl",
+        (0..n)
+            .map(|i| row("a", i))
+            .chain((0..n).map(|i| row("b", i)))
+            .collect(),
+    );
+    let mixed = write(
+        "mixed.jsonl",
+        (0..n).flat_map(|i| [row("a", i), row("b", i)]).collect(),
+    );
+    let run = |data: &Path, scores: &Path| {
+        let out = envdrift(&[
+            "replay",
+            "--model",
+            model.to_str().unwrap(),
+            "--data",
+            data.to_str().unwrap(),
+            "--detector",
+            "page-hinkley",
+            "--scores",
+            scores.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+        let mut alarms: Vec<(String, u64)> = v["alarms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| {
+                (
+                    a["agent"].as_str().unwrap().to_string(),
+                    a["step"].as_u64().unwrap(),
+                )
+            })
+            .collect();
+        alarms.sort();
+        let mut raw: Vec<(String, u64, String)> = std::fs::read_to_string(scores)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[0].to_string(), f[1].parse().unwrap(), f[2].to_string())
+            })
+            .collect();
+        raw.sort_by(|x, y| (&x.0, x.1).cmp(&(&y.0, y.1)));
+        (alarms, raw)
+    };
+    let (a1, r1) = run(&blocks, &dir.path().join("s1.csv"));
+    let (a2, r2) = run(&mixed, &dir.path().join("s2.csv"));
+    assert!(a1.iter().any(|(a, _)| a == "a") && a1.iter().any(|(a, _)| a == "b"));
+    assert_eq!(a1, a2);
+    assert_eq!(r1.len(), 2 * n);
+    for ((ag1, s1, v1), (ag2, s2, v2)) in r1.iter().zip(&r2) {
+        assert_eq!((ag1, s1), (ag2, s2));
+        let (x, y): (f64, f64) = (v1.parse().unwrap(), v2.parse().unwrap());
+        // One output: the root of the raw score is the error; predictions agree to rounding.
+        assert!(
+            (x.sqrt() - y.sqrt()).abs() <= 1e-10,
+            "{ag1} {s1}: {x} vs {y}"
+        );
+    }
+}

@@ -6,8 +6,9 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use anyhow::{Context, bail};
-use envdrift::data::TransitionReader;
+use envdrift::data::{Transition, TransitionReader};
 use envdrift::detect::DetectorSpec;
+use envdrift::gp::BATCH_INPUTS;
 use envdrift::monitor::{
     IncidentChange, IncidentPolicy, IncidentTracker, LoadedModel, ModelSource, Pipeline,
     PipelineOptions, RewardReference, SignRule,
@@ -205,48 +206,74 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut pipelines: BTreeMap<Option<String>, (Pipeline, IncidentTracker)> = BTreeMap::new();
     let mut alarms = Vec::new();
     let mut incidents = Vec::new();
-    for row in reader {
-        let (line, tr) = row.with_context(|| args.data.display().to_string())?;
-        let (pipeline, tracker) = match pipelines.get_mut(&tr.agent) {
+    // Consecutive rows of one agent go through its pipeline together, so the GP predicts
+    // them in one batch (`Pipeline::step_many`); the outcomes are those of one row at a time.
+    let mut pending: Vec<(usize, Transition)> = Vec::with_capacity(BATCH_INPUTS);
+    let (mut raw, mut outcomes) = (Vec::new(), Vec::new());
+    let mut reader = reader.peekable();
+    loop {
+        let row = reader.next();
+        let end = row.is_none();
+        if let Some(row) = row {
+            pending.push(row.with_context(|| args.data.display().to_string())?);
+        }
+        let same_agent_next = match (pending.last(), reader.peek()) {
+            (Some((_, last)), Some(Ok((_, next)))) => next.agent == last.agent,
+            _ => false,
+        };
+        if pending.is_empty() || (!end && same_agent_next && pending.len() < BATCH_INPUTS) {
+            if end {
+                break;
+            }
+            continue;
+        }
+        let agent = pending[0].1.agent.clone();
+        let (pipeline, tracker) = match pipelines.get_mut(&agent) {
             Some(p) => p,
             None => {
                 let p = Pipeline::new(Arc::clone(&model), &spec, options)?;
                 pipelines
-                    .entry(tr.agent.clone())
+                    .entry(agent.clone())
                     .or_insert((p, IncidentTracker::new(policy)))
             }
         };
-        let out = pipeline
-            .step(&tr.as_ref())
-            .with_context(|| format!("{}: line {line}", args.data.display()))?;
-        if let Some(IncidentChange::Resolved(i)) = tracker.observe(&out) {
-            incidents.push(IncidentRow {
-                agent: tr.agent.clone(),
-                first_step: i.first_step,
-                last_step: i.last_step,
-                alarms: i.count,
-                resolved_step: Some(out.step),
-            });
+        let trs: Vec<_> = pending.iter().map(|(_, tr)| tr.as_ref()).collect();
+        pipeline.step_many(&trs, &mut raw, &mut outcomes);
+        drop(trs);
+        for ((line, tr), out) in pending.drain(..).zip(outcomes.drain(..)) {
+            let out = out.with_context(|| format!("{}: line {line}", args.data.display()))?;
+            if let Some(IncidentChange::Resolved(i)) = tracker.observe(&out) {
+                incidents.push(IncidentRow {
+                    agent: tr.agent.clone(),
+                    first_step: i.first_step,
+                    last_step: i.last_step,
+                    alarms: i.count,
+                    resolved_step: Some(out.step),
+                });
+            }
+            if let Some(w) = scores.as_mut() {
+                let fmt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+                writeln!(
+                    w,
+                    "{},{},{},{},{}",
+                    tr.agent.as_deref().unwrap_or(""),
+                    out.step,
+                    fmt(out.raw),
+                    fmt(out.score),
+                    u8::from(out.alarm)
+                )?;
+            }
+            if out.alarm {
+                alarms.push(AlarmRow {
+                    agent: tr.agent.clone(),
+                    step: out.step,
+                    t: tr.t,
+                    score: out.score.unwrap_or(f64::NAN),
+                });
+            }
         }
-        if let Some(w) = scores.as_mut() {
-            let fmt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
-            writeln!(
-                w,
-                "{},{},{},{},{}",
-                tr.agent.as_deref().unwrap_or(""),
-                out.step,
-                fmt(out.raw),
-                fmt(out.score),
-                u8::from(out.alarm)
-            )?;
-        }
-        if out.alarm {
-            alarms.push(AlarmRow {
-                agent: tr.agent.clone(),
-                step: out.step,
-                t: tr.t,
-                score: out.score.unwrap_or(f64::NAN),
-            });
+        if end {
+            break;
         }
     }
     if let Some(mut w) = scores {

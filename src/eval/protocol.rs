@@ -377,13 +377,13 @@ struct ScoredRun {
 
 fn score_run(model: &Arc<LoadedModel>, run: &[Transition]) -> Result<ScoredRun, ProtocolError> {
     let mut monitor = model.monitor();
+    // The whole run at once: the GP predicts it in batches.
+    let trs: Vec<_> = run.iter().map(Transition::as_ref).collect();
+    let mut scored = Vec::with_capacity(run.len());
+    monitor.score_many(&trs, &mut scored);
     let mut raw = Vec::with_capacity(run.len());
-    for (i, tr) in run.iter().enumerate() {
-        raw.push(
-            monitor
-                .score(&tr.as_ref())
-                .map_err(|e| ProtocolError::Other(format!("production step {i}: {e}")))?,
-        );
+    for (i, r) in scored.into_iter().enumerate() {
+        raw.push(r.map_err(|e| ProtocolError::Other(format!("production step {i}: {e}")))?);
     }
     Ok(ScoredRun {
         raw,

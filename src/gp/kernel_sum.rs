@@ -30,6 +30,25 @@ pub fn weighted_kernel_sum(z: &[f64], x: &[f64], il: &[f64], alpha: &[f64]) -> f
     scalar(z, x, il, alpha)
 }
 
+/// `sum_j alpha[j] * exp(-0.5 * max(0, xnorm + znorm[j] - 2 cross[j]))`: the same weighted
+/// kernel sum from the expanded distance `|x|² + |z_j|² - 2 x·z_j`, whose cross terms a batch
+/// computes in one matrix product (`batch.rs`). Lengths as for [`weighted_kernel_sum`]
+/// (`alpha.len()` a multiple of [`LANES`], padding weighted 0); the clamp keeps a distance
+/// that cancels to a tiny negative number at 0.
+#[inline]
+pub fn weighted_gaussian_sum(cross: &[f64], znorm: &[f64], xnorm: f64, alpha: &[f64]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(simd) = pulp::x86::V3::try_new() {
+        return simd.vectorize(|| v3::gaussian_sum(simd, cross, znorm, xnorm, alpha));
+    }
+    alpha
+        .iter()
+        .zip(cross)
+        .zip(znorm)
+        .map(|((a, c), z)| a * (-0.5 * (xnorm + z - 2.0 * c).max(0.0)).exp())
+        .sum()
+}
+
 /// The same sum, one point at a time: the fallback on CPUs without AVX2 and FMA.
 pub fn scalar(z: &[f64], x: &[f64], il: &[f64], alpha: &[f64]) -> f64 {
     let mp = alpha.len();
@@ -72,6 +91,25 @@ mod v3 {
                 // path's, so the two differ only by the exponential and the summation order.
                 r = simd.add_f64x4(r, simd.mul_f64x4(t, t));
             }
+            let e = exp(simd, simd.mul_f64x4(simd.splat_f64x4(-0.5), r));
+            acc = simd.mul_add_f64x4(load(&alpha[j..j + 4]), e, acc);
+            j += super::LANES;
+        }
+        let a: [f64; 4] = pulp::cast(acc);
+        (a[0] + a[1]) + (a[2] + a[3])
+    }
+
+    #[inline(always)]
+    pub fn gaussian_sum(simd: V3, cross: &[f64], znorm: &[f64], xnorm: f64, alpha: &[f64]) -> f64 {
+        let mp = alpha.len().min(cross.len()).min(znorm.len());
+        let mut acc = simd.splat_f64x4(0.0);
+        let x = simd.splat_f64x4(xnorm);
+        let zero = simd.splat_f64x4(0.0);
+        let mut j = 0;
+        while j + super::LANES <= mp {
+            let c = load(&cross[j..j + 4]);
+            let r = simd.add_f64x4(x, load(&znorm[j..j + 4]));
+            let r = simd.max_f64x4(simd.negate_mul_add_f64x4(simd.splat_f64x4(2.0), c, r), zero);
             let e = exp(simd, simd.mul_f64x4(simd.splat_f64x4(-0.5), r));
             acc = simd.mul_add_f64x4(load(&alpha[j..j + 4]), e, acc);
             j += super::LANES;

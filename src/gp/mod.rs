@@ -12,6 +12,7 @@
 //! so the cache is `alpha = K^{-1} m` for the mean and `B = K^{-1} - K^{-1} S K^{-1}` for the
 //! variance. A mean prediction is then `m` kernel evaluations and no allocation.
 
+mod batch;
 mod cholesky;
 mod kernel;
 pub mod kernel_sum;
@@ -19,6 +20,7 @@ mod model;
 mod sparse_gp;
 mod standardize;
 
+pub use batch::{BATCH_INPUTS, BATCH_MIN_INPUTS, MeanBatch};
 pub use cholesky::{JITTER_START, cholesky_jittered};
 pub use kernel::SeArd;
 pub use model::GpModel;

@@ -211,6 +211,12 @@ impl SparseGp {
         self.kernel.dim()
     }
 
+    /// The mean's cache: `Z / l` dimension-major and padded, `1 / l`, and the padded weights.
+    pub(super) fn mean_cache(&self) -> (&[f64], &[f64], &[f64]) {
+        let c = &self.cache;
+        (&c.z_scaled, &c.inv_lengthscales, &c.alpha)
+    }
+
     pub fn num_inducing(&self) -> usize {
         self.q_mean.len()
     }

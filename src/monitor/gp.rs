@@ -4,6 +4,7 @@ use super::MonitorState;
 use super::{LoadedModel, Monitor, MonitorError, check_transition, mse};
 use crate::data::TransitionRef;
 use crate::detect::{DriftDirection, StateError};
+use crate::gp::{BATCH_INPUTS, BATCH_MIN_INPUTS, MeanBatch};
 use crate::model::{LabelTransform, MonitorKind, ScoreSettings};
 
 /// The one definition of the GP monitors' regression problems, shared by the monitors and the
@@ -64,6 +65,32 @@ pub struct GpMonitor {
     compress_at: f64,
     /// Transitions seen since the episode began (saturating).
     episode_step: u32,
+    /// Scratch for [`Monitor::score_many`], made on its first use: a daemon's per-agent
+    /// monitors, which score one step at a time, never hold it.
+    batched: Option<Box<Batched>>,
+}
+
+/// One batch's rows: inputs, targets and predictions, row-major, and which transition of the
+/// chunk each row is.
+#[derive(Debug, Clone)]
+struct Batched {
+    mean: MeanBatch,
+    inputs: Vec<f64>,
+    targets: Vec<f64>,
+    predicted: Vec<f64>,
+    rows: Vec<usize>,
+}
+
+impl Batched {
+    fn new(gp: &crate::gp::GpModel, din: usize, dout: usize) -> Self {
+        Self {
+            mean: MeanBatch::new(gp, BATCH_INPUTS),
+            inputs: vec![0.0; BATCH_INPUTS * din],
+            targets: vec![0.0; BATCH_INPUTS * dout],
+            predicted: vec![0.0; BATCH_INPUTS * dout],
+            rows: Vec::with_capacity(BATCH_INPUTS),
+        }
+    }
 }
 
 impl GpMonitor {
@@ -88,6 +115,101 @@ impl GpMonitor {
             target: vec![0.0; dout],
             compress_at,
             episode_step: 0,
+            batched: None,
+        }
+    }
+}
+
+impl GpMonitor {
+    /// [`Monitor::score_many`] for at most [`BATCH_INPUTS`] transitions: the checks and the
+    /// episode counting row by row as [`Monitor::score`] does them, then one batched
+    /// prediction (or, under [`BATCH_MIN_INPUTS`] rows, one at a time), then the scores. If
+    /// any score is not finite, the chunk is scored again one transition at a time from the
+    /// state before it, so the results and the episode count are exactly `score`'s.
+    fn score_chunk(
+        &mut self,
+        chunk: &[TransitionRef<'_>],
+        out: &mut Vec<Result<Option<f64>, MonitorError>>,
+    ) {
+        let model = Arc::clone(&self.model);
+        let s = &model.snapshot;
+        let Some(gp) = s.gp.as_ref() else {
+            out.extend(chunk.iter().map(|tr| self.score(tr)));
+            return;
+        };
+        let (din, dout) = (self.input.len(), self.target.len());
+        let mut b = self
+            .batched
+            .take()
+            .unwrap_or_else(|| Box::new(Batched::new(gp, din, dout)));
+        let base = out.len();
+        let before = self.episode_step;
+        b.rows.clear();
+        for (i, tr) in chunk.iter().enumerate() {
+            if let Err(e) = check_transition(tr, s.obs_dim, s.action_dim) {
+                out.push(Err(e));
+                continue;
+            }
+            let in_episode = self.episode_step;
+            self.episode_step = if tr.terminated || tr.truncated {
+                0
+            } else {
+                in_episode.saturating_add(1)
+            };
+            out.push(Ok(None));
+            if in_episode < self.settings.skip_after_reset {
+                continue;
+            }
+            let r = b.rows.len();
+            gp_example(
+                self.kind,
+                tr,
+                s.label_transform,
+                &mut b.inputs[r * din..(r + 1) * din],
+                &mut b.targets[r * dout..(r + 1) * dout],
+            );
+            b.rows.push(i);
+        }
+        let n = b.rows.len();
+        let predicted = if n >= BATCH_MIN_INPUTS {
+            let Batched {
+                mean,
+                inputs,
+                predicted,
+                ..
+            } = &mut *b;
+            gp.predict_mean_batch(&inputs[..n * din], mean, predicted)
+                .is_ok()
+        } else {
+            for r in 0..n {
+                gp.predict_mean_into(
+                    &b.inputs[r * din..(r + 1) * din],
+                    &mut self.scratch,
+                    &mut b.predicted[r * dout..(r + 1) * dout],
+                );
+            }
+            true
+        };
+        let mut finite = predicted;
+        if finite {
+            for r in 0..n {
+                let span = r * dout..(r + 1) * dout;
+                let score = ScoreSettings::compressed(
+                    mse(&b.targets[span.clone()], &b.predicted[span]),
+                    self.compress_at,
+                );
+                if !score.is_finite() {
+                    finite = false;
+                    break;
+                }
+                out[base + b.rows[r]] = Ok(Some(score));
+            }
+        }
+        self.batched = Some(b);
+        if !finite {
+            self.episode_step = before;
+            out.truncate(base);
+            out.extend(chunk.iter().map(|tr| self.score(tr)));
         }
     }
 }
@@ -152,6 +274,23 @@ impl Monitor for GpMonitor {
             Ok(Some(score))
         } else {
             Err(MonitorError::NonFiniteScore)
+        }
+    }
+
+    fn score_many(
+        &mut self,
+        trs: &[TransitionRef<'_>],
+        out: &mut Vec<Result<Option<f64>, MonitorError>>,
+    ) {
+        out.clear();
+        // The variance-weighed scores need `m^2` more per row, which the batch does not
+        // cover: one at a time.
+        if self.settings.kind.needs_variance() || self.model.snapshot.gp.is_none() {
+            out.extend(trs.iter().map(|tr| self.score(tr)));
+            return;
+        }
+        for chunk in trs.chunks(BATCH_INPUTS) {
+            self.score_chunk(chunk, out);
         }
     }
 
@@ -306,5 +445,121 @@ mod tests {
         // reset() starts a new episode.
         mon.reset();
         assert!(mon.score(&transition(&o, &a, &o, false)).unwrap().is_none());
+    }
+
+    /// Transitions of a 3-observation, 1-action agent: episodes of 7, some of them rejects
+    /// (a short observation, a NaN).
+    /// Observation, action, next observation, episode end.
+    type Row = (Vec<f64>, Vec<f64>, Vec<f64>, bool);
+
+    fn run(n: usize) -> Vec<Row> {
+        let mut s = 7u64;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        (0..n)
+            .map(|i| {
+                let mut obs: Vec<f64> = (0..3).map(|_| next()).collect();
+                let next_obs: Vec<f64> = obs.iter().map(|x| x + 0.1 * next()).collect();
+                let action = vec![next()];
+                if i % 37 == 5 {
+                    obs.pop();
+                }
+                if i % 53 == 9 {
+                    obs[0] = f64::NAN;
+                }
+                (obs, action, next_obs, i % 7 == 6)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn scoring_many_at_once_is_scoring_each_in_turn() {
+        let m = {
+            let mut s =
+                crate::model::synthetic_snapshot(MonitorKind::GpAction, 3, 1, 20, 4).unwrap();
+            s.score = ScoreSettings {
+                skip_after_reset: 2,
+                ..ScoreSettings::PAPER
+            };
+            LoadedModel::new(s).unwrap()
+        };
+        let data = run(300);
+        let trs: Vec<TransitionRef<'_>> = data
+            .iter()
+            .map(|(o, a, n, end)| transition(o, a, n, *end))
+            .collect();
+        // Lengths around the batch and its minimum: a tail under it, whole batches, both.
+        for len in [1, 15, 16, 64, 65, 150, 300] {
+            let mut one = m.monitor();
+            let want: Vec<_> = trs[..len].iter().map(|tr| one.score(tr)).collect();
+            let mut many = m.monitor();
+            let mut got = Vec::new();
+            many.score_many(&trs[..len], &mut got);
+            assert_eq!(got.len(), want.len());
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                match (g, w) {
+                    // One output: the square root of the score is the error, and the two
+                    // predictions agree to rounding of the mean's terms.
+                    (Ok(Some(g)), Ok(Some(w))) => assert!(
+                        (g.sqrt() - w.sqrt()).abs() <= 1e-10,
+                        "len {len} step {i}: {g} vs {w}"
+                    ),
+                    _ => assert_eq!(g, w, "len {len} step {i}"),
+                }
+            }
+            assert!(want.iter().any(|w| matches!(w, Ok(Some(_)))) || len < 16);
+            assert_eq!(many.state(), one.state(), "len {len}");
+        }
+        // Rejects and warm-up steps occur in the run.
+        let mut one = m.monitor();
+        let all: Vec<_> = trs.iter().map(|tr| one.score(tr)).collect();
+        assert!(all.iter().any(|r| r.is_err()));
+        assert!(all.iter().any(|r| matches!(r, Ok(None))));
+    }
+
+    #[test]
+    fn a_pipeline_stepping_many_raises_what_stepping_each_raises() {
+        use crate::detect::DetectorSpec;
+        use crate::monitor::{Pipeline, PipelineOptions};
+        let m = model_with(ScoreSettings::PAPER);
+        let spec = DetectorSpec::parse("page-hinkley", &[]).unwrap();
+        // Steady, then actions far from what the dynamics imply: alarms.
+        let data: Vec<_> = run(400)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (o, a, n, end))| {
+                let mut o2 = o.clone();
+                o2.resize(2, 0.1);
+                let mut n2 = n.clone();
+                n2.resize(2, 0.1);
+                let shift = if i >= 200 { 3.0 } else { 0.0 };
+                (o2, vec![a[0] + shift, a[0] - shift], n2, end)
+            })
+            .collect();
+        let trs: Vec<TransitionRef<'_>> = data
+            .iter()
+            .map(|(o, a, n, end)| transition(o, a, n, *end))
+            .collect();
+        let mut one = Pipeline::new(Arc::clone(&m), &spec, PipelineOptions::default()).unwrap();
+        let want: Vec<_> = trs.iter().map(|tr| one.step(tr)).collect();
+        let mut many = Pipeline::new(Arc::clone(&m), &spec, PipelineOptions::default()).unwrap();
+        let (mut raw, mut got) = (Vec::new(), Vec::new());
+        many.step_many(&trs, &mut raw, &mut got);
+        let alarms = |v: &[Result<crate::monitor::StepOutcome, _>]| -> Vec<u64> {
+            v.iter()
+                .filter_map(|o| o.as_ref().ok().filter(|o| o.alarm).map(|o| o.step))
+                .collect()
+        };
+        assert!(!alarms(&want).is_empty());
+        assert_eq!(alarms(&got), alarms(&want));
+        assert_eq!(
+            got.iter().map(|o| o.is_ok()).collect::<Vec<_>>(),
+            want.iter().map(|o| o.is_ok()).collect::<Vec<_>>()
+        );
+        assert_eq!((many.steps(), many.alarms()), (one.steps(), one.alarms()));
     }
 }

@@ -42,6 +42,20 @@ pub trait Monitor: Send + Sync + std::fmt::Debug {
     /// The raw score of one transition, or `None` while the monitor is still warming up
     /// (AveStepRew before its window is full). Allocates nothing.
     fn score(&mut self, tr: &TransitionRef<'_>) -> Result<Option<f64>, MonitorError>;
+    /// Scores consecutive transitions of one agent, appending one result per transition to
+    /// `out` (cleared first): exactly what [`Monitor::score`] on each in turn gives. The GP
+    /// monitors predict the run in batches where that is faster (`gp/batch.rs`); callers with
+    /// many steps in hand (replay, evaluation) use this.
+    fn score_many(
+        &mut self,
+        trs: &[TransitionRef<'_>],
+        out: &mut Vec<Result<Option<f64>, MonitorError>>,
+    ) {
+        out.clear();
+        for tr in trs {
+            out.push(self.score(tr));
+        }
+    }
     /// Forgets per-agent history (the reward window).
     fn reset(&mut self);
     /// The per-agent history as data (for checkpoints).

@@ -318,6 +318,27 @@ impl Pipeline {
         self.step_scored(raw, tr.terminated || tr.truncated)
     }
 
+    /// [`Pipeline::step`] over consecutive transitions of one agent, appending one outcome
+    /// per transition to `out` (cleared first): the monitor scores them together
+    /// ([`Monitor::score_many`], batched GP prediction where that is faster), then the
+    /// detector takes the scores in order. `raw` is the caller's scratch for the raw scores,
+    /// kept between calls so that a run allocates once.
+    pub fn step_many(
+        &mut self,
+        trs: &[TransitionRef<'_>],
+        raw: &mut Vec<Result<Option<f64>, MonitorError>>,
+        out: &mut Vec<Result<StepOutcome, PipelineError>>,
+    ) {
+        self.monitor.score_many(trs, raw);
+        out.clear();
+        for (tr, r) in trs.iter().zip(raw.drain(..)) {
+            out.push(match r {
+                Ok(r) => self.step_scored(r, tr.terminated || tr.truncated),
+                Err(e) => Err(PipelineError::Monitor(e)),
+            });
+        }
+    }
+
     /// The detection half of [`Pipeline::step`], for a raw score computed elsewhere by this
     /// pipeline's monitor kind (evaluation scores a run once and feeds the scores to every
     /// detector). `episode_end` says the transition was terminated or truncated. A non-finite
