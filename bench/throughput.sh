@@ -17,7 +17,8 @@
 # Prints one line per run and a JSON line per run to $OUT (default bench/throughput.jsonl).
 #
 # Environment: BIN (envdrift binary), EXAMPLE (synthetic_model example binary), RATE
-# (default 100000), DURATION (20), BATCH (100), AGENTS, MODES (binary step), REPEAT (1).
+# (default 100000), DURATION (20), BATCH (100), AGENTS, MODES (binary step), REPEAT (1),
+# UNPACED (1; 0 skips the unpaced runs, e.g. for latency alone).
 set -euo pipefail
 
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
@@ -30,6 +31,7 @@ BATCH=${BATCH:-100}
 AGENTS=${AGENTS:-1 100 1000}
 MODES=${MODES:-binary step}
 REPEAT=${REPEAT:-1}
+UNPACED=${UNPACED:-1}
 OUT=${OUT:-$ROOT/bench/throughput.jsonl}
 
 for f in "$BIN" "$EXAMPLE"; do
@@ -52,6 +54,20 @@ free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",
 metric_sum() {
   curl -sf "http://127.0.0.1:$HPORT/metrics" | awk -v fam="$1" -v f="${2:-}" \
     'index($0, fam "{") == 1 && index($0, f) { s += $NF } END { printf "%.0f\n", s }'
+}
+# A plain sample's value (0 when absent, as on a daemon without that metric).
+metric_val() {
+  curl -sf "http://127.0.0.1:$HPORT/metrics" | awk -v name="$1" '$1 == name { v = $2 } END { print v + 0 }'
+}
+# A histogram's q-quantile in ms, as the upper bound of the first bucket holding that share
+# (null when empty or absent): where publish-to-alarm latency goes inside the daemon.
+hist_q_ms() { # family q
+  curl -sf "http://127.0.0.1:$HPORT/metrics" | awk -v fam="$1_bucket{" -v q="$2" '
+    index($0, fam) == 1 { match($0, /le="[^"]*"/); k++; b[k] = substr($0, RSTART + 4, RLENGTH - 5); n[k] = $NF }
+    END {
+      if (k == 0 || n[k] == 0) { print "null"; exit }
+      for (i = 1; i <= k; i++) if (n[i] >= q * n[k]) { if (b[i] == "+Inf") print "null"; else printf "%.3f\n", b[i] * 1000; exit }
+    }'
 }
 rss_kib() { awk '/^VmRSS/ { print $2 }' "/proc/$DAEMON_PID/status"; }
 hwm_kib() { awk '/^VmHWM/ { print $2 }' "/proc/$DAEMON_PID/status"; }
@@ -143,7 +159,20 @@ for MODE in $MODES; do
   DROPPED=$(metric_sum envdrift_dropped_messages_total)
   REJECTED=$(metric_sum envdrift_rejected_messages_total)
   P_REPORT=$REPORT; P_RATE=$PROC_RATE; P_PROCESSED=$PROCESSED; P_DROPPED=$DROPPED
-  drive "pendulum-u" 0 none "${mode_args[@]}"
+  # Inside the daemon during the paced run: the ingest queue's wait and the alarm log's
+  # group commits (zeros and nulls from a daemon that does not export them).
+  DAEMON=$(jq -c -n --argjson w50 "$(hist_q_ms envdrift_ingest_wait_seconds 0.5)" \
+    --argjson w99 "$(hist_q_ms envdrift_ingest_wait_seconds 0.99)" \
+    --argjson c99 "$(hist_q_ms envdrift_alarm_log_commit_seconds 0.99)" \
+    --argjson commits "$(metric_val envdrift_alarm_log_commits_total)" \
+    --argjson logged "$(metric_sum envdrift_alarms_total)" \
+    '{ingest_wait_p50_ms_le: $w50, ingest_wait_p99_ms_le: $w99, alarms: $logged,
+      log_commits: $commits, commit_p99_ms_le: $c99}')
+  if [[ $UNPACED == 1 ]]; then
+    drive "pendulum-u" 0 none "${mode_args[@]}"
+  else
+    REPORT='{"steps": 0, "steps_per_second": 0}'; PROC_RATE=0; PROCESSED=0
+  fi
   U_DROPPED=$(( $(metric_sum envdrift_dropped_messages_total) - DROPPED ))
   HWM2=$(hwm_kib)
   stop_daemon
@@ -151,16 +180,17 @@ for MODE in $MODES; do
     --arg n "$N" --arg mode "$MODE" --arg rep "$rep" \
     --arg prate "$P_RATE" --arg pproc "$P_PROCESSED" --arg pdrop "$P_DROPPED" \
     --arg urate "$PROC_RATE" --arg uproc "$PROCESSED" --arg udrop "$U_DROPPED" \
-    --arg rej "$REJECTED" --arg rss0 "$RSS0" --arg rss1 "$RSS1" --arg hwm1 "$HWM1" --arg hwm2 "$HWM2" \
+    --argjson daemon "$DAEMON" --arg rej "$REJECTED" --arg rss0 "$RSS0" --arg rss1 "$RSS1" --arg hwm1 "$HWM1" --arg hwm2 "$HWM2" \
     '{agents: ($n|tonumber), mode: $mode, rep: ($rep|tonumber),
       paced: {sent: $p.steps, processed: ($pproc|tonumber), dropped: ($pdrop|tonumber),
               rejected: ($rej|tonumber), sent_per_s: $p.steps_per_second,
-              processed_per_s: ($prate|tonumber), alarms: $p.alarms, latency: $p.latency},
+              processed_per_s: ($prate|tonumber), alarms: $p.alarms, latency: $p.latency,
+              daemon: $daemon},
       unpaced: {sent: $u.steps, processed: ($uproc|tonumber), dropped_messages: ($udrop|tonumber),
                 sent_per_s: $u.steps_per_second, processed_per_s: ($urate|tonumber)},
       rss_kib: {before: ($rss0|tonumber), after_paced: ($rss1|tonumber),
                 hwm_paced: ($hwm1|tonumber), hwm_unpaced: ($hwm2|tonumber)}}' | tee -a "$OUT" |
-  jq -r '"\(.agents) agents \(.mode): paced sent \(.paced.sent) processed \(.paced.processed) dropped \(.paced.dropped) rejected \(.paced.rejected), daemon \(.paced.processed_per_s|floor)/s; alarms \(.paced.alarms) latency p50 \(.paced.latency.p50_ms) p99 \(.paced.latency.p99_ms) ms; unpaced sent \(.unpaced.sent_per_s|floor)/s daemon \(.unpaced.processed_per_s|floor)/s dropped msgs \(.unpaced.dropped_messages); RSS \(.rss_kib.before) -> \(.rss_kib.after_paced) KiB (hwm \(.rss_kib.hwm_paced), unpaced hwm \(.rss_kib.hwm_unpaced))"'
+  jq -r '"\(.agents) agents \(.mode): paced sent \(.paced.sent) processed \(.paced.processed) dropped \(.paced.dropped) rejected \(.paced.rejected), daemon \(.paced.processed_per_s|floor)/s; alarms \(.paced.alarms) latency p50 \(.paced.latency.p50_ms) p99 \(.paced.latency.p99_ms) ms (ingest wait p50 <= \(.paced.daemon.ingest_wait_p50_ms_le) p99 <= \(.paced.daemon.ingest_wait_p99_ms_le) ms, \(.paced.daemon.alarms) alarms in \(.paced.daemon.log_commits) commits, commit p99 <= \(.paced.daemon.commit_p99_ms_le) ms); unpaced sent \(.unpaced.sent_per_s|floor)/s daemon \(.unpaced.processed_per_s|floor)/s dropped msgs \(.unpaced.dropped_messages); RSS \(.rss_kib.before) -> \(.rss_kib.after_paced) KiB (hwm \(.rss_kib.hwm_paced), unpaced hwm \(.rss_kib.hwm_unpaced))"'
 done
 done
 done

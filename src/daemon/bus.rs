@@ -215,7 +215,7 @@ pub fn binary_encoding() -> Encoding {
 }
 
 /// Publishes an alarm on `<prefix>/<agent>/alarm`, blocking under congestion rather than
-/// dropping it. Runs on the alarm writer's thread.
+/// dropping it, and express (never batched). Runs on the alarm writer's thread.
 pub fn publish_alarm(session: &zenoh::Session, prefix: &str, alarm: &Alarm) {
     put_json(
         session,
@@ -242,6 +242,9 @@ fn put_json(session: &zenoh::Session, key: String, value: &impl serde::Serialize
         .put(&key, payload)
         .encoding(Encoding::APPLICATION_JSON)
         .congestion_control(CongestionControl::Block)
+        // Sent at once, not held for Zenoh's batching (up to a millisecond under load): an
+        // alarm is rare and the latency to it is the point.
+        .express(true)
         .wait()
     {
         tracing::error!(key = %key, error = %e, "cannot publish a record");

@@ -10,12 +10,14 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// What travels from the Zenoh callbacks to the processing thread.
 pub enum Inbound<T> {
-    /// A message and the payload bytes it holds against the byte bound.
-    Message(T, usize),
+    /// A message, the payload bytes it holds against the byte bound, and when it was queued
+    /// (what it waited is `envdrift_ingest_wait_seconds`, the backlog's share of an alarm's
+    /// latency).
+    Message(T, usize, Instant),
     /// Everything before this has been processed: stop.
     Stop,
 }
@@ -77,7 +79,10 @@ impl<T> IngestTx<T> {
                 queued.checked_add(len).filter(|&n| n <= max)
             })
             .map_err(|_| Shed::Bytes)?;
-        match self.tx.try_send(Inbound::Message(item, len)) {
+        match self
+            .tx
+            .try_send(Inbound::Message(item, len, Instant::now()))
+        {
             Ok(()) => Ok(()),
             Err(e) => {
                 self.bytes.fetch_sub(len, Ordering::AcqRel);
@@ -127,7 +132,7 @@ mod tests {
         // Three messages queued: the count bound sheds, and gives its bytes back.
         assert_eq!(tx.offer(5, 0), Err(Shed::Full));
         assert_eq!(rx.queued_bytes(), 100);
-        let Ok(Inbound::Message(1, n)) = rx.recv_timeout(Duration::ZERO) else {
+        let Ok(Inbound::Message(1, n, _)) = rx.recv_timeout(Duration::ZERO) else {
             panic!("the first message comes first");
         };
         rx.release(n);
@@ -138,7 +143,7 @@ mod tests {
         // usize overflow is a shed, not a wrap.
         assert_eq!(tx.offer(8, usize::MAX), Err(Shed::Bytes));
         let mut order = Vec::new();
-        while let Ok(Inbound::Message(m, n)) = rx.recv_timeout(Duration::ZERO) {
+        while let Ok(Inbound::Message(m, n, _)) = rx.recv_timeout(Duration::ZERO) {
             order.push(m);
             rx.release(n);
         }

@@ -139,6 +139,18 @@ const HELP: &[(&str, &str)] = &[
         "Alarms that could not be written or synced to the alarm log",
     ),
     (
+        "envdrift_alarm_log_commits",
+        "Group commits of the alarm log: one write and one sync for all the records queued when the writer woke",
+    ),
+    (
+        "envdrift_alarm_log_commit_seconds",
+        "Time one group commit of the alarm log took to write and sync",
+    ),
+    (
+        "envdrift_ingest_wait_seconds",
+        "Time a message waited in the ingest queue, from Zenoh's callback to the processing thread",
+    ),
+    (
         "envdrift_evicted_agents",
         "Agents evicted after sending nothing for limits.agent_idle_timeout",
     ),
@@ -231,6 +243,9 @@ pub struct Metrics {
     pub up: Gauge,
     pub reloads: Family<ReloadResult, Counter>,
     pub alarm_log_errors: Counter,
+    pub alarm_log_commits: Counter,
+    pub alarm_log_commit_seconds: Seconds,
+    pub ingest_wait_seconds: Seconds,
     pub evicted_agents: Counter,
     pub publisher_restarts: Counter,
     pub ingest_queue_bytes: Gauge,
@@ -265,6 +280,17 @@ impl Default for StepDuration {
     fn default() -> Self {
         // 0.5 µs .. ~0.5 s in factors of two.
         Self(Histogram::new(exponential_buckets(5e-7, 2.0, 21)))
+    }
+}
+
+/// A duration in seconds, from 1 µs to about 8 s in factors of two: waits and syncs that
+/// are microseconds when all is well and seconds under a backlog.
+#[derive(Clone, Debug)]
+pub struct Seconds(pub Histogram);
+
+impl Default for Seconds {
+    fn default() -> Self {
+        Self(Histogram::new(exponential_buckets(1e-6, 2.0, 24)))
     }
 }
 
@@ -321,6 +347,20 @@ impl Metrics {
             "envdrift_alarm_log_errors",
             help("envdrift_alarm_log_errors"),
             m.alarm_log_errors.clone(),
+        );
+        for (name, h) in [
+            (
+                "envdrift_alarm_log_commit_seconds",
+                &m.alarm_log_commit_seconds,
+            ),
+            ("envdrift_ingest_wait_seconds", &m.ingest_wait_seconds),
+        ] {
+            r.register(name, help(name), h.0.clone());
+        }
+        r.register(
+            "envdrift_alarm_log_commits",
+            help("envdrift_alarm_log_commits"),
+            m.alarm_log_commits.clone(),
         );
         r.register(
             "envdrift_evicted_agents",

@@ -14,6 +14,7 @@
 //! never waits on disk (alarms and checkpoints go to their own threads), and an alarm is on
 //! disk before it is published anywhere.
 
+pub mod alarm_writer;
 pub mod alarms;
 pub mod bus;
 pub mod checkpoint;
@@ -156,7 +157,7 @@ impl Daemon {
             }
         };
         let fleet = membership.as_ref().map(|m| Arc::clone(&m.fleet));
-        let (alarm_tx, alarm_rx) = mpsc::sync_channel::<Record>(1024);
+        let (alarm_tx, alarm_rx) = mpsc::sync_channel::<Record>(alarm_writer::QUEUE);
         let writer = {
             let outlets = outlet::Outlets {
                 session: session.clone(),
@@ -169,7 +170,7 @@ impl Daemon {
             let metrics = metrics.clone();
             std::thread::Builder::new()
                 .name("envdrift-alarms".into())
-                .spawn(move || alarm_writer(alarm_rx, log, |r| outlets.deliver(r), &metrics))
+                .spawn(move || alarm_writer::run(alarm_rx, log, |r| outlets.deliver(r), &metrics))
                 .map_err(|e| DaemonError::Internal(e.to_string()))?
         };
 
@@ -192,7 +193,10 @@ impl Daemon {
         let checkpointer = start_checkpoints(&config, &mut engine, &metrics).await?;
         let worker = std::thread::Builder::new()
             .name("envdrift-process".into())
-            .spawn(move || process(engine, ingest_rx, cmd_rx, sweep_every, checkpointer))
+            .spawn({
+                let waited = metrics.ingest_wait_seconds.clone();
+                move || process(engine, ingest_rx, cmd_rx, sweep_every, checkpointer, waited)
+            })
             .map_err(|e| DaemonError::Internal(e.to_string()))?;
 
         let keys = shard::subscriptions(&prefix, &config.subscribed_patterns());
@@ -386,6 +390,7 @@ fn process(
     commands: mpsc::Receiver<Command>,
     sweep_every: Duration,
     mut checkpointer: Option<Checkpointer>,
+    waited: metrics::Seconds,
 ) {
     let binary = bus::binary_encoding();
     let mut watchdog = systemd::Watchdog::from_env();
@@ -396,7 +401,8 @@ fn process(
             .as_ref()
             .map_or(tick, |c| c.until_due().min(tick));
         match rx.recv_timeout(wait) {
-            Ok(Inbound::Message(sample, len)) => {
+            Ok(Inbound::Message(sample, len, queued)) => {
+                waited.0.observe(queued.elapsed().as_secs_f64());
                 let payload = sample.payload().to_bytes();
                 engine.handle(
                     sample.key_expr().as_str(),
@@ -428,31 +434,4 @@ fn process(
         c.finish(&engine);
     }
     tracing::info!(agents = engine.agents(), "processing stopped");
-}
-
-/// The alarm writer thread: each batch of records (alarms, incidents) is written and synced,
-/// then handed on.
-fn alarm_writer(
-    rx: mpsc::Receiver<Record>,
-    mut log: AlarmLog,
-    mut deliver: impl FnMut(&Record),
-    metrics: &Metrics,
-) {
-    while let Ok(first) = rx.recv() {
-        let mut batch = vec![first];
-        while batch.len() < 256 {
-            match rx.try_recv() {
-                Ok(a) => batch.push(a),
-                Err(_) => break,
-            }
-        }
-        if let Err(e) = log.append(&mut batch) {
-            metrics.alarm_log_errors.inc_by(batch.len() as u64);
-            tracing::error!(error = %e, alarms = batch.len(), "alarm log write failed; publishing anyway");
-        }
-        for a in &batch {
-            deliver(a);
-        }
-    }
-    tracing::info!(next_seq = log.next_seq(), "alarm log closed");
 }

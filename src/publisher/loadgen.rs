@@ -81,6 +81,9 @@ pub struct LoadgenReport {
 struct Sim {
     rollout: Rollout,
     publisher: AgentPublisher,
+    /// In binary mode, the size of the agent's first batch when it is cut short (see
+    /// [`first_batch`]).
+    first_batch: Option<usize>,
     /// (last t in the message, when it was put), oldest first.
     puts: VecDeque<(u64, Instant)>,
     detected: bool,
@@ -90,6 +93,16 @@ struct Received {
     agent: String,
     t: Option<u64>,
     at: Instant,
+}
+
+/// The first batch of agent `i` of `agents`: from `batch` steps down to 1 as `i` goes up, so
+/// that the agents' batches are spread evenly over time from then on. Without it every agent
+/// filled its batch in the same round of the publishing loop, the daemon got all of them
+/// (`agents * batch` steps) at once every `batch` rounds, and the steps at the end of that
+/// burst waited for the whole burst to be scored: a latency the loadgen made, not the daemon.
+fn first_batch(i: usize, agents: usize, batch: usize) -> usize {
+    let offset = (i as u128 * batch as u128 / agents.max(1) as u128) as usize % batch.max(1);
+    batch - offset
 }
 
 fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
@@ -201,9 +214,16 @@ pub async fn run(
         }
         let publisher = AgentPublisher::new(session, &cfg.prefix, &name, cfg.mode).await?;
         index.insert(name, i);
+        let first_batch = match cfg.mode {
+            PublishMode::Binary { batch } => {
+                Some(first_batch(i, cfg.agents, batch)).filter(|&n| n < batch)
+            }
+            _ => None,
+        };
         sims.push(Sim {
             rollout,
             publisher,
+            first_batch,
             puts: VecDeque::new(),
             detected: false,
         });
@@ -238,6 +258,10 @@ pub async fn run(
             let (t, tr) = (step.t, step.transition);
             let before = sim.publisher.stats().messages;
             sim.publisher.send_ref(Some(t), &tr).await?;
+            if sim.first_batch == Some(sim.publisher.buffered()) {
+                sim.publisher.flush().await?;
+                sim.first_batch = None;
+            }
             generated += 1;
             if cfg.watch_alarms && sim.publisher.stats().messages != before {
                 if sim.puts.len() >= PUT_HISTORY {
@@ -303,6 +327,24 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn first_batches_spread_the_agents_evenly() {
+        assert_eq!(first_batch(0, 1, 100), 100);
+        let sizes: Vec<usize> = (0..1000).map(|i| first_batch(i, 1000, 100)).collect();
+        // Every size from 100 down to 1, ten agents each.
+        for n in 1..=100 {
+            assert_eq!(sizes.iter().filter(|&&s| s == n).count(), 10, "{n}");
+        }
+        assert_eq!(sizes[0], 100);
+        assert_eq!(sizes[999], 1);
+        // Fewer agents than steps in a batch: as far apart as they can be.
+        assert_eq!(
+            (0..4).map(|i| first_batch(i, 4, 100)).collect::<Vec<_>>(),
+            [100, 75, 50, 25]
+        );
+        assert_eq!(first_batch(3, 4, 1), 1);
+    }
 
     #[test]
     fn nearest_rank_percentiles() {

@@ -1,0 +1,154 @@
+//! The alarm writer thread: group commit of the alarm log. It sleeps until a record arrives,
+//! takes every record already queued behind it, writes them all and syncs once, then hands
+//! them on in log order. An alarm is therefore on disk before it is published, and it never
+//! waits for a batch to fill or for a timer: a lone alarm is committed as soon as the writer
+//! wakes, and alarms raised while a sync is running share the next one. Under a burst that
+//! bounds the syncs per second by the disk's sync time rather than by the alarm rate.
+
+use std::sync::mpsc::{Receiver, TryRecvError};
+use std::time::Instant;
+
+use super::alarms::{AlarmLog, Record};
+use super::metrics::Metrics;
+
+/// Records the processing thread may queue for the writer before it blocks (alarms are never
+/// dropped). It also bounds one commit: the writer takes at most this many per sync, so a
+/// commit holds at most twice the queue in memory however fast records keep coming.
+pub const QUEUE: usize = 1024;
+
+/// Runs until every sender is gone and the queue is drained; `deliver` publishes a record.
+pub fn run(
+    rx: Receiver<Record>,
+    mut log: AlarmLog,
+    mut deliver: impl FnMut(&Record),
+    metrics: &Metrics,
+) {
+    let mut group = Vec::new();
+    while let Ok(first) = rx.recv() {
+        group.push(first);
+        while group.len() < QUEUE {
+            match rx.try_recv() {
+                Ok(r) => group.push(r),
+                Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
+            }
+        }
+        commit(&mut log, &mut group, metrics);
+        for r in &group {
+            deliver(r);
+        }
+        group.clear();
+    }
+    tracing::info!(next_seq = log.next_seq(), "alarm log closed");
+}
+
+/// One write and one sync for the whole group; a failure is counted and the records are
+/// published anyway (an alarm that cannot be logged is better seen than lost).
+fn commit(log: &mut AlarmLog, group: &mut [Record], metrics: &Metrics) {
+    let start = Instant::now();
+    match log.append(group) {
+        Ok(()) => {
+            metrics.alarm_log_commits.inc();
+            metrics
+                .alarm_log_commit_seconds
+                .0
+                .observe(start.elapsed().as_secs_f64());
+        }
+        Err(e) => {
+            metrics.alarm_log_errors.inc_by(group.len() as u64);
+            tracing::error!(error = %e, records = group.len(), "alarm log write failed; publishing anyway");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::alarms::{Alarm, read_log};
+    use std::sync::mpsc;
+    use std::time::Duration;
+
+    fn alarm(agent: &str, step: u64) -> Record {
+        Record::Alarm(Alarm {
+            seq: 0,
+            agent: agent.into(),
+            monitor: "m".into(),
+            kind: "gp-action".into(),
+            detector: "adwin".into(),
+            model_id: "abc".into(),
+            step,
+            t: Some(step),
+            score: -3.0,
+            raw_score: -1.0,
+            time: "2026-01-01T00:00:00.000Z".into(),
+            time_unix_ms: 1,
+            incident: None,
+        })
+    }
+
+    fn seq(r: &Record) -> u64 {
+        match r {
+            Record::Alarm(a) => a.seq,
+            Record::Incident(i) => i.seq,
+        }
+    }
+
+    /// Everything queued when the writer wakes goes to disk in one sync (the old writer took
+    /// at most 256 per sync, so a full queue cost four), every record is on disk before it is
+    /// delivered, and a lone record that comes later is committed and delivered on its own
+    /// while the sender stays open: nothing waits for more records to come.
+    #[test]
+    fn commits_all_that_is_queued_in_one_sync_and_holds_nothing_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("alarms.jsonl");
+        let (log, _) = AlarmLog::open(&path, 10).unwrap();
+        let metrics = Metrics::default();
+        let (tx, rx) = mpsc::sync_channel::<Record>(QUEUE);
+        for i in 0..QUEUE as u64 {
+            tx.send(alarm("a", i)).unwrap();
+        }
+        // (seq delivered, the log file's length when it was delivered)
+        let (seen_tx, seen_rx) = mpsc::channel::<(u64, u64)>();
+        let writer = {
+            let (path, metrics) = (path.clone(), metrics.clone());
+            std::thread::spawn(move || {
+                run(
+                    rx,
+                    log,
+                    |r| {
+                        let on_disk = std::fs::metadata(&path).map_or(0, |m| m.len());
+                        let _ = seen_tx.send((seq(r), on_disk));
+                    },
+                    &metrics,
+                )
+            })
+        };
+        let deadline = Duration::from_secs(30);
+        let mut lengths = Vec::new();
+        for i in 0..QUEUE as u64 {
+            let (s, on_disk) = seen_rx.recv_timeout(deadline).unwrap();
+            assert_eq!(s, i, "delivered in log order");
+            lengths.push(on_disk);
+        }
+        // The writer now waits for more: the file is what the first commit left.
+        let first = std::fs::metadata(&path).unwrap().len();
+        assert!(
+            lengths.iter().all(|&l| l == first),
+            "all of the group is on disk before any of it is delivered"
+        );
+        assert_eq!(read_log(&path).unwrap().len(), QUEUE);
+        assert_eq!(metrics.alarm_log_commits.get(), 1);
+        // One more, the sender still open: committed and delivered without anything after it.
+        tx.send(alarm("b", 7)).unwrap();
+        let (s, on_disk) = seen_rx.recv_timeout(deadline).unwrap();
+        assert_eq!(s, QUEUE as u64);
+        assert!(on_disk > first);
+        assert_eq!(metrics.alarm_log_commits.get(), 2);
+        assert_eq!(metrics.alarm_log_errors.get(), 0);
+        drop(tx);
+        writer.join().unwrap();
+        assert!(seen_rx.try_recv().is_err());
+        let all = read_log(&path).unwrap();
+        assert_eq!(all.len(), QUEUE + 1);
+        assert!(all.iter().enumerate().all(|(i, a)| a.seq == i as u64));
+    }
+}
