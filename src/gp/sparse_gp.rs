@@ -143,6 +143,9 @@ impl SparseGp {
     /// A GP read from a model file of format 1 to 3: its cache was point-major and unpadded.
     /// Re-lays it out (the same numbers, moved), so old files serve exactly what they served.
     pub(crate) fn upgrade_cache(&mut self) -> Result<(), GpError> {
+        // The layout divides by the input width: a file's kernel must have one first (the
+        // model fuzz target found a format-3 file with none, which panicked here).
+        self.kernel.validate()?;
         let (m, d) = (self.num_inducing(), self.input_dim());
         let c = &mut self.cache;
         for (what, v, expected) in [
@@ -428,6 +431,19 @@ mod tests {
             "{} vs {var}",
             gp.predict_var(&x)
         );
+    }
+
+    #[test]
+    fn an_old_file_whose_kernel_has_no_inputs_is_refused_not_a_panic() {
+        // What the model fuzz target found (fuzz/artifacts, 2026-12-18): a format-3 file whose
+        // GP has no lengthscales made the cache's re-layout divide the inducing points into
+        // chunks of 0, which panics.
+        let (mut gp, ..) = exact_case();
+        gp.downgrade_cache();
+        gp.kernel.lengthscales.clear();
+        // Its cache as such a file holds it: m points of no coordinates.
+        gp.cache.z_scaled.clear();
+        assert!(matches!(gp.upgrade_cache(), Err(GpError::Invalid(_))));
     }
 
     #[test]
