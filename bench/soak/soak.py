@@ -86,6 +86,16 @@ def counter(sums: dict[str, float], name: str) -> int:
     return int(sums.get(name, 0.0))
 
 
+def slope(points: list[tuple[float, float]]) -> float | None:
+    if len(points) < 2:
+        return None
+    n = len(points)
+    mx = sum(x for x, _ in points) / n
+    my = sum(y for _, y in points) / n
+    sxx = sum((x - mx) ** 2 for x, _ in points)
+    return sum((x - mx) * (y - my) for x, y in points) / sxx if sxx else None
+
+
 class Daemon:
     """`envdrift serve` on free loopback ports with the soak's configuration."""
 
@@ -232,6 +242,10 @@ def main() -> int:
     p.add_argument("--warmup", type=float, default=5,
                    help="minutes; the first sample at or after it is the reference RSS (5)")
     p.add_argument("--tolerance", type=float, default=0.05, help="allowed RSS drift (0.05)")
+    p.add_argument("--model", type=Path, default=None,
+                   help="a GPAction model of the simulated Pendulum to serve instead of the "
+                        "synthetic one (a fitted model raises few alarms; the synthetic one, "
+                        "fitted to nothing, hundreds per second)")
     p.add_argument("--no-build", action="store_true")
     p.add_argument("--profile", default="release", choices=["release", "debug"],
                    help="which build to run (debug: only to try the script quickly)")
@@ -256,9 +270,12 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        model = work / "pendulum-gp-action-100.envdrift"
-        subprocess.run([str(example), "gp-action", "3", "1", "100", "0", str(model)],
-                       check=True, stdout=subprocess.DEVNULL)
+        if args.model is not None:
+            model = args.model.resolve()
+        else:
+            model = work / "pendulum-gp-action-100.envdrift"
+            subprocess.run([str(example), "gp-action", "3", "1", "100", "0", str(model)],
+                           check=True, stdout=subprocess.DEVNULL)
         result = {
             "started": stamp,
             "cores": os.cpu_count(),
@@ -315,6 +332,9 @@ def main() -> int:
             "max_deviation": max(dev, key=abs),
             "rss_held": all(abs(x) <= args.tolerance for x in dev),
             "samples_after_warmup": len(post),
+            # Least-squares slope of RSS over the samples after the warm-up: a leak shows
+            # as a steady climb, allocator churn as noise around a flat line.
+            "rss_slope_kib_per_minute": slope([(s["minute"], s["rss_kib"]) for s in post]),
         })
     else:
         verdict.update({"rss_held": False, "samples_after_warmup": 0,
@@ -348,7 +368,7 @@ def main() -> int:
               f"{verdict['reference_rss_kib']} KiB, range {verdict['min_rss_kib']} to "
               f"{verdict['max_rss_kib']} KiB, max deviation {100 * verdict['max_deviation']:+.2f}%"
               f" -> {'within' if verdict['rss_held'] else 'OUTSIDE'} "
-              f"{100 * args.tolerance:g}%")
+              f"{100 * args.tolerance:g}%; slope {verdict['rss_slope_kib_per_minute']} KiB/min")
     else:
         print(verdict["note"])
     print(f"wrote {out}.json and {out}.csv")
