@@ -440,3 +440,70 @@ fn cli_early_stopping_and_fixed_inducing_inputs_are_reported_and_recorded() {
         "{err}"
     );
 }
+
+#[test]
+fn cli_says_why_each_output_stopped_and_refuses_bad_convergence_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("train.jsonl");
+    write_jsonl(&data, &simulate(240, 6));
+    let train = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_envdrift"))
+            .args(["train", "--monitor", "state", "--inducing", "12", "--json"])
+            .args(["--quiet", "--data"])
+            .arg(&data)
+            .arg("--out")
+            .arg(dir.path().join("m.envdrift"))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // Default options: every output ends on the convergence rule, long before the cap.
+    let out = train(&[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let c = &summary["convergence"];
+    let defaults = LbfgsOptions::default();
+    assert_eq!(c["max_iters"], defaults.max_iters);
+    assert_eq!(c["ftol"], defaults.ftol);
+    assert_eq!(c["gtol"], defaults.gtol);
+    assert_eq!(c["window"], defaults.window);
+    let outputs = summary["outputs"].as_array().unwrap();
+    assert_eq!(outputs.len(), 2);
+    for o in outputs {
+        let stop = o["stop"].as_str().unwrap();
+        assert!(stop == "ftol" || stop == "gtol", "{o}");
+        assert!(o["iterations"].as_u64().unwrap() < 500, "{o}");
+        assert!(o["objective"].as_f64().unwrap().is_finite(), "{o}");
+        let g = o["grad_norm"].as_f64().unwrap();
+        let change = o["objective_change"].as_f64().unwrap();
+        assert!(
+            (stop == "ftol" && change <= defaults.ftol) || (stop == "gtol" && g <= defaults.gtol),
+            "{o}"
+        );
+    }
+    // A cap below that: the cap is the reason given.
+    let out = train(&["--max-iters", "3"]);
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for o in summary["outputs"].as_array().unwrap() {
+        assert_eq!(
+            (o["stop"].as_str(), o["iterations"].as_u64()),
+            (Some("max-iters"), Some(3))
+        );
+    }
+    // Options no fit can run with: refused before any fitting, naming the flags.
+    for bad in [
+        &["--tol-window", "0"][..],
+        &["--tol=-1"],
+        &["--gtol", "NaN"],
+        &["--max-iters", "0"],
+    ] {
+        let out = train(bad);
+        assert_eq!(out.status.code(), Some(2), "{bad:?}: {out:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--tol-window or --gtol"), "{bad:?}: {err}");
+    }
+}

@@ -7,6 +7,7 @@ use anyhow::Context;
 use envdrift::data::{Transition, read_transitions};
 use envdrift::model::{LabelTransform, MonitorKind, ScoreKind};
 use envdrift::train::dataset::sha256_hex;
+use envdrift::train::optimize;
 use envdrift::train::{
     FitOptions, LbfgsOptions, Progress, Scoring, TrainConfig, ValidationOptions, train,
 };
@@ -37,12 +38,20 @@ pub struct Args {
     /// Seed of the k-means++ initialisation; the rest of the fit is deterministic.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// L-BFGS iteration cap per output.
+    /// L-BFGS iteration cap per output (a backstop: fits normally stop on --tol or --gtol).
     #[arg(long, default_value_t = 1000)]
     pub max_iters: usize,
-    /// Relative decrease of the objective below which L-BFGS stops.
-    #[arg(long, default_value_t = 1e-9)]
+    /// L-BFGS stops when the objective (-bound per training row) fell by at most this,
+    /// relative to max(|objective|, 1), over the last --tol-window iterations.
+    #[arg(long, visible_alias = "ftol", default_value_t = optimize::DEFAULT_FTOL)]
     pub tol: f64,
+    /// Iterations the --tol decrease is measured over (1: scipy's single-step rule).
+    #[arg(long, default_value_t = optimize::DEFAULT_WINDOW)]
+    pub tol_window: usize,
+    /// L-BFGS stops when the largest gradient component of the per-row objective is at most
+    /// this.
+    #[arg(long, default_value_t = optimize::DEFAULT_GTOL)]
+    pub gtol: f64,
     /// Early stopping: hold out this share of the fitted rows (the last ones, in order) and keep
     /// the parameters that predict them best; 0 fits every row to L-BFGS's own convergence.
     #[arg(long, default_value_t = 0.0)]
@@ -124,9 +133,16 @@ impl Progress for Bar {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let kind = MonitorKind::from(args.monitor);
-    if !(args.tol.is_finite() && args.tol >= 0.0) {
-        anyhow::bail!("--tol must be a non-negative number, got {}", args.tol);
-    }
+    let lbfgs = LbfgsOptions {
+        max_iters: args.max_iters,
+        ftol: args.tol,
+        window: args.tol_window,
+        gtol: args.gtol,
+        ..Default::default()
+    };
+    lbfgs
+        .validate()
+        .context("--max-iters, --tol, --tol-window or --gtol")?;
     let (rows, bytes) = read_file(&args.data)?;
     let label_transform = match args.label_transform.fixed() {
         Some(fixed) => fixed,
@@ -180,11 +196,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         fit: FitOptions {
             inducing: args.inducing,
             seed: args.seed,
-            lbfgs: LbfgsOptions {
-                max_iters: args.max_iters,
-                ftol: args.tol,
-                ..Default::default()
-            },
+            lbfgs,
             threads: threads.max(1),
             validation: (args.validation != 0.0).then_some(ValidationOptions {
                 fraction: args.validation,
@@ -269,12 +281,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
         for (j, o) in r.outputs.iter().enumerate() {
             println!(
-                "  output {j}: held-out MSE {:.4e}, NLPD {:.4}; noise {:.3e}, {} iterations ({})",
+                "  output {j}: held-out MSE {:.4e}, NLPD {:.4}; noise {:.3e}, {} iterations (stop: {}; objective {:.6}, gradient max {:.2e})",
                 r.heldout_mse.get(j).copied().unwrap_or(f64::NAN),
                 r.heldout_nlpd.get(j).copied().unwrap_or(f64::NAN),
                 o.noise,
                 o.iterations,
-                o.stop.name()
+                o.stop.name(),
+                o.objective,
+                o.grad_norm
             );
             if let Some(v) = &o.validation {
                 println!(

@@ -8,6 +8,7 @@ use serde::Serialize;
 
 #[derive(Serialize)]
 pub struct TrainSummary<'a> {
+    convergence: ConvergenceSummary,
     dropped_inputs: Vec<DroppedInput<'a>>,
     heldout_rows: usize,
     inducing: usize,
@@ -27,6 +28,15 @@ pub struct TrainSummary<'a> {
     train_rows: usize,
 }
 
+/// The stopping rule the fit ran with.
+#[derive(Serialize)]
+struct ConvergenceSummary {
+    ftol: f64,
+    gtol: f64,
+    max_iters: usize,
+    window: usize,
+}
+
 #[derive(Serialize)]
 struct DroppedInput<'a> {
     column: usize,
@@ -37,11 +47,14 @@ struct DroppedInput<'a> {
 struct OutputSummary<'a> {
     bound_per_row: f64,
     evaluations: usize,
+    grad_norm: f64,
     heldout_mse: Option<f64>,
     heldout_nlpd: Option<f64>,
     iterations: usize,
     lengthscales: &'a [f64],
     noise: f64,
+    objective: f64,
+    objective_change: Option<f64>,
     output: usize,
     outputscale: f64,
     stop: &'static str,
@@ -81,11 +94,14 @@ impl<'a> TrainSummary<'a> {
         let output = |(j, o): (usize, &'a OutputReport)| OutputSummary {
             bound_per_row: o.bound_per_row,
             evaluations: o.evaluations,
+            grad_norm: o.grad_norm,
             heldout_mse: r.heldout_mse.get(j).copied(),
             heldout_nlpd: r.heldout_nlpd.get(j).copied(),
             iterations: o.iterations,
             lengthscales: &o.lengthscales,
             noise: o.noise,
+            objective: o.objective,
+            objective_change: o.objective_change,
             output: j,
             outputscale: o.outputscale,
             stop: o.stop.name(),
@@ -96,7 +112,14 @@ impl<'a> TrainSummary<'a> {
                 rows: v.rows,
             }),
         };
+        let l = &run.fit.lbfgs;
         Self {
+            convergence: ConvergenceSummary {
+                ftol: l.ftol,
+                gtol: l.gtol,
+                max_iters: l.max_iters,
+                window: l.window,
+            },
             dropped_inputs: r
                 .dropped_inputs
                 .iter()

@@ -23,6 +23,8 @@ use super::bound::optimal_q;
 use super::kernel_grad::{kmm, kmn};
 use super::kmeans::kmeans;
 use super::objective::{OutputProblem, Params};
+#[cfg(test)]
+use super::optimize::LbfgsOptionsError;
 use super::optimize::{LbfgsOptions, OptimError, Stop, minimize};
 use crate::gp::{GpError, GpModel, SeArd, SparseGp, Standardizer};
 
@@ -143,7 +145,16 @@ impl Progress for () {}
 pub struct OutputReport {
     pub iterations: usize,
     pub evaluations: usize,
+    /// Why L-BFGS stopped.
     pub stop: Stop,
+    /// The objective (`-bound / rows`) at L-BFGS's last iterate; with early stopping the kept
+    /// parameters may be an earlier iterate's (`bound_per_row` is theirs).
+    pub objective: f64,
+    /// The largest gradient component of the objective at the last iterate.
+    pub grad_norm: f64,
+    /// The objective's relative decrease over the last `window` iterations (what the
+    /// relative-decrease rule compares with its tolerance); `None` if no step was taken.
+    pub objective_change: Option<f64>,
     /// The collapsed bound per training row at the optimum.
     pub bound_per_row: f64,
     pub noise: f64,
@@ -353,6 +364,9 @@ pub fn fit_output(
             iterations: result.iterations,
             evaluations: result.evaluations,
             stop: result.stop,
+            objective: result.f,
+            grad_norm: result.grad_norm,
+            objective_change: result.rel_change,
             bound_per_row,
             noise: p.noise,
             outputscale: p.kernel.outputscale,
@@ -387,6 +401,7 @@ pub fn fit_gp(
             targets.len()
         )));
     }
+    opts.lbfgs.validate()?;
     if opts.inducing == 0 {
         return Err(TrainError::Invalid(
             "the number of inducing points must be at least 1".into(),
@@ -577,6 +592,86 @@ mod tests {
         let z0 = kmeans(&xs, 2, 15, 3).unwrap();
         assert_eq!(model3.outputs[0].inducing, z0);
         assert_eq!(model3.outputs[1].inducing, z0);
+    }
+
+    #[test]
+    fn a_default_fit_stops_on_its_convergence_rule_and_says_why() {
+        let (x, y) = synthetic(300);
+        let names = vec!["a".into(), "b".into()];
+        let opts = FitOptions {
+            inducing: 15,
+            seed: 3,
+            ..Default::default()
+        };
+        let (_, reports) = fit_gp(&x, &y, 2, 1, &names, &opts, &()).unwrap();
+        let r = &reports[0];
+        assert!(
+            matches!(r.stop, Stop::FunctionTolerance | Stop::GradientTolerance),
+            "{r:?}"
+        );
+        // scipy's single-step rule at the former defaults ran this fit more than twice as long
+        // for a bound that differs in the fifth digit.
+        let old_rule = FitOptions {
+            lbfgs: LbfgsOptions {
+                ftol: 1e-9,
+                window: 1,
+                gtol: 1e-6,
+                ..Default::default()
+            },
+            ..opts.clone()
+        };
+        let (_, old) = fit_gp(&x, &y, 2, 1, &names, &old_rule, &()).unwrap();
+        assert!(
+            2 * r.iterations < old[0].iterations,
+            "{r:?} against {:?}",
+            old[0]
+        );
+        assert!(
+            (r.bound_per_row - old[0].bound_per_row).abs() < 1e-4 * old[0].bound_per_row.abs(),
+            "{r:?} against {:?}",
+            old[0]
+        );
+        assert_eq!(
+            r.objective, -r.bound_per_row,
+            "no early stopping: the last iterate is kept"
+        );
+        let change = r.objective_change.unwrap_or(f64::NAN);
+        match r.stop {
+            Stop::FunctionTolerance => assert!(change <= opts.lbfgs.ftol, "{r:?}"),
+            _ => assert!(r.grad_norm <= opts.lbfgs.gtol, "{r:?}"),
+        }
+        // Capped before it converges: the cap is the reason, with the figures at that point.
+        let capped = FitOptions {
+            lbfgs: LbfgsOptions {
+                max_iters: 5,
+                ..Default::default()
+            },
+            ..opts.clone()
+        };
+        let (_, reports) = fit_gp(&x, &y, 2, 1, &names, &capped, &()).unwrap();
+        let c = &reports[0];
+        assert_eq!((c.stop, c.iterations), (Stop::MaxIterations, 5), "{c:?}");
+        assert!(
+            c.grad_norm > opts.lbfgs.gtol && c.objective > r.objective,
+            "{c:?}"
+        );
+        assert!(
+            c.objective_change.is_some_and(|v| v > opts.lbfgs.ftol),
+            "{c:?}"
+        );
+        // Options no fit can run with are refused before any work.
+        let bad = FitOptions {
+            lbfgs: LbfgsOptions {
+                window: 0,
+                ..Default::default()
+            },
+            ..opts
+        };
+        let err = fit_gp(&x, &y, 2, 1, &names, &bad, &()).unwrap_err();
+        assert!(
+            matches!(err, TrainError::Optimiser(LbfgsOptionsError::EmptyWindow)),
+            "{err}"
+        );
     }
 
     #[test]

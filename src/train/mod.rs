@@ -24,7 +24,7 @@ pub mod optimize;
 pub mod trainer;
 
 pub use fit::{FitOptions, OutputReport, Progress, ValidationOptions, ValidationReport};
-pub use optimize::{LbfgsOptions, Stop};
+pub use optimize::{LbfgsOptions, LbfgsOptionsError, Stop};
 pub use trainer::{
     ReferenceSource, Scoring, TrainConfig, TrainOutcome, TrainReport, train, with_scoring,
 };
@@ -62,6 +62,8 @@ pub enum TrainError {
         "every GP input column is constant in the training rows (column {column}, {name}, among them); record more varied data"
     )]
     ConstantInput { column: usize, name: String },
+    #[error("optimiser options: {0}")]
+    Optimiser(#[from] optimize::LbfgsOptionsError),
     #[error("choosing inducing points: {0}")]
     KMeans(#[from] kmeans::KMeansError),
     #[error("{}: {source}", match output { Some(j) => format!("fitting output {j}"), None => "fitting".to_string() })]

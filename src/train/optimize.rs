@@ -14,8 +14,13 @@ pub struct LbfgsOptions {
     /// Curvature pairs kept.
     pub memory: usize,
     pub max_iters: usize,
-    /// Stop when `(f_prev - f) <= ftol * max(|f_prev|, |f|, 1)` (scipy's `factr` rule).
+    /// Stop when the objective fell by at most `ftol * max(|f_then|, |f_now|, 1)` over the last
+    /// `window` iterations (scipy's `factr` rule taken over a window; `window = 1` is scipy's).
     pub ftol: f64,
+    /// Iterations the relative decrease is measured over. One tiny step between two long
+    /// ones is common in L-BFGS (a short line search after a curvature reset), so a
+    /// single-step rule would stop a fit that is still moving.
+    pub window: usize,
     /// Stop when the largest gradient component is at most this.
     pub gtol: f64,
     /// Objective evaluations allowed per line search.
@@ -23,14 +28,63 @@ pub struct LbfgsOptions {
 }
 
 impl Default for LbfgsOptions {
+    /// The trainer minimises `-bound / rows`, an objective of order 1 whatever the data size,
+    /// so these tolerances are per training row; `docs/training.md` ("When a fit stops") has
+    /// the measurements they were chosen from.
     fn default() -> Self {
         Self {
             memory: 10,
             max_iters: 1000,
-            ftol: 1e-9,
-            gtol: 1e-6,
+            ftol: DEFAULT_FTOL,
+            window: DEFAULT_WINDOW,
+            gtol: DEFAULT_GTOL,
             max_line_evals: 25,
         }
+    }
+}
+
+/// The default relative decrease over [`DEFAULT_WINDOW`] iterations below which a fit stops.
+pub const DEFAULT_FTOL: f64 = 1e-5;
+/// The default window of the relative-decrease rule, in iterations.
+pub const DEFAULT_WINDOW: usize = 10;
+/// The default bound on the largest gradient component of the per-row objective.
+pub const DEFAULT_GTOL: f64 = 1e-5;
+
+/// Options no fit can run with.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LbfgsOptionsError {
+    #[error("the iteration cap must be at least 1")]
+    NoIterations,
+    #[error("the convergence window must be at least 1 iteration")]
+    EmptyWindow,
+    #[error("the {what} tolerance must be a finite number >= 0, got {value}")]
+    Tolerance { what: &'static str, value: f64 },
+    #[error("the L-BFGS memory must be at least 1 curvature pair")]
+    NoMemory,
+    #[error("a line search needs at least 1 evaluation")]
+    NoLineEvaluations,
+}
+
+impl LbfgsOptions {
+    pub fn validate(&self) -> Result<(), LbfgsOptionsError> {
+        if self.max_iters == 0 {
+            return Err(LbfgsOptionsError::NoIterations);
+        }
+        if self.window == 0 {
+            return Err(LbfgsOptionsError::EmptyWindow);
+        }
+        for (what, value) in [("relative-decrease", self.ftol), ("gradient", self.gtol)] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(LbfgsOptionsError::Tolerance { what, value });
+            }
+        }
+        if self.memory == 0 {
+            return Err(LbfgsOptionsError::NoMemory);
+        }
+        if self.max_line_evals == 0 {
+            return Err(LbfgsOptionsError::NoLineEvaluations);
+        }
+        Ok(())
     }
 }
 
@@ -66,6 +120,59 @@ pub struct OptimResult {
     pub iterations: usize,
     pub evaluations: usize,
     pub stop: Stop,
+    /// The largest gradient component at `x`.
+    pub grad_norm: f64,
+    /// The relative decrease of the objective over the last `window` iterations (fewer if the
+    /// run was shorter); `None` before the first step.
+    pub rel_change: Option<f64>,
+}
+
+/// The stopping rule: the objective's last `window + 1` values and the gradient.
+#[derive(Debug, Clone)]
+struct Convergence {
+    ftol: f64,
+    gtol: f64,
+    window: usize,
+    /// `f` at the start of the window first, the current value last.
+    recent: std::collections::VecDeque<f64>,
+}
+
+impl Convergence {
+    fn new(opts: &LbfgsOptions, f0: f64) -> Self {
+        let window = opts.window.max(1);
+        let mut recent = std::collections::VecDeque::with_capacity(window + 1);
+        recent.push_back(f0);
+        Self {
+            ftol: opts.ftol,
+            gtol: opts.gtol,
+            window,
+            recent,
+        }
+    }
+
+    /// `(f_then - f_now) / max(|f_then|, |f_now|, 1)` over the values held; `None` with one.
+    fn rel_change(&self) -> Option<f64> {
+        let (then, now) = (*self.recent.front()?, *self.recent.back()?);
+        (self.recent.len() > 1).then(|| (then - now) / then.abs().max(now.abs()).max(1.0))
+    }
+
+    /// Records the objective after an accepted step; why to stop there, if at all. The
+    /// relative-decrease rule waits for a full window, so no fit stops on its first steps.
+    fn step(&mut self, f: f64, grad_norm: f64) -> Option<Stop> {
+        if self.recent.len() == self.window + 1 {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(f);
+        if grad_norm <= self.gtol {
+            return Some(Stop::GradientTolerance);
+        }
+        match self.rel_change() {
+            Some(c) if self.recent.len() == self.window + 1 && c <= self.ftol => {
+                Some(Stop::FunctionTolerance)
+            }
+            _ => None,
+        }
+    }
 }
 
 /// Why no optimisation could start.
@@ -254,8 +361,11 @@ where
             iterations,
             evaluations,
             stop: Stop::GradientTolerance,
+            grad_norm: gnorm_inf(&g),
+            rel_change: None,
         });
     }
+    let mut convergence = Convergence::new(opts, f);
     let mut p = vec![0.0; n];
     let mut alpha_buf = vec![0.0; opts.memory.max(1)];
     let stop = loop {
@@ -328,21 +438,20 @@ where
             rho.push(1.0 / sy);
         }
         x.iter_mut().zip(&s).for_each(|(x, s)| *x += s);
-        let f_prev = f;
         f = t.f;
         g = t.g;
         iterations += 1;
+        let converged = convergence.step(f, gnorm_inf(&g));
         if on_iter(iterations, f, &x).is_break() {
             break Stop::Requested;
         }
-        if gnorm_inf(&g) <= opts.gtol {
-            break Stop::GradientTolerance;
-        }
-        if f_prev - f <= opts.ftol * f_prev.abs().max(f.abs()).max(1.0) {
-            break Stop::FunctionTolerance;
+        if let Some(stop) = converged {
+            break stop;
         }
     };
     Ok(OptimResult {
+        grad_norm: gnorm_inf(&g),
+        rel_change: convergence.rel_change(),
         x,
         f,
         iterations,
@@ -462,5 +571,165 @@ mod tests {
             minimize(err, vec![0.0], &opts, |_, _, _| ControlFlow::Continue(())),
             Err(OptimError::Objective("no"))
         );
+    }
+
+    /// `sum_i c_i (x_i - 1)^2` with `c` from 1 to 100: convex, condition number 100.
+    fn quadratic(x: &[f64], g: &mut [f64]) -> Result<f64, ()> {
+        let n = x.len();
+        let mut f = 0.0;
+        for (i, (x, g)) in x.iter().zip(g.iter_mut()).enumerate() {
+            let c = 1.0 + 99.0 * i as f64 / (n - 1) as f64;
+            f += c * (x - 1.0) * (x - 1.0);
+            *g = 2.0 * c * (x - 1.0);
+        }
+        Ok(f)
+    }
+
+    fn go(_: usize, _: f64, _: &[f64]) -> ControlFlow<()> {
+        ControlFlow::Continue(())
+    }
+
+    #[test]
+    fn the_default_rule_ends_a_convex_problem_long_before_the_cap() {
+        let x0: Vec<f64> = (0..20).map(|i| -3.0 + 0.4 * i as f64).collect();
+        let r = minimize(quadratic, x0.clone(), &LbfgsOptions::default(), go).unwrap();
+        assert!(
+            matches!(r.stop, Stop::FunctionTolerance | Stop::GradientTolerance),
+            "{r:?}"
+        );
+        assert!(r.iterations < 100, "{r:?}");
+        assert!(r.f < 1e-6, "{r:?}");
+        // Each rule alone, and the figures that say why.
+        let f_only = LbfgsOptions {
+            gtol: 0.0,
+            ..Default::default()
+        };
+        let r = minimize(quadratic, x0.clone(), &f_only, go).unwrap();
+        assert_eq!(r.stop, Stop::FunctionTolerance, "{r:?}");
+        assert!(r.iterations >= f_only.window && r.iterations < 100, "{r:?}");
+        assert!(r.rel_change.is_some_and(|c| c <= f_only.ftol), "{r:?}");
+        let g_only = LbfgsOptions {
+            ftol: 0.0,
+            ..Default::default()
+        };
+        let r = minimize(quadratic, x0, &g_only, go).unwrap();
+        assert_eq!(r.stop, Stop::GradientTolerance, "{r:?}");
+        assert!(r.grad_norm <= g_only.gtol && r.iterations < 100, "{r:?}");
+    }
+
+    #[test]
+    fn the_window_waits_out_a_stall_and_a_slow_steady_descent() {
+        let opts = LbfgsOptions {
+            gtol: 0.0,
+            ..Default::default()
+        };
+        // A steady fall of twice the tolerance per window: still improving, never stopped.
+        let mut c = Convergence::new(&opts, 10.0);
+        let per_step = 2.0 * opts.ftol * 10.0 / opts.window as f64;
+        for k in 1..=2000 {
+            let f = 10.0 - per_step * k as f64;
+            assert_eq!(c.step(f, 1.0), None, "stopped at step {k}");
+        }
+        // Long steps with one stalled step among them: the window does not stop there, the
+        // single-step rule (window 1, scipy's) does.
+        let single = LbfgsOptions {
+            window: 1,
+            ..opts.clone()
+        };
+        let (mut windowed, mut scipy) =
+            (Convergence::new(&opts, 1.0), Convergence::new(&single, 1.0));
+        let mut f = 1.0;
+        for k in 1..=30 {
+            f -= if k == 15 { 1e-12 } else { 0.01 };
+            assert_eq!(
+                windowed.step(f, 1.0),
+                None,
+                "windowed rule stopped at step {k}"
+            );
+            if k < 15 {
+                assert_eq!(scipy.step(f, 1.0), None);
+            } else if k == 15 {
+                assert_eq!(scipy.step(f, 1.0), Some(Stop::FunctionTolerance));
+            }
+        }
+        // No relative-decrease stop before a full window, however flat the start.
+        let mut c = Convergence::new(&opts, 1.0);
+        for k in 1..opts.window {
+            assert_eq!(c.step(1.0, 1.0), None, "step {k}");
+        }
+        assert_eq!(c.step(1.0, 1.0), Some(Stop::FunctionTolerance));
+        // The gradient rule needs no window.
+        let mut c = Convergence::new(&LbfgsOptions::default(), 1.0);
+        assert_eq!(c.step(0.5, 1e-9), Some(Stop::GradientTolerance));
+    }
+
+    #[test]
+    fn does_not_stop_early_along_a_slow_valley() {
+        // Rosenbrock's valley makes L-BFGS crawl for stretches; the default rule must still run
+        // on to the minimum, not stop where progress is slow.
+        let r = minimize(rosenbrock, vec![-1.2, 1.0], &LbfgsOptions::default(), go).unwrap();
+        assert!(
+            matches!(r.stop, Stop::FunctionTolerance | Stop::GradientTolerance),
+            "{r:?}"
+        );
+        assert!(r.f < 1e-6, "{r:?}");
+        for v in &r.x {
+            assert!((v - 1.0).abs() < 2e-3, "{r:?}");
+        }
+    }
+
+    #[test]
+    fn options_out_of_range_are_named() {
+        let ok = LbfgsOptions::default();
+        assert_eq!(ok.validate(), Ok(()));
+        let bad = [
+            (
+                LbfgsOptions {
+                    max_iters: 0,
+                    ..ok.clone()
+                },
+                LbfgsOptionsError::NoIterations,
+            ),
+            (
+                LbfgsOptions {
+                    window: 0,
+                    ..ok.clone()
+                },
+                LbfgsOptionsError::EmptyWindow,
+            ),
+            (
+                LbfgsOptions {
+                    memory: 0,
+                    ..ok.clone()
+                },
+                LbfgsOptionsError::NoMemory,
+            ),
+            (
+                LbfgsOptions {
+                    max_line_evals: 0,
+                    ..ok.clone()
+                },
+                LbfgsOptionsError::NoLineEvaluations,
+            ),
+        ];
+        for (o, e) in bad {
+            assert_eq!(o.validate(), Err(e));
+        }
+        for v in [-1e-3, f64::NAN, f64::INFINITY] {
+            let f = LbfgsOptions {
+                ftol: v,
+                ..ok.clone()
+            }
+            .validate()
+            .unwrap_err();
+            assert!(f.to_string().contains("relative-decrease"), "{f}");
+            let g = LbfgsOptions {
+                gtol: v,
+                ..ok.clone()
+            }
+            .validate()
+            .unwrap_err();
+            assert!(g.to_string().contains("gradient"), "{g}");
+        }
     }
 }

@@ -215,6 +215,7 @@ pub fn train(
         ),
         ("max_iters".into(), cfg.fit.lbfgs.max_iters.to_string()),
         ("ftol".into(), format!("{:e}", cfg.fit.lbfgs.ftol)),
+        ("ftol_window".into(), cfg.fit.lbfgs.window.to_string()),
         ("gtol".into(), format!("{:e}", cfg.fit.lbfgs.gtol)),
     ];
     if let Some(v) = &cfg.fit.validation {
