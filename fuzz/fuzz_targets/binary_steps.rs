@@ -2,9 +2,9 @@
 //! whose header does not fit its length (checked here independently, from the format's
 //! definition) is one `malformed_binary` rejection and no step; one that fits yields one
 //! outcome per record (a step or a rejection), every step with the header's dimensions and
-//! finite values. The decode does not depend on what the reused scratch buffer held. A batch
-//! with nothing rejected re-encodes to its own bytes (bar the reserved header field, which the
-//! decoder ignores) and carries the same steps as JSON.
+//! finite values. A header fits only with its reserved field 0 and at least one record. The
+//! decode does not depend on what the reused scratch buffer held. A batch with nothing rejected
+//! re-encodes to its own bytes and carries the same steps as JSON.
 #![no_main]
 
 use envdrift::wire::binary::{HEADER_LEN, record_len};
@@ -20,6 +20,8 @@ fn header(data: &[u8]) -> Option<(usize, usize, usize)> {
     let (od, ad) = (u16_at(12), u16_at(14));
     let fits = &h[..4] == b"EDS1"
         && u16_at(4) == 1
+        && u16_at(6) == 0
+        && count > 0
         && od > 0
         && ad > 0
         && (data.len() - HEADER_LEN) as u128 == count as u128 * record_len(od, ad) as u128;
@@ -55,9 +57,7 @@ fuzz_target!(|data: &[u8]| {
     }
     if got.rejected.is_empty() && !got.steps.is_empty() {
         let bytes = encode_binary_steps(&got.steps).expect("accepted steps encode");
-        let mut expected = data.to_vec();
-        expected[6..8].fill(0);
-        assert_eq!(bytes, expected, "re-encoding gives the batch back");
+        assert_eq!(bytes, data, "re-encoding gives the batch back");
         assert_json_round_trip(&got.steps);
     }
 });

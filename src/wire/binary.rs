@@ -126,7 +126,19 @@ fn read_header(bytes: &[u8]) -> Result<(usize, usize, usize), (Reason, String)> 
     if version != VERSION {
         return Err(bad(format!("version {version}, expected {VERSION}")));
     }
+    let reserved = u16::from_le_bytes(le(bytes, 6));
+    if reserved != 0 {
+        // Kept for a later version's use: a batch that sets it is one this daemon cannot read.
+        return Err(bad(format!(
+            "reserved header field is {reserved}, expected 0"
+        )));
+    }
     let count = u32::from_le_bytes(le(bytes, 8)) as usize;
+    if count == 0 {
+        // No encoder writes one (`EncodeError::Empty`); a message that carries nothing is
+        // counted, not passed over in silence.
+        return Err(bad("a batch of no steps".into()));
+    }
     let od = u16::from_le_bytes(le(bytes, 12)) as usize;
     let ad = u16::from_le_bytes(le(bytes, 14)) as usize;
     if od == 0 || ad == 0 {
@@ -222,6 +234,19 @@ mod tests {
         let mut r = Rec::default();
         decode_binary_steps(&bytes, &mut scratch, &mut r);
         assert_eq!((r.ok.len(), r.bad), (2, vec![Reason::NonFinite]));
+    }
+
+    #[test]
+    fn a_set_reserved_field_or_an_empty_batch_is_rejected() {
+        let mut scratch = Vec::new();
+        let mut bytes = encode_binary_steps(&[step(0, 0.1)]).unwrap();
+        bytes[6] = 1;
+        let mut r = Rec::default();
+        decode_binary_steps(&bytes, &mut scratch, &mut r);
+        assert_eq!((r.ok.len(), r.bad), (0, vec![Reason::MalformedBinary]));
+        let mut r = Rec::default();
+        decode_binary_steps(&header(0, 2, 1), &mut scratch, &mut r);
+        assert_eq!((r.ok.len(), r.bad), (0, vec![Reason::MalformedBinary]));
     }
 
     #[test]

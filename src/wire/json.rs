@@ -193,6 +193,10 @@ pub fn decode_json_steps(bytes: &[u8], sink: &mut impl Sink) {
         serde_json::from_slice(bytes).map(|s| vec![s])
     };
     let steps = match steps {
+        Ok(v) if v.is_empty() => {
+            // Nothing to score, and no client sends it: counted rather than passed over.
+            return sink.reject(Reason::MalformedJson, &"an empty array of steps");
+        }
         Ok(v) => v,
         Err(e) => {
             let (r, m) = json_error(bytes, e);
@@ -268,6 +272,13 @@ mod tests {
         let mut r = Rec::default();
         decode_json_steps(b, &mut r);
         (r.ok, r.bad)
+    }
+
+    #[test]
+    fn an_empty_array_of_steps_is_rejected() {
+        for b in [&b"[]"[..], b"  [ ]\n"] {
+            assert_eq!(collect_json(b), (vec![], vec![Reason::MalformedJson]));
+        }
     }
 
     #[test]
