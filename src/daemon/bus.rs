@@ -215,7 +215,7 @@ pub fn binary_encoding() -> Encoding {
 }
 
 /// Publishes an alarm on `<prefix>/<agent>/alarm`, blocking under congestion rather than
-/// dropping it, and express (never batched). Runs on the alarm writer's thread.
+/// dropping it. Runs on the alarm writer's thread.
 pub fn publish_alarm(session: &zenoh::Session, prefix: &str, alarm: &Alarm) {
     put_json(
         session,
@@ -241,10 +241,11 @@ fn put_json(session: &zenoh::Session, key: String, value: &impl serde::Serialize
     if let Err(e) = session
         .put(&key, payload)
         .encoding(Encoding::APPLICATION_JSON)
+        // Not express: a lone record leaves at once anyway (Zenoh batches only what queues up
+        // while its sender is busy), and express would give each record of a burst its own
+        // batch of the link's two, so publishing a burst would wait on Zenoh's sender for
+        // every record.
         .congestion_control(CongestionControl::Block)
-        // Sent at once, not held for Zenoh's batching (up to a millisecond under load): an
-        // alarm is rare and the latency to it is the point.
-        .express(true)
         .wait()
     {
         tracing::error!(key = %key, error = %e, "cannot publish a record");
