@@ -676,6 +676,9 @@ mod tests {
             "envdrift_http_connections 0",
             "envdrift_http_connections_rejected_total 0",
             "envdrift_http_connections_timed_out_total 0",
+            "envdrift_alarm_log_commits_total 0",
+            "envdrift_alarm_log_commit_seconds_count 0",
+            "envdrift_ingest_wait_seconds_count 0",
         ] {
             assert!(text.contains(name), "{name} missing in\n{text}");
         }
