@@ -206,6 +206,10 @@ def run_envdrift(args, lunar, xp_len):
             "command": " ".join(cmd[1:]).replace(model_path, "MODEL"),
             "heldout_mse": [o["heldout_mse"] for o in ours["outputs"]],
             "iterations": [o["iterations"] for o in ours["outputs"]],
+            "stop": [o["stop"] for o in ours["outputs"]],
+            "objective": [o.get("objective") for o in ours["outputs"]],
+            "grad_norm": [o.get("grad_norm") for o in ours["outputs"]],
+            "convergence": ours.get("convergence"),
             "noise": [o["noise"] for o in ours["outputs"]],
             "prod_scores": ours_scores}
 

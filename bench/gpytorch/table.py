@@ -1,12 +1,14 @@
 """Prints the Markdown tables of docs/performance.md ("Training") from compare.py results.
 
-    python table.py RESULTS [SPEED [SWEEP]]
+    python table.py RESULTS [SPEED [SWEEP [CONVERGED]]]
 
 RESULTS holds one merged result per data set and monitor (merge.py); SPEED, if given, holds
 short 2-thread GPyTorch runs of the same data (compare.py --only gpytorch --threads 2
 --epochs 20) for GPyTorch's cost per epoch with the paper's 2 threads; SWEEP, if given, holds
 envdrift runs at smaller L-BFGS caps (compare.py --only envdrift --max-iters K, files named
-DATA-MONITOR-K.json) for envdrift's own accuracy against cost.
+DATA-MONITOR-K.json) for envdrift's own accuracy against cost; CONVERGED, if given, holds
+envdrift runs with today's default stopping rule (compare.py --only envdrift, DATA-MONITOR.json),
+compared with RESULTS' envdrift side (the 1000-iteration default before the rule).
 """
 import glob
 import json
@@ -50,6 +52,10 @@ def main():
     results = load_dir(sys.argv[1] if len(sys.argv) > 1 else "results")
     speed = load_dir(sys.argv[2]) if len(sys.argv) > 2 else {}
     sweep = load_dir(sys.argv[3]) if len(sys.argv) > 3 else {}
+    converged = load_dir(sys.argv[4]) if len(sys.argv) > 4 else {}
+    if converged:
+        converged_table(results, speed, converged)
+        return
 
     print("Accuracy: held-out MSE per output (last 4,000 rows of the file)\n")
     print("| data | monitor | output | envdrift | GPyTorch, final epoch | GPyTorch, range over "
@@ -110,6 +116,32 @@ def main():
         sp = f"{s2['train_s_per_epoch'] * PAPER_EPOCHS / e['wall_s']:.0f}x" if s2 else ""
         print(f"| {name(r)} | {r['monitor']} | {k} | {fmt(sum(e['heldout_mse']))} | {ratio} "
               f"| {e['cpu_s']:.0f} ({e['wall_s']:.0f}) | {drift_auc(e):.3f} | {sp} |")
+
+
+def converged_table(results, speed, converged):
+    print("envdrift with the convergence rule, against the 1000-iteration default before it "
+          "and GPyTorch's full budget\n")
+    print("| data | monitor | iterations per output (stop) | held-out MSE, sum: rule / before "
+          "/ GPyTorch final | rule / before | wall s (CPU s): rule / before | the paper's 3000 "
+          "GPyTorch epochs with 2 threads / rule's wall | the same in CPU s | drift AUC: rule / before "
+          "/ GPyTorch |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for key, r in converged.items():
+        e = r["envdrift"]
+        full = results.get(key, {})
+        b, g = full.get("envdrift"), full.get("gpytorch")
+        stops = e.get("stop") or ["stop not recorded"] * len(e["iterations"])
+        its = ", ".join(f"{i} ({s})" for i, s in zip(e["iterations"], stops))
+        se = sum(e["heldout_mse"])
+        sb = sum(b["heldout_mse"]) if b else float("nan")
+        sg = sum(g["heldout_mse"]) if g else float("nan")
+        s2 = speed.get(key, {}).get("gpytorch")
+        sp = f"{s2['train_s_per_epoch'] * PAPER_EPOCHS / e['wall_s']:.0f}x" if s2 else ""
+        cp = f"{s2['cpu_s_per_epoch'] * PAPER_EPOCHS / e['cpu_s']:.0f}x" if s2 else ""
+        bw = f"{b['wall_s']:.0f} ({b['cpu_s']:.0f})" if b else ""
+        print(f"| {name(r)} | {r['monitor']} | {its} | {fmt(se)} / {fmt(sb)} / {fmt(sg)} "
+              f"| {se / sb:.3g} | {e['wall_s']:.1f} ({e['cpu_s']:.0f}) / {bw} | {sp} | {cp} "
+              f"| {drift_auc(e):.3f} / {drift_auc(b or {}):.3f} / {drift_auc(g or {}):.3f} |")
 
 
 if __name__ == "__main__":
