@@ -99,7 +99,8 @@ def slope(points: list[tuple[float, float]]) -> float | None:
 class Daemon:
     """`envdrift serve` on free loopback ports with the soak's configuration."""
 
-    def __init__(self, binary: Path, model: Path, work: Path, agents: int):
+    def __init__(self, binary: Path, model: Path, work: Path, agents: int,
+                 alarm_memory: int | None = None):
         self.zport, self.hport = free_port(), free_port()
         self.work = work
         config = work / "envdrift.toml"
@@ -114,6 +115,7 @@ listen = "127.0.0.1:{self.hport}"
 
 [alarms]
 log = "{work}/alarms.jsonl"
+{f"memory = {alarm_memory}" if alarm_memory else ""}
 
 [limits]
 max_agents = {max(agents + 100, 2 * agents)}
@@ -246,6 +248,10 @@ def main() -> int:
                    help="a GPAction model of the simulated Pendulum to serve instead of the "
                         "synthetic one (a fitted model raises few alarms; the synthetic one, "
                         "fitted to nothing, hundreds per second)")
+    p.add_argument("--alarm-memory", type=int, default=None,
+                   help="alarms.memory: alarms and incidents kept in memory (the daemon's "
+                        "default 100,000 takes hours to fill at a fitted model's alarm rate, "
+                        "and RSS grows until it has; a small one makes the warm-up fill it)")
     p.add_argument("--no-build", action="store_true")
     p.add_argument("--profile", default="release", choices=["release", "debug"],
                    help="which build to run (debug: only to try the script quickly)")
@@ -292,7 +298,7 @@ def main() -> int:
             rate = args.rate
         result["rate"] = rate
 
-        d = Daemon(binary, model, work, args.agents)
+        d = Daemon(binary, model, work, args.agents, args.alarm_memory)
         samples = []
         try:
             rss0, _ = d.rss()
