@@ -164,10 +164,13 @@ for MODE in $MODES; do
   DAEMON=$(jq -c -n --argjson w50 "$(hist_q_ms envdrift_ingest_wait_seconds 0.5)" \
     --argjson w99 "$(hist_q_ms envdrift_ingest_wait_seconds 0.99)" \
     --argjson c99 "$(hist_q_ms envdrift_alarm_log_commit_seconds 0.99)" \
+    --argjson pub99 "$(hist_q_ms envdrift_alarm_publish_seconds 0.99)" \
     --argjson commits "$(metric_val envdrift_alarm_log_commits_total)" \
+    --argjson full "$(metric_val envdrift_alarm_queue_full_total)" \
     --argjson logged "$(metric_sum envdrift_alarms_total)" \
     '{ingest_wait_p50_ms_le: $w50, ingest_wait_p99_ms_le: $w99, alarms: $logged,
-      log_commits: $commits, commit_p99_ms_le: $c99}')
+      log_commits: $commits, commit_p99_ms_le: $c99, publish_p99_ms_le: $pub99,
+      alarm_queue_full: $full}')
   if [[ $UNPACED == 1 ]]; then
     drive "pendulum-u" 0 none "${mode_args[@]}"
   else
@@ -190,7 +193,7 @@ for MODE in $MODES; do
                 sent_per_s: $u.steps_per_second, processed_per_s: ($urate|tonumber)},
       rss_kib: {before: ($rss0|tonumber), after_paced: ($rss1|tonumber),
                 hwm_paced: ($hwm1|tonumber), hwm_unpaced: ($hwm2|tonumber)}}' | tee -a "$OUT" |
-  jq -r '"\(.agents) agents \(.mode): paced sent \(.paced.sent) processed \(.paced.processed) dropped \(.paced.dropped) rejected \(.paced.rejected), daemon \(.paced.processed_per_s|floor)/s; alarms \(.paced.alarms) latency p50 \(.paced.latency.p50_ms) p99 \(.paced.latency.p99_ms) ms (ingest wait p50 <= \(.paced.daemon.ingest_wait_p50_ms_le) p99 <= \(.paced.daemon.ingest_wait_p99_ms_le) ms, \(.paced.daemon.alarms) alarms in \(.paced.daemon.log_commits) commits, commit p99 <= \(.paced.daemon.commit_p99_ms_le) ms); unpaced sent \(.unpaced.sent_per_s|floor)/s daemon \(.unpaced.processed_per_s|floor)/s dropped msgs \(.unpaced.dropped_messages); RSS \(.rss_kib.before) -> \(.rss_kib.after_paced) KiB (hwm \(.rss_kib.hwm_paced), unpaced hwm \(.rss_kib.hwm_unpaced))"'
+  jq -r '"\(.agents) agents \(.mode): paced sent \(.paced.sent) processed \(.paced.processed) dropped \(.paced.dropped) rejected \(.paced.rejected), daemon \(.paced.processed_per_s|floor)/s; alarms \(.paced.alarms) latency p50 \(.paced.latency.p50_ms) p99 \(.paced.latency.p99_ms) ms (ingest wait p50 <= \(.paced.daemon.ingest_wait_p50_ms_le) p99 <= \(.paced.daemon.ingest_wait_p99_ms_le) ms, \(.paced.daemon.alarms) alarms in \(.paced.daemon.log_commits) commits, commit p99 <= \(.paced.daemon.commit_p99_ms_le) ms, publishing a group p99 <= \(.paced.daemon.publish_p99_ms_le) ms, writer queue full \(.paced.daemon.alarm_queue_full) times); unpaced sent \(.unpaced.sent_per_s|floor)/s daemon \(.unpaced.processed_per_s|floor)/s dropped msgs \(.unpaced.dropped_messages); RSS \(.rss_kib.before) -> \(.rss_kib.after_paced) KiB (hwm \(.rss_kib.hwm_paced), unpaced hwm \(.rss_kib.hwm_unpaced))"'
 done
 done
 done

@@ -5,8 +5,10 @@
 //! wakes, and alarms raised while a sync is running share the next one. Under a burst that
 //! bounds the syncs per second by the disk's sync time rather than by the alarm rate.
 
-use std::sync::mpsc::{Receiver, TryRecvError};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
 use std::time::Instant;
+
+use prometheus_client::metrics::counter::Counter;
 
 use super::alarms::{AlarmLog, Record};
 use super::metrics::Metrics;
@@ -15,6 +17,25 @@ use super::metrics::Metrics;
 /// dropped). It also bounds one commit: the writer takes at most this many per sync, so a
 /// commit holds at most twice the queue in memory however fast records keep coming.
 pub const QUEUE: usize = 1024;
+
+/// The writer thread has ended (the daemon is stopping, or it panicked): the record is lost.
+#[derive(Debug, thiserror::Error)]
+#[error("the alarm writer has stopped")]
+pub struct WriterGone;
+
+/// Hands a record to the writer, waiting while its queue is full (records are never dropped).
+/// Each wait is counted in `waits` (`envdrift_alarm_queue_full_total`): the writer, that is
+/// the disk's sync, holding the processing thread and every message behind it back.
+pub fn send(tx: &SyncSender<Record>, r: Record, waits: &Counter) -> Result<(), WriterGone> {
+    match tx.try_send(r) {
+        Ok(()) => Ok(()),
+        Err(TrySendError::Full(r)) => {
+            waits.inc();
+            tx.send(r).map_err(|_| WriterGone)
+        }
+        Err(TrySendError::Disconnected(_)) => Err(WriterGone),
+    }
+}
 
 /// Runs until every sender is gone and the queue is drained; `deliver` publishes a record.
 pub fn run(
@@ -33,9 +54,14 @@ pub fn run(
             }
         }
         commit(&mut log, &mut group, metrics);
+        let start = Instant::now();
         for r in &group {
             deliver(r);
         }
+        metrics
+            .alarm_publish_seconds
+            .0
+            .observe(start.elapsed().as_secs_f64());
         group.clear();
     }
     tracing::info!(next_seq = log.next_seq(), "alarm log closed");
@@ -90,6 +116,37 @@ mod tests {
             Record::Alarm(a) => a.seq,
             Record::Incident(i) => i.seq,
         }
+    }
+
+    /// A full queue makes the sender wait, and the wait is counted; nothing is dropped.
+    #[test]
+    fn a_full_queue_waits_and_is_counted() {
+        let (tx, rx) = mpsc::sync_channel::<Record>(1);
+        let waits = Counter::default();
+        send(&tx, alarm("a", 1), &waits).unwrap();
+        assert_eq!(waits.get(), 0);
+        let sender = {
+            let (tx, waits) = (tx.clone(), waits.clone());
+            std::thread::spawn(move || send(&tx, alarm("a", 2), &waits).is_ok())
+        };
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while waits.get() == 0 && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert_eq!(waits.get(), 1);
+        let steps: Vec<u64> = (0..2)
+            .map(
+                |_| match rx.recv_timeout(Duration::from_secs(30)).unwrap() {
+                    Record::Alarm(a) => a.step,
+                    Record::Incident(i) => i.seq,
+                },
+            )
+            .collect();
+        assert_eq!(steps, [1, 2]);
+        assert!(sender.join().unwrap());
+        drop(rx);
+        assert!(send(&tx, alarm("a", 3), &waits).is_err());
+        assert_eq!(waits.get(), 1);
     }
 
     /// Everything queued when the writer wakes goes to disk in one sync (the old writer took

@@ -272,7 +272,7 @@ impl Engine {
 
     /// Hands a record to the alarm writer; blocks when it is behind (never dropped).
     fn emit(&self, r: Record) {
-        if self.alarms.send(r).is_err() {
+        if super::alarm_writer::send(&self.alarms, r, &self.metrics.alarm_queue_full).is_err() {
             tracing::error!("the alarm writer has stopped; record not logged");
         }
     }
@@ -952,14 +952,18 @@ impl Sink for AgentSink<'_> {
                     let incident = slot.incidents.step(&o, alarm.as_mut(), self.next_incident);
                     // Blocks when the writer is behind: alarms are never dropped. The alarm
                     // goes first, so it is logged before the incident it opens.
+                    let waits = &self.metrics.alarm_queue_full;
                     if let Some(alarm) = alarm {
                         tracing::info!(agent = %alarm.agent, monitor = %alarm.monitor, step = alarm.step, score = alarm.score, incident = alarm.incident, "alarm");
-                        if self.alarms.send(Record::Alarm(alarm)).is_err() {
+                        if super::alarm_writer::send(self.alarms, Record::Alarm(alarm), waits)
+                            .is_err()
+                        {
                             tracing::error!("the alarm writer has stopped; alarm not recorded");
                         }
                     }
                     if let Some(i) = incident
-                        && self.alarms.send(Record::Incident(i)).is_err()
+                        && super::alarm_writer::send(self.alarms, Record::Incident(i), waits)
+                            .is_err()
                     {
                         tracing::error!("the alarm writer has stopped; incident not recorded");
                     }

@@ -143,8 +143,16 @@ const HELP: &[(&str, &str)] = &[
         "Group commits of the alarm log: one write and one sync for all the records queued when the writer woke",
     ),
     (
+        "envdrift_alarm_queue_full",
+        "Records the processing thread had to wait to hand to the alarm writer, its queue being full (the writer's syncs holding processing back)",
+    ),
+    (
         "envdrift_alarm_log_commit_seconds",
         "Time one group commit of the alarm log took to write and sync",
+    ),
+    (
+        "envdrift_alarm_publish_seconds",
+        "Time the alarm writer took to publish one committed group (Zenoh, the /alarms and /incidents stores, the live stream)",
     ),
     (
         "envdrift_ingest_wait_seconds",
@@ -244,7 +252,9 @@ pub struct Metrics {
     pub reloads: Family<ReloadResult, Counter>,
     pub alarm_log_errors: Counter,
     pub alarm_log_commits: Counter,
+    pub alarm_queue_full: Counter,
     pub alarm_log_commit_seconds: Seconds,
+    pub alarm_publish_seconds: Seconds,
     pub ingest_wait_seconds: Seconds,
     pub evicted_agents: Counter,
     pub publisher_restarts: Counter,
@@ -353,6 +363,7 @@ impl Metrics {
                 "envdrift_alarm_log_commit_seconds",
                 &m.alarm_log_commit_seconds,
             ),
+            ("envdrift_alarm_publish_seconds", &m.alarm_publish_seconds),
             ("envdrift_ingest_wait_seconds", &m.ingest_wait_seconds),
         ] {
             r.register(name, help(name), h.0.clone());
@@ -361,6 +372,11 @@ impl Metrics {
             "envdrift_alarm_log_commits",
             help("envdrift_alarm_log_commits"),
             m.alarm_log_commits.clone(),
+        );
+        r.register(
+            "envdrift_alarm_queue_full",
+            help("envdrift_alarm_queue_full"),
+            m.alarm_queue_full.clone(),
         );
         r.register(
             "envdrift_evicted_agents",
@@ -677,8 +693,10 @@ mod tests {
             "envdrift_http_connections_rejected_total 0",
             "envdrift_http_connections_timed_out_total 0",
             "envdrift_alarm_log_commits_total 0",
+            "envdrift_alarm_queue_full_total 0",
             "envdrift_alarm_log_commit_seconds_count 0",
             "envdrift_ingest_wait_seconds_count 0",
+            "envdrift_alarm_publish_seconds_count 0",
         ] {
             assert!(text.contains(name), "{name} missing in\n{text}");
         }
