@@ -52,12 +52,7 @@ impl MeanBatch {
     pub fn new(model: &GpModel, capacity: usize) -> Self {
         let capacity = capacity.max(1);
         let f = model.feature_dim();
-        let mp = model
-            .outputs
-            .iter()
-            .map(|g| g.mean_cache().2.len())
-            .max()
-            .unwrap_or(0);
+        let mp = padded_points(model);
         Self {
             capacity,
             feats: Mat::zeros(f, capacity),
@@ -95,12 +90,7 @@ impl GpModel {
             )));
         }
         let n = inputs.len() / din;
-        let mp = self
-            .outputs
-            .iter()
-            .map(|g| g.mean_cache().2.len())
-            .max()
-            .unwrap_or(0);
+        let mp = padded_points(self);
         if n > batch.capacity || batch.feats.nrows() != self.feature_dim() || batch.znorm.len() < mp
         {
             return Err(GpError::Invalid(format!(
@@ -126,6 +116,16 @@ impl GpModel {
         }
         Ok(n)
     }
+}
+
+/// The most inducing points of any output, padded as the cache is: the scratch's row count.
+fn padded_points(model: &GpModel) -> usize {
+    model
+        .outputs
+        .iter()
+        .map(|g| g.mean_cache().2.len())
+        .max()
+        .unwrap_or(0)
 }
 
 fn predict_one_output(
