@@ -73,8 +73,8 @@ mod v3 {
     // ln 2 split so that `n * LN2_HI` is exact for the `n` that occur (|n| < 2^11).
     const LN2_HI: f64 = 6.931_471_803_691_238e-1;
     const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    /// Below this `exp` is under f64's smallest normal; the result is flushed to 0 (what
-    /// `f64::exp` returns there is a subnormal under 2.3e-308, far below any weight's ulp).
+    /// Below this the result is flushed to 0: `exp(-708)` is 3.3e-308, near f64's smallest
+    /// normal (2.2e-308), far below any weight's ulp.
     const MIN_ARG: f64 = -708.0;
 
     #[inline(always)]
@@ -225,7 +225,7 @@ mod tests {
                 for (g, x) in got.iter().zip([x, x * 0.5, x * 0.25, x * 0.125]) {
                     let want = x.exp();
                     if x < -708.0 {
-                        prop_assert!(*g == 0.0 && want < 3e-308);
+                        prop_assert!(*g == 0.0 && want <= (-708.0f64).exp());
                     } else {
                         prop_assert!((g - want).abs() <= 4.0 * f64::EPSILON * want, "{x}: {g} vs {want}");
                     }
