@@ -236,16 +236,10 @@ impl SparseGp {
     /// the inducing inputs, with scalar `exp`. The reference the vectorised path is measured
     /// and checked against (benches, tests); not for serving.
     pub fn predict_mean_reference(&self, x: &[f64]) -> f64 {
-        let c = &self.cache;
-        let d = c.inv_lengthscales.len();
+        // Summed in the same order as format 3 did, one term after the other.
         let mut acc = 0.0;
-        for (z, a) in self.inducing.chunks_exact(d).zip(&c.alpha) {
-            let mut r = 0.0;
-            for ((xk, zk), il) in x.iter().zip(z).zip(&c.inv_lengthscales) {
-                let t = xk * il - zk * il;
-                r += t * t;
-            }
-            acc += a * (-0.5 * r).exp();
+        for t in self.mean_terms(x) {
+            acc += t;
         }
         self.mean + acc
     }
@@ -255,18 +249,29 @@ impl SparseGp {
     /// and floating-point sums of those terms in any order agree to a few ulp of it, not of
     /// the mean. Diagnostics and tests; not for serving.
     pub fn mean_term_scale(&self, x: &[f64]) -> f64 {
-        let c = &self.cache;
-        let d = c.inv_lengthscales.len();
         let mut acc = 0.0;
-        for (z, a) in self.inducing.chunks_exact(d).zip(&c.alpha) {
-            let mut r = 0.0;
-            for ((xk, zk), il) in x.iter().zip(z).zip(&c.inv_lengthscales) {
-                let t = xk * il - zk * il;
-                r += t * t;
-            }
-            acc += (a * (-0.5 * r).exp()).abs();
+        for t in self.mean_terms(x) {
+            acc += t.abs();
         }
         acc
+    }
+
+    /// The mean's terms `alpha_j k_j(x)`, point by point from the inducing inputs with scalar
+    /// `exp` (format 3's way), for the two diagnostics above.
+    fn mean_terms<'a>(&'a self, x: &'a [f64]) -> impl Iterator<Item = f64> + 'a {
+        let c = &self.cache;
+        let d = c.inv_lengthscales.len().max(1);
+        self.inducing
+            .chunks_exact(d)
+            .zip(&c.alpha)
+            .map(move |(z, a)| {
+                let mut r = 0.0;
+                for ((xk, zk), il) in x.iter().zip(z).zip(&c.inv_lengthscales) {
+                    let t = xk * il - zk * il;
+                    r += t * t;
+                }
+                a * (-0.5 * r).exp()
+            })
     }
 
     /// Latent predictive mean and variance at a standardised input, allocation-free: `kbuf`
