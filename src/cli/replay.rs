@@ -11,7 +11,7 @@ use envdrift::detect::DetectorSpec;
 use envdrift::gp::BATCH_INPUTS;
 use envdrift::monitor::{
     IncidentChange, IncidentPolicy, IncidentTracker, LoadedModel, ModelSource, Pipeline,
-    PipelineOptions, RewardReference, SignRule,
+    PipelineOptions, RewardReference, SignRule, StepScratch,
 };
 use serde::Serialize;
 
@@ -209,7 +209,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // Consecutive rows of one agent go through its pipeline together, so the GP predicts
     // them in one batch (`Pipeline::step_many`); the outcomes are those of one row at a time.
     let mut pending: Vec<(usize, Transition)> = Vec::with_capacity(BATCH_INPUTS);
-    let (mut raw, mut outcomes) = (Vec::new(), Vec::new());
+    let (mut scratch, mut outcomes) = (StepScratch::new(), Vec::new());
     let mut reader = reader.peekable();
     loop {
         let row = reader.next();
@@ -238,7 +238,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         };
         let trs: Vec<_> = pending.iter().map(|(_, tr)| tr.as_ref()).collect();
-        pipeline.step_many(&trs, &mut raw, &mut outcomes);
+        pipeline.step_many(&trs, &mut scratch, &mut outcomes);
         drop(trs);
         for ((line, tr), out) in pending.drain(..).zip(outcomes.drain(..)) {
             let out = out.with_context(|| format!("{}: line {line}", args.data.display()))?;

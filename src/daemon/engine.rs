@@ -30,8 +30,8 @@ use super::ratelog::RateLog;
 use super::view::{AgentsView, NONE, SlotView};
 use crate::data::TransitionRef;
 use crate::detect::DetectorError;
-use crate::monitor::Pipeline;
-use crate::wire::{self, Reason, Sink, StepMeta, Topic};
+use crate::monitor::{Pipeline, PipelineError, StepOutcome, StepScratch};
+use crate::wire::{self, Reason, SINK_RUN, Sink, StepMeta, Topic};
 
 /// The engine's share of `[limits]`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -149,7 +149,10 @@ pub struct Engine {
     view: Arc<AgentsView>,
     alarms: SyncSender<Record>,
     log: RateLog,
+    /// The binary decoder's floats.
     scratch: Vec<f64>,
+    /// Scoring runs of steps together: one set of buffers for every agent's pipelines.
+    runs: RunScratch,
     /// In a fleet: who owns which agent, and the membership epoch the agents were last
     /// checked against.
     fleet: Option<Arc<Fleet>>,
@@ -207,6 +210,7 @@ impl Engine {
             alarms,
             log: RateLog::new(Duration::from_secs(1)),
             scratch: Vec::new(),
+            runs: RunScratch::default(),
             fleet: None,
             fleet_epoch: 0,
             next_incident: 0,
@@ -319,6 +323,7 @@ impl Engine {
             alarms: &self.alarms,
             next_incident: &mut self.next_incident,
             log: &mut self.log,
+            runs: &mut self.runs,
         };
         match topic {
             Topic::State => match wire::decode_state(payload) {
@@ -875,6 +880,14 @@ fn carry_over(agent: &str, old: &Slot, new: &mut Slot) {
     }
 }
 
+/// Buffers for scoring a run of one agent's steps on its monitors together
+/// ([`Pipeline::step_many`]): one set serves every agent, so warm scoring allocates nothing.
+#[derive(Default)]
+struct RunScratch {
+    step: StepScratch,
+    outcomes: Vec<Result<StepOutcome, PipelineError>>,
+}
+
 /// Scores transitions of one agent on all its monitors.
 struct AgentSink<'a> {
     agent: &'a Arc<str>,
@@ -886,17 +899,17 @@ struct AgentSink<'a> {
     alarms: &'a SyncSender<Record>,
     next_incident: &'a mut u64,
     log: &'a mut RateLog,
+    runs: &'a mut RunScratch,
 }
 
-impl Sink for AgentSink<'_> {
-    fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display) {
-        self.metrics.reject(reason);
-        self.log.warn(reason, self.agent, detail);
-    }
-
-    fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
+impl AgentSink<'_> {
+    /// The checks a step passes before any monitor scores it: its sizes against the agent's
+    /// models, and on the `step` topic that `t` increases (a `t` that goes back with
+    /// `episode_start` is a restarted publisher's new run). Counts and logs a refusal.
+    fn admit(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) -> bool {
         if let Err(m) = self.dims.transition(tr) {
-            return self.reject(Reason::WrongDimension, &m);
+            self.reject(Reason::WrongDimension, &m);
+            return false;
         }
         let t = meta.t;
         if let Some(order) = self.order.as_deref_mut() {
@@ -914,7 +927,8 @@ impl Sink for AgentSink<'_> {
                     } else {
                         Reason::OutOfOrderT
                     };
-                    return self.reject(r, &format_args!("step t={t} after t={last}"));
+                    self.reject(r, &format_args!("step t={t} after t={last}"));
+                    return false;
                 }
             }
             if t.is_some() {
@@ -922,62 +936,133 @@ impl Sink for AgentSink<'_> {
             }
             order.ended = tr.terminated || tr.truncated;
         }
+        true
+    }
+
+    /// What one step's outcome on slot `i` does: the slot's series, and the alarm and the
+    /// incident change it raises, sent to the writer.
+    fn outcome(&mut self, i: usize, o: Result<StepOutcome, PipelineError>, t: Option<u64>) {
+        let o = match o {
+            Ok(o) => o,
+            Err(e) => {
+                let r = e.reason();
+                return self.reject(r, &e);
+            }
+        };
+        let Some(slot) = self.slots.get_mut(i) else {
+            return;
+        };
+        let v = &slot.view;
+        v.steps.inc();
+        v.pipeline_steps.store(o.step + 1, Ordering::Relaxed);
+        if let Some(t) = t {
+            v.last_t.store(t, Ordering::Relaxed);
+        }
+        if let Some(z) = o.score {
+            v.score.set(z);
+            v.last_score.store(z.to_bits(), Ordering::Relaxed);
+        }
+        if o.suppressed {
+            v.suppressed.inc();
+        }
+        if o.held {
+            v.held.inc();
+        }
+        let mut alarm = o.alarm.then(|| {
+            v.alarms.inc();
+            Alarm::raised(self.agent, v, &o, t)
+        });
+        let incident = slot.incidents.step(&o, alarm.as_mut(), self.next_incident);
+        // Blocks when the writer is behind: alarms are never dropped. The alarm goes first,
+        // so it is logged before the incident it opens.
+        let waits = &self.metrics.alarm_queue_full;
+        if let Some(alarm) = alarm {
+            tracing::info!(agent = %alarm.agent, monitor = %alarm.monitor, step = alarm.step, score = alarm.score, incident = alarm.incident, "alarm");
+            if super::alarm_writer::send(self.alarms, Record::Alarm(alarm), waits).is_err() {
+                tracing::error!("the alarm writer has stopped; alarm not recorded");
+            }
+        }
+        if let Some(i) = incident
+            && super::alarm_writer::send(self.alarms, Record::Incident(i), waits).is_err()
+        {
+            tracing::error!("the alarm writer has stopped; incident not recorded");
+        }
+    }
+
+    /// Scores one admitted step on every monitor.
+    fn score_one(&mut self, tr: &TransitionRef<'_>, t: Option<u64>) {
         let start = Instant::now();
         for i in 0..self.slots.len() {
             let Some(slot) = self.slots.get_mut(i) else {
                 break;
             };
-            match slot.pipeline.step(tr) {
-                Ok(o) => {
-                    let v = &slot.view;
-                    v.steps.inc();
-                    v.pipeline_steps.store(o.step + 1, Ordering::Relaxed);
-                    if let Some(t) = t {
-                        v.last_t.store(t, Ordering::Relaxed);
-                    }
-                    if let Some(z) = o.score {
-                        v.score.set(z);
-                        v.last_score.store(z.to_bits(), Ordering::Relaxed);
-                    }
-                    if o.suppressed {
-                        v.suppressed.inc();
-                    }
-                    if o.held {
-                        v.held.inc();
-                    }
-                    let mut alarm = o.alarm.then(|| {
-                        v.alarms.inc();
-                        Alarm::raised(self.agent, v, &o, t)
-                    });
-                    let incident = slot.incidents.step(&o, alarm.as_mut(), self.next_incident);
-                    // Blocks when the writer is behind: alarms are never dropped. The alarm
-                    // goes first, so it is logged before the incident it opens.
-                    let waits = &self.metrics.alarm_queue_full;
-                    if let Some(alarm) = alarm {
-                        tracing::info!(agent = %alarm.agent, monitor = %alarm.monitor, step = alarm.step, score = alarm.score, incident = alarm.incident, "alarm");
-                        if super::alarm_writer::send(self.alarms, Record::Alarm(alarm), waits)
-                            .is_err()
-                        {
-                            tracing::error!("the alarm writer has stopped; alarm not recorded");
-                        }
-                    }
-                    if let Some(i) = incident
-                        && super::alarm_writer::send(self.alarms, Record::Incident(i), waits)
-                            .is_err()
-                    {
-                        tracing::error!("the alarm writer has stopped; incident not recorded");
-                    }
-                }
-                Err(e) => {
-                    let r = e.reason();
-                    self.reject(r, &e);
-                }
-            }
+            let o = slot.pipeline.step(tr);
+            self.outcome(i, o, t);
         }
         self.metrics
             .step_duration
             .0
             .observe(start.elapsed().as_secs_f64());
+    }
+
+    /// Scores admitted consecutive steps on every monitor, a monitor at a time, so each GP
+    /// predicts the run in one batch. Each monitor sees the steps in order, as one at a time.
+    fn score_run(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
+        let start = Instant::now();
+        let mut outcomes = std::mem::take(&mut self.runs.outcomes);
+        for i in 0..self.slots.len() {
+            let Some(slot) = self.slots.get_mut(i) else {
+                break;
+            };
+            slot.pipeline
+                .step_many(trs, &mut self.runs.step, &mut outcomes);
+            for (o, meta) in outcomes.drain(..).zip(metas) {
+                self.outcome(i, o, meta.t);
+            }
+        }
+        self.runs.outcomes = outcomes;
+        // One observation per run: the mean time of its steps.
+        self.metrics
+            .step_duration
+            .0
+            .observe(start.elapsed().as_secs_f64() / trs.len().max(1) as f64);
+    }
+}
+
+impl Sink for AgentSink<'_> {
+    fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display) {
+        self.metrics.reject(reason);
+        self.log.warn(reason, self.agent, detail);
+    }
+
+    fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
+        if self.admit(tr, meta) {
+            self.score_one(tr, meta.t);
+        }
+    }
+
+    fn transitions(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
+        // Admission first, in order (it tracks `t`), then the admitted steps in maximal
+        // consecutive runs: usually the whole run.
+        let mut admitted = [false; SINK_RUN];
+        for ((ok, tr), meta) in admitted.iter_mut().zip(trs).zip(metas) {
+            *ok = self.admit(tr, *meta);
+        }
+        let n = trs.len().min(metas.len()).min(SINK_RUN);
+        let mut at = 0;
+        while at < n {
+            if !admitted[at] {
+                at += 1;
+                continue;
+            }
+            let end = (at..n).find(|&k| !admitted[k]).unwrap_or(n);
+            match (trs.get(at..end), metas.get(at..end)) {
+                (Some([tr]), Some([meta])) => self.score_one(tr, meta.t),
+                (Some(run), Some(m)) => self.score_run(run, m),
+                _ => {}
+            }
+            at = end;
+        }
     }
 }
 
@@ -1048,6 +1133,121 @@ detector = { kind = "adwin" }
                 monitor: monitor.into(),
             })
             .get()
+    }
+
+    /// The alarms (monitor, step, score) and rejections of an engine with a GPAction and an
+    /// AveStepRew monitor fed `steps` in binary batches of `batch`.
+    fn run_batched(
+        model: &std::path::Path,
+        steps: &[crate::data::Transition],
+        batch: usize,
+    ) -> (Vec<(String, u64, f64)>, u64, [u64; 2]) {
+        let text = format!(
+            r#"
+[[monitor]]
+name = "gp"
+model = "{}"
+detector = {{ kind = "page-hinkley", threshold = 5.0 }}
+[[monitor]]
+name = "reward"
+avg_reward = {{ window = 3, mu = 0.0, sigma = 1.0 }}
+detector = {{ kind = "page-hinkley", threshold = 5.0 }}
+"#,
+            model.display()
+        );
+        let (metrics, _) = Metrics::new();
+        let (tx, rx) = std::sync::mpsc::sync_channel(16);
+        let collect = std::thread::spawn(move || {
+            rx.iter()
+                .filter_map(|r| match r {
+                    Record::Alarm(a) => Some((a.monitor, a.step, a.score)),
+                    Record::Incident(_) => None,
+                })
+                .collect::<Vec<_>>()
+        });
+        let mut e = Engine::new(
+            "envdrift".into(),
+            defs(&text),
+            limits(4),
+            metrics.clone(),
+            Arc::new(AgentsView::default()),
+            tx,
+        );
+        for chunk in steps.chunks(batch) {
+            let bytes = wire::encode_binary_steps(chunk).unwrap();
+            e.handle("envdrift/x-1/step", true, &bytes);
+        }
+        drop(e);
+        let mut alarms = collect.join().unwrap();
+        alarms.sort_by(|a, b| (&a.0, a.1).cmp(&(&b.0, b.1)));
+        let rejected =
+            rejected(&metrics, Reason::NonFinite) + rejected(&metrics, Reason::DuplicateT);
+        let counts = [steps_of(&metrics, "gp"), steps_of(&metrics, "reward")];
+        (alarms, rejected, counts)
+    }
+
+    fn steps_of(m: &Metrics, monitor: &str) -> u64 {
+        steps(m, "x-1", monitor)
+    }
+
+    #[test]
+    fn a_batch_is_scored_as_its_steps_one_message_each() {
+        use crate::data::Transition;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gp.envdrift");
+        crate::model::synthetic_snapshot(crate::model::MonitorKind::GpAction, 2, 1, 20, 3)
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        // 400 steps in episodes of 50; from step 200 the action no longer follows the
+        // dynamics and the reward drops (alarms on both monitors); a NaN and a repeated `t`
+        // inside batches are rejected as they are one at a time.
+        let mut x = 0.37f64;
+        let mut next = || {
+            x = (x * 3.9 * (1.0 - x)).clamp(1e-6, 1.0 - 1e-6);
+            x - 0.5
+        };
+        let mut steps = Vec::new();
+        for i in 0..400u64 {
+            let obs = vec![next(), next()];
+            let next_obs: Vec<f64> = obs.iter().map(|o| o + 0.1 * next()).collect();
+            let drift = if i >= 200 { 2.0 } else { 0.0 };
+            let mut action = vec![next() + drift];
+            if i == 77 {
+                action[0] = f64::NAN;
+            }
+            let t = if i == 130 { i - 1 } else { i };
+            steps.push(Transition {
+                obs,
+                action,
+                reward: -drift + 0.1 * next(),
+                next_obs,
+                terminated: false,
+                truncated: i % 50 == 49,
+                t: Some(t),
+                episode_start: i % 50 == 0,
+                agent: None,
+            });
+        }
+        let (one, one_rejected, one_steps) = run_batched(&path, &steps, 1);
+        let (many, many_rejected, many_steps) = run_batched(&path, &steps, 100);
+        assert_eq!((many_rejected, many_steps), (one_rejected, one_steps));
+        assert_eq!(one_rejected, 2);
+        assert_eq!(one_steps, [398, 398]);
+        for monitor in ["gp", "reward"] {
+            assert!(
+                one.iter().any(|a| a.0 == monitor),
+                "no {monitor} alarm: {one:?}"
+            );
+        }
+        assert_eq!(many.len(), one.len(), "{many:?} vs {one:?}");
+        for (m, o) in many.iter().zip(&one) {
+            assert_eq!((&m.0, m.1), (&o.0, o.1));
+            assert!(
+                (m.2 - o.2).abs() <= 1e-9 * o.2.abs().max(1.0),
+                "{m:?} vs {o:?}"
+            );
+        }
     }
 
     #[test]

@@ -119,7 +119,7 @@ const HELP: &[(&str, &str)] = &[
     ),
     (
         "envdrift_step_duration_seconds",
-        "Processing time of one transition across the agent's monitors",
+        "Processing time of one transition across the agent's monitors (a run of steps scored together is observed once, at its mean)",
     ),
     ("envdrift_active_agents", "Agents being watched"),
     (

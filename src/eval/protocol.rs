@@ -17,7 +17,7 @@ use super::{RunOutcome, auc, friedman, normalised_scores, run_outcome};
 use crate::data::Transition;
 use crate::detect::DetectorSpec;
 use crate::model::{LabelTransform, ModelSnapshot, MonitorKind};
-use crate::monitor::{LoadedModel, Pipeline, PipelineOptions, avg_reward_reference};
+use crate::monitor::{LoadedModel, Pipeline, PipelineOptions, ScoreScratch, avg_reward_reference};
 use crate::sim::SimError;
 use crate::train::{FitOptions, Scoring, TrainConfig, TrainError, train, with_scoring};
 
@@ -380,7 +380,7 @@ fn score_run(model: &Arc<LoadedModel>, run: &[Transition]) -> Result<ScoredRun, 
     // The whole run at once: the GP predicts it in batches.
     let trs: Vec<_> = run.iter().map(Transition::as_ref).collect();
     let mut scored = Vec::with_capacity(run.len());
-    monitor.score_many(&trs, &mut scored);
+    monitor.score_many(&trs, &mut scored, &mut ScoreScratch::new());
     let mut raw = Vec::with_capacity(run.len());
     for (i, r) in scored.into_iter().enumerate() {
         raw.push(r.map_err(|e| ProtocolError::Other(format!("production step {i}: {e}")))?);

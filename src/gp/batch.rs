@@ -67,6 +67,16 @@ impl MeanBatch {
     pub fn capacity(&self) -> usize {
         self.capacity
     }
+
+    /// Whether this scratch serves `model`: the same feature count and room for its padded
+    /// inducing points. Models of one shape share a scratch, so a caller that serves many
+    /// (a daemon worker) keeps one per shape, not one per model or agent.
+    pub fn fits(&self, model: &GpModel) -> bool {
+        let mp = padded_points(model);
+        self.feats.nrows() == model.feature_dim()
+            && self.znorm.len() >= mp
+            && self.cross.nrows() >= mp
+    }
 }
 
 impl GpModel {
@@ -90,9 +100,7 @@ impl GpModel {
             )));
         }
         let n = inputs.len() / din;
-        let mp = padded_points(self);
-        if n > batch.capacity || batch.feats.nrows() != self.feature_dim() || batch.znorm.len() < mp
-        {
+        if n > batch.capacity || !batch.fits(self) {
             return Err(GpError::Invalid(format!(
                 "a batch of {n} inputs of {} features does not fit scratch for {} of {}",
                 self.feature_dim(),

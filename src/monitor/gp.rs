@@ -1,10 +1,12 @@
 use std::sync::Arc;
 
-use super::MonitorState;
-use super::{LoadedModel, Monitor, MonitorError, check_transition, mse};
+use super::scratch::GpBatch;
+use super::{
+    LoadedModel, Monitor, MonitorError, MonitorState, ScoreScratch, check_transition, mse,
+};
 use crate::data::TransitionRef;
 use crate::detect::{DriftDirection, StateError};
-use crate::gp::{BATCH_INPUTS, BATCH_MIN_INPUTS, MeanBatch};
+use crate::gp::{BATCH_INPUTS, BATCH_MIN_INPUTS};
 use crate::model::{LabelTransform, MonitorKind, ScoreSettings};
 
 /// The one definition of the GP monitors' regression problems, shared by the monitors and the
@@ -65,32 +67,6 @@ pub struct GpMonitor {
     compress_at: f64,
     /// Transitions seen since the episode began (saturating).
     episode_step: u32,
-    /// Scratch for [`Monitor::score_many`], made on its first use: a daemon's per-agent
-    /// monitors, which score one step at a time, never hold it.
-    batched: Option<Box<Batched>>,
-}
-
-/// One batch's rows: inputs, targets and predictions, row-major, and which transition of the
-/// chunk each row is.
-#[derive(Debug, Clone)]
-struct Batched {
-    mean: MeanBatch,
-    inputs: Vec<f64>,
-    targets: Vec<f64>,
-    predicted: Vec<f64>,
-    rows: Vec<usize>,
-}
-
-impl Batched {
-    fn new(gp: &crate::gp::GpModel, din: usize, dout: usize) -> Self {
-        Self {
-            mean: MeanBatch::new(gp, BATCH_INPUTS),
-            inputs: vec![0.0; BATCH_INPUTS * din],
-            targets: vec![0.0; BATCH_INPUTS * dout],
-            predicted: vec![0.0; BATCH_INPUTS * dout],
-            rows: Vec::with_capacity(BATCH_INPUTS),
-        }
-    }
 }
 
 impl GpMonitor {
@@ -115,7 +91,6 @@ impl GpMonitor {
             target: vec![0.0; dout],
             compress_at,
             episode_step: 0,
-            batched: None,
         }
     }
 }
@@ -130,6 +105,7 @@ impl GpMonitor {
         &mut self,
         chunk: &[TransitionRef<'_>],
         out: &mut Vec<Result<Option<f64>, MonitorError>>,
+        scratch: &mut ScoreScratch,
     ) {
         let model = Arc::clone(&self.model);
         let s = &model.snapshot;
@@ -138,10 +114,7 @@ impl GpMonitor {
             return;
         };
         let (din, dout) = (self.input.len(), self.target.len());
-        let mut b = self
-            .batched
-            .take()
-            .unwrap_or_else(|| Box::new(Batched::new(gp, din, dout)));
+        let b = scratch.gp_batch(gp, din, dout);
         let base = out.len();
         let before = self.episode_step;
         b.rows.clear();
@@ -172,7 +145,7 @@ impl GpMonitor {
         }
         let n = b.rows.len();
         let predicted = if n >= BATCH_MIN_INPUTS {
-            let Batched {
+            let GpBatch {
                 mean,
                 inputs,
                 predicted,
@@ -205,7 +178,6 @@ impl GpMonitor {
                 out[base + b.rows[r]] = Ok(Some(score));
             }
         }
-        self.batched = Some(b);
         if !finite {
             self.episode_step = before;
             out.truncate(base);
@@ -281,6 +253,7 @@ impl Monitor for GpMonitor {
         &mut self,
         trs: &[TransitionRef<'_>],
         out: &mut Vec<Result<Option<f64>, MonitorError>>,
+        scratch: &mut ScoreScratch,
     ) {
         out.clear();
         // The variance-weighed scores need `m^2` more per row, which the batch does not
@@ -290,7 +263,7 @@ impl Monitor for GpMonitor {
             return;
         }
         for chunk in trs.chunks(BATCH_INPUTS) {
-            self.score_chunk(chunk, out);
+            self.score_chunk(chunk, out, scratch);
         }
     }
 
@@ -492,13 +465,15 @@ mod tests {
             .iter()
             .map(|(o, a, n, end)| transition(o, a, n, *end))
             .collect();
+        // One scratch for all the calls, as a daemon worker keeps it.
+        let mut scratch = ScoreScratch::new();
         // Lengths around the batch and its minimum: a tail under it, whole batches, both.
         for len in [1, 15, 16, 64, 65, 150, 300] {
             let mut one = m.monitor();
             let want: Vec<_> = trs[..len].iter().map(|tr| one.score(tr)).collect();
             let mut many = m.monitor();
             let mut got = Vec::new();
-            many.score_many(&trs[..len], &mut got);
+            many.score_many(&trs[..len], &mut got, &mut scratch);
             assert_eq!(got.len(), want.len());
             for (i, (g, w)) in got.iter().zip(&want).enumerate() {
                 match (g, w) {
@@ -514,11 +489,63 @@ mod tests {
             assert!(want.iter().any(|w| matches!(w, Ok(Some(_)))) || len < 16);
             assert_eq!(many.state(), one.state(), "len {len}");
         }
+        assert_eq!(scratch.shapes(), 1);
         // Rejects and warm-up steps occur in the run.
         let mut one = m.monitor();
         let all: Vec<_> = trs.iter().map(|tr| one.score(tr)).collect();
         assert!(all.iter().any(|r| r.is_err()));
         assert!(all.iter().any(|r| matches!(r, Ok(None))));
+    }
+
+    #[test]
+    fn one_scratch_serves_models_of_different_shapes_in_turn() {
+        let model = |obs, points| {
+            LoadedModel::new(
+                crate::model::synthetic_snapshot(MonitorKind::GpAction, obs, 1, points, 7).unwrap(),
+            )
+            .unwrap()
+        };
+        // Three inputs and 20 points, five inputs and 20, three and 40: three shapes.
+        let models = [model(3, 20), model(5, 20), model(3, 40)];
+        let runs: Vec<Vec<_>> = [3usize, 5, 3]
+            .iter()
+            .map(|&obs| {
+                run(100)
+                    .into_iter()
+                    .map(|(mut o, a, mut n, end)| {
+                        o.resize(obs, 0.2);
+                        n.resize(obs, -0.1);
+                        (o, a, n, end)
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut scratch = ScoreScratch::new();
+        let mut monitors: Vec<_> = models.iter().map(|m| m.monitor()).collect();
+        let mut singles: Vec<_> = models.iter().map(|m| m.monitor()).collect();
+        let mut got = Vec::new();
+        // Interleaved chunks of 32, so each model finds the others' buffers in the scratch.
+        for start in (0..100).step_by(32) {
+            for k in 0..3 {
+                let trs: Vec<_> = runs[k][start..(start + 32).min(100)]
+                    .iter()
+                    .map(|(o, a, n, end)| transition(o, a, n, *end))
+                    .collect();
+                monitors[k].score_many(&trs, &mut got, &mut scratch);
+                for (i, (g, tr)) in got.iter().zip(&trs).enumerate() {
+                    let w = singles[k].score(tr);
+                    match (g, &w) {
+                        (Ok(Some(g)), Ok(Some(w))) => assert!(
+                            (g.sqrt() - w.sqrt()).abs() <= 1e-10,
+                            "model {k} step {}: {g} vs {w}",
+                            start + i
+                        ),
+                        _ => assert_eq!(g, &w, "model {k} step {}", start + i),
+                    }
+                }
+            }
+        }
+        assert_eq!(scratch.shapes(), 3);
     }
 
     #[test]
@@ -547,8 +574,8 @@ mod tests {
         let mut one = Pipeline::new(Arc::clone(&m), &spec, PipelineOptions::default()).unwrap();
         let want: Vec<_> = trs.iter().map(|tr| one.step(tr)).collect();
         let mut many = Pipeline::new(Arc::clone(&m), &spec, PipelineOptions::default()).unwrap();
-        let (mut raw, mut got) = (Vec::new(), Vec::new());
-        many.step_many(&trs, &mut raw, &mut got);
+        let (mut scratch, mut got) = (crate::monitor::StepScratch::new(), Vec::new());
+        many.step_many(&trs, &mut scratch, &mut got);
         let alarms = |v: &[Result<crate::monitor::StepOutcome, _>]| -> Vec<u64> {
             v.iter()
                 .filter_map(|o| o.as_ref().ok().filter(|o| o.alarm).map(|o| o.step))

@@ -14,6 +14,7 @@ mod gp;
 pub mod incident;
 mod loaded;
 mod pipeline;
+mod scratch;
 mod source;
 mod state;
 
@@ -23,8 +24,9 @@ pub use incident::{IncidentChange, IncidentPolicy, IncidentTracker, OpenIncident
 pub use loaded::{LoadedModel, avg_reward_reference};
 pub use pipeline::{
     MAX_SIGN_WINDOW, OptionsError, Pipeline, PipelineError, PipelineOptions, PipelineState,
-    RestoreError, SignRule, StepOutcome,
+    RestoreError, SignRule, StepOutcome, StepScratch,
 };
+pub use scratch::ScoreScratch;
 pub use source::{MAX_WINDOW, ModelSource, RewardReference, SourceError};
 pub use state::MonitorState;
 
@@ -45,11 +47,13 @@ pub trait Monitor: Send + Sync + std::fmt::Debug {
     /// Scores consecutive transitions of one agent, appending one result per transition to
     /// `out` (cleared first): exactly what [`Monitor::score`] on each in turn gives. The GP
     /// monitors predict the run in batches where that is faster (`gp/batch.rs`); callers with
-    /// many steps in hand (replay, evaluation) use this.
+    /// many steps in hand (the daemon's batches, replay, evaluation) use this, with a
+    /// `scratch` they keep for all their monitors (`scratch.rs` says why).
     fn score_many(
         &mut self,
         trs: &[TransitionRef<'_>],
         out: &mut Vec<Result<Option<f64>, MonitorError>>,
+        _scratch: &mut ScoreScratch,
     ) {
         out.clear();
         for tr in trs {

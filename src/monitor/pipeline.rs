@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 pub use checkpoint::{PipelineState, RestoreError};
 
-use super::{LoadedModel, Monitor, MonitorError};
+use super::{LoadedModel, Monitor, MonitorError, ScoreScratch};
 use crate::data::TransitionRef;
 use crate::detect::{Detector, DetectorContext, DetectorError, DetectorSpec, DriftDirection};
 use crate::model::MonitorKind;
@@ -241,6 +241,20 @@ impl PipelineError {
 
 /// One agent watched by one monitor: monitor, normaliser and detector, with the counts an
 /// operator wants to see. The daemon, `replay` and evaluation all drive this same type.
+/// The caller's scratch for [`Pipeline::step_many`]: the raw scores of one call and the
+/// monitors' batch buffers ([`ScoreScratch`]). One per thread serves all its pipelines.
+#[derive(Debug, Default)]
+pub struct StepScratch {
+    raw: Vec<Result<Option<f64>, MonitorError>>,
+    score: ScoreScratch,
+}
+
+impl StepScratch {
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
 #[derive(Debug)]
 pub struct Pipeline {
     model: Arc<LoadedModel>,
@@ -321,15 +335,16 @@ impl Pipeline {
     /// [`Pipeline::step`] over consecutive transitions of one agent, appending one outcome
     /// per transition to `out` (cleared first): the monitor scores them together
     /// ([`Monitor::score_many`], batched GP prediction where that is faster), then the
-    /// detector takes the scores in order. `raw` is the caller's scratch for the raw scores,
-    /// kept between calls so that a run allocates once.
+    /// detector takes the scores in order. `scratch` is the caller's, kept between calls and
+    /// shared by all its pipelines, so that scoring allocates nothing once warm.
     pub fn step_many(
         &mut self,
         trs: &[TransitionRef<'_>],
-        raw: &mut Vec<Result<Option<f64>, MonitorError>>,
+        scratch: &mut StepScratch,
         out: &mut Vec<Result<StepOutcome, PipelineError>>,
     ) {
-        self.monitor.score_many(trs, raw);
+        let StepScratch { raw, score } = scratch;
+        self.monitor.score_many(trs, raw, score);
         out.clear();
         for (tr, r) in trs.iter().zip(raw.drain(..)) {
             out.push(match r {

@@ -9,6 +9,7 @@
 //!
 //! All little-endian. The encoder here is the reference for publishers in other languages.
 
+use super::runs::Runs;
 use super::{Reason, Sink, StepMeta, check_step};
 use crate::data::{Transition, TransitionRef};
 
@@ -157,8 +158,9 @@ fn read_header(bytes: &[u8]) -> Result<(usize, usize, usize), (Reason, String)> 
     Ok((count, od, ad))
 }
 
-/// Decodes a batch. `scratch` is reused between calls so decoding allocates nothing once it
-/// has grown to the record size.
+/// Decodes a batch and hands its good steps to the sink in runs ([`Sink::transitions`]).
+/// `scratch` holds the batch's floats and is reused between calls, so decoding allocates
+/// nothing once it has grown to the largest batch.
 pub fn decode_binary_steps(bytes: &[u8], scratch: &mut Vec<f64>, sink: &mut impl Sink) {
     let (count, od, ad) = match read_header(bytes) {
         Ok(h) => h,
@@ -166,9 +168,18 @@ pub fn decode_binary_steps(bytes: &[u8], scratch: &mut Vec<f64>, sink: &mut impl
     };
     let floats = 2 * od + ad;
     let record = record_len(od, ad);
+    // Every record's floats first, so that the steps of a run can borrow them together.
     scratch.clear();
-    scratch.resize(floats, 0.0);
-    for i in 0..count {
+    scratch.resize(count * floats, 0.0);
+    // `floats` is at least 3 (the header refused zero dimensions); `max` keeps that local.
+    for (i, values) in scratch.chunks_exact_mut(floats.max(1)).enumerate() {
+        let at = HEADER_LEN + i * record + 24;
+        for (j, x) in values.iter_mut().enumerate() {
+            *x = f64::from_le_bytes(le(bytes, at + 8 * j));
+        }
+    }
+    let mut runs = Runs::new();
+    for (i, values) in scratch.chunks_exact(floats.max(1)).enumerate() {
         let at = HEADER_LEN + i * record;
         let t = u64::from_le_bytes(le(bytes, at));
         let flags = u64::from_le_bytes(le(bytes, at + 8));
@@ -180,10 +191,7 @@ pub fn decode_binary_steps(bytes: &[u8], scratch: &mut Vec<f64>, sink: &mut impl
             );
             continue;
         }
-        for (j, x) in scratch.iter_mut().enumerate() {
-            *x = f64::from_le_bytes(le(bytes, at + 24 + 8 * j));
-        }
-        let (obs, rest) = scratch.split_at(od);
+        let (obs, rest) = values.split_at(od);
         let (action, next_obs) = rest.split_at(ad);
         let tr = TransitionRef {
             obs,
@@ -194,16 +202,18 @@ pub fn decode_binary_steps(bytes: &[u8], scratch: &mut Vec<f64>, sink: &mut impl
             truncated: flags & 2 != 0,
         };
         match check_step(&tr) {
-            Ok(()) => sink.transition(
-                &tr,
+            Ok(()) => runs.push(
+                tr,
                 StepMeta {
                     t: (t != NO_T).then_some(t),
                     episode_start: flags & 4 != 0,
                 },
+                sink,
             ),
             Err((r, m)) => sink.reject(r, &m),
         }
     }
+    runs.flush(sink);
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@ use std::borrow::Cow;
 
 use serde::{Deserialize, Serialize};
 
+use super::runs::Runs;
 use super::{Reason, Sink, StepMeta, check_step};
 use crate::data::TransitionRef;
 
@@ -182,9 +183,10 @@ pub fn decode_action(bytes: &[u8]) -> Result<ActionMsg<'static>, (Reason, String
     Ok(m)
 }
 
-/// JSON steps: one object or an array of them. Each decoded step is checked and handed to
-/// `emit` in order; a bad step is reported to `reject` and the rest go on. A payload that is
-/// not JSON at all is one rejection.
+/// JSON steps: one object or an array of them. Each decoded step is checked; the good ones go
+/// to the sink in order, in runs of up to [`super::SINK_RUN`] ([`Sink::transitions`]), a bad
+/// one is reported to [`Sink::reject`] and the rest go on. A payload that is not JSON at all
+/// is one rejection.
 pub fn decode_json_steps(bytes: &[u8], sink: &mut impl Sink) {
     let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
     let steps: Result<Vec<StepMsg>, _> = if first == Some(&b'[') {
@@ -203,13 +205,15 @@ pub fn decode_json_steps(bytes: &[u8], sink: &mut impl Sink) {
             return sink.reject(r, &m);
         }
     };
+    let mut runs = Runs::new();
     for s in &steps {
         let tr = s.as_ref();
         match check_step(&tr) {
-            Ok(()) => sink.transition(&tr, s.meta()),
+            Ok(()) => runs.push(tr, s.meta(), sink),
             Err((r, m)) => sink.reject(r, &m),
         }
     }
+    runs.flush(sink);
 }
 
 #[cfg(test)]

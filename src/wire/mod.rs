@@ -12,12 +12,14 @@
 pub mod binary;
 pub mod json;
 mod reason;
+mod runs;
 
 pub use binary::{BINARY_STEPS_ENCODING, decode_binary_steps, encode_binary_steps};
 pub use json::{
     ActionMsg, StateMsg, StepMsg, decode_action, decode_json_steps, decode_state, encode_json,
 };
 pub use reason::Reason;
+pub use runs::SINK_RUN;
 
 use crate::data::TransitionRef;
 
@@ -106,6 +108,15 @@ impl StepMeta {
 pub trait Sink {
     /// A complete, checked transition and where it sits in its run.
     fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta);
+    /// Consecutive complete, checked transitions of one message (at most [`SINK_RUN`]), in
+    /// order, with their places in the run. A sink that scores runs together (the daemon's)
+    /// overrides this; by default they go to [`Sink::transition`] one at a time. Steps of the
+    /// message that were rejected may have been reported before the run is handed over.
+    fn transitions(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
+        for (tr, meta) in trs.iter().zip(metas) {
+            self.transition(tr, *meta);
+        }
+    }
     /// Something could not be used: a stable reason and a detail for the (rate-limited) log.
     fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display);
 }
