@@ -65,8 +65,9 @@ pub struct Args {
     )]
     pub detectors: Vec<String>,
     /// Scoring and detection variants compared on the same fits: `paper`, `envdrift` (the
-    /// defaults), or `NAME:key=value,...` (keys: base, score, floor, skip, sign, window, reset;
-    /// see docs/evaluation.md). Repeatable.
+    /// defaults), or `NAME:key=value,...` (keys: base, score, floor, compress, skip, sign,
+    /// window, reset, hold, and DETECTOR.PARAMETER such as kswin.alpha; see
+    /// docs/evaluation.md). Repeatable.
     #[arg(long = "variant", default_values_t = ["paper".to_string(), "envdrift".to_string()])]
     pub variants: Vec<String>,
     /// Label cleaning: auto (as the recording says, else recognised from the data), none, or

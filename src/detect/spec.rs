@@ -48,16 +48,24 @@ impl DetectorSpec {
     /// pairs become the same table the configuration file gives (`auto` or an empty value:
     /// unset, so the detector follows the monitor) and are read by the same serde path.
     pub fn parse(name: &str, params: &[(String, String)]) -> Result<Self, DetectorError> {
-        let default = Self::default_for(name)?;
-        let detector = default.name();
-        let mut table = serde_json::Map::new();
+        Self::default_for(name)?.with_params(params)
+    }
+
+    /// This detector with `NAME=VALUE` overrides over its parameters (as [`DetectorSpec::parse`]
+    /// reads them); the parameters not named keep their values.
+    pub fn with_params(&self, params: &[(String, String)]) -> Result<Self, DetectorError> {
+        let detector = self.name();
+        let mut table = match serde_json::to_value(self) {
+            Ok(serde_json::Value::Object(m)) => m,
+            _ => serde_json::Map::new(),
+        };
         table.insert("kind".into(), detector.into());
         // One pair at a time, so an error names the pair at fault.
         for (key, value) in params {
             let mut one = table.clone();
             one.insert(key.clone(), text_value(value));
             if let Err(e) = serde_json::from_value::<Self>(one.clone().into()) {
-                let known = param_names(&default);
+                let known = param_names(self);
                 return Err(if known.iter().any(|k| k == key) {
                     DetectorError::BadValue {
                         detector,

@@ -38,6 +38,10 @@ pub struct Variant {
     pub scoring: Scoring,
     /// The pipeline options (their seed is replaced by each run's).
     pub options: PipelineOptions,
+    /// Detector parameters this variant sets, as `(detector, parameter, value)` in the
+    /// detector's canonical name and river's spelling (`kswin.alpha=1e-4` in a spec), over
+    /// the parameters the evaluation runs the detector with.
+    pub detector_params: Vec<(String, String, String)>,
 }
 
 impl Variant {
@@ -48,6 +52,7 @@ impl Variant {
             name: "paper".into(),
             scoring: Scoring::PAPER,
             options: PipelineOptions::PAPER,
+            detector_params: Vec::new(),
         }
     }
 
@@ -57,15 +62,32 @@ impl Variant {
             name: "envdrift".into(),
             scoring: Scoring::DEFAULT,
             options: PipelineOptions::DEFAULT,
+            detector_params: Vec::new(),
         }
     }
 
     pub fn describe(&self) -> String {
-        format!(
+        let mut d = format!(
             "score {}; {}",
             self.scoring.describe(),
             self.options.describe()
-        )
+        );
+        for (det, k, v) in &self.detector_params {
+            d.push_str(&format!("; {det} {k} = {v}"));
+        }
+        d
+    }
+
+    /// `spec` with the parameters this variant sets for its detector.
+    pub fn detector(&self, spec: &DetectorSpec) -> Result<DetectorSpec, String> {
+        let pairs: Vec<(String, String)> = self
+            .detector_params
+            .iter()
+            .filter(|(d, ..)| d == spec.name())
+            .map(|(_, k, v)| (k.clone(), v.clone()))
+            .collect();
+        spec.with_params(&pairs)
+            .map_err(|e| format!("variant `{}`: {e}", self.name))
     }
 
     /// A variant from `paper`, `envdrift`, or `NAME:key=value,...` over the paper's settings
@@ -155,11 +177,24 @@ impl Variant {
                         .parse()
                         .map_err(|_| bad(format!("`{val}` is not true or false")))?
                 }
-                _ => {
-                    return Err(format!(
-                        "variant `{name}`: unknown key `{k}` (known: base, score, floor, compress, skip, sign, window, reset, hold)"
-                    ));
-                }
+                _ => match k.split_once('.') {
+                    // A detector's parameter, checked here so that a typo fails at once.
+                    Some((det, param)) => {
+                        let spec =
+                            DetectorSpec::parse(det, &[(param.to_string(), val.to_string())])
+                                .map_err(|e| format!("variant `{name}`: {k}: {e}"))?;
+                        let det = spec.name().to_string();
+                        v.detector_params
+                            .retain(|(d, p, _)| !(*d == det && p == param));
+                        v.detector_params
+                            .push((det, param.to_string(), val.to_string()));
+                    }
+                    None => {
+                        return Err(format!(
+                            "variant `{name}`: unknown key `{k}` (known: base, score, floor, compress, skip, sign, window, reset, hold, or DETECTOR.PARAMETER)"
+                        ));
+                    }
+                },
             }
         }
         v.options
@@ -521,13 +556,19 @@ fn evaluate_model(
             }
         };
         let (_, models, runs) = &scored[si];
+        let specs = cfg
+            .detectors
+            .iter()
+            .map(|d| variant.detector(d))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(ProtocolError::Other)?;
         for r in 0..data.production.len() {
             let options = PipelineOptions {
                 seed: data.seed + 10 + r as u64,
                 ..variant.options
             };
             for (mi, (model, model_runs)) in models.iter().zip(runs).enumerate() {
-                for (di, spec) in cfg.detectors.iter().enumerate() {
+                for (di, spec) in specs.iter().enumerate() {
                     let (alarms, scores) = detect_run(model, spec, options, &model_runs[r])?;
                     outcomes[vi][di][mi].push(run_outcome(&alarms, drift_at, MISSED_DELAY));
                     if di == 0 && mi < GP_METHODS {
@@ -571,10 +612,25 @@ pub fn run_protocol(
             "an evaluation needs at least one variant and one detector".into(),
         ));
     }
+    // Every detector as each variant sets it is built once before any fit, so a value out
+    // of range fails now rather than after the training.
+    let probe = crate::detect::DetectorContext {
+        direction: None,
+        reference: Some(Arc::from(vec![0.0; 1024])),
+        seed: 0,
+    };
     for v in &cfg.variants {
         v.options
             .validate()
             .map_err(|e| ProtocolError::Other(format!("variant {}: {e}", v.name)))?;
+        for d in &cfg.detectors {
+            v.detector(d)
+                .and_then(|d| {
+                    d.build(&probe)
+                        .map_err(|e| format!("variant `{}`: {e}", v.name))
+                })
+                .map_err(ProtocolError::Other)?;
+        }
     }
     let n_models = source.models();
     if n_models == 0 {
@@ -838,9 +894,47 @@ mod tests {
             "x:colour=red",
             "a b:skip=1",
             "x:skip",
+            "x:kswin.colour=red",
+            "x:nodetector.alpha=0.1",
         ] {
             assert!(Variant::parse(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_variant_sets_detector_parameters_over_the_runs_own() {
+        let v =
+            Variant::parse("k:base=envdrift,kswin.alpha=0.0001,ph.threshold=20,kswin.alpha=0.001")
+                .unwrap();
+        // The last setting of a parameter wins; aliases take the canonical name.
+        assert_eq!(
+            v.detector_params,
+            vec![
+                (
+                    "page-hinkley".to_string(),
+                    "threshold".to_string(),
+                    "20".to_string()
+                ),
+                (
+                    "kswin".to_string(),
+                    "alpha".to_string(),
+                    "0.001".to_string()
+                ),
+            ]
+        );
+        assert!(
+            v.describe().contains("kswin alpha = 0.001"),
+            "{}",
+            v.describe()
+        );
+        let kswin = DetectorSpec::parse("kswin", &[("window_size".into(), "200".into())]).unwrap();
+        match v.detector(&kswin).unwrap() {
+            DetectorSpec::Kswin(p) => assert_eq!((p.alpha, p.window_size), (0.001, 200)),
+            other => panic!("{other:?}"),
+        }
+        // Other detectors are untouched.
+        let adwin = DetectorSpec::default_for("adwin").unwrap();
+        assert_eq!(v.detector(&adwin).unwrap(), adwin);
     }
 
     #[test]
@@ -848,6 +942,11 @@ mod tests {
         let (source, mut cfg) = small();
         cfg.variants[0].options.sign_window = 0;
         assert!(run_protocol(&source, &cfg, &()).is_err());
+        cfg.variants[0] = Variant::parse("k:ph.threshold=-1").unwrap();
+        let e = run_protocol(&source, &cfg, &())
+            .err()
+            .map(|e| e.to_string());
+        assert!(e.as_deref().is_some_and(|e| e.contains("threshold")), "{e:?}");
         cfg.variants.clear();
         assert!(run_protocol(&source, &cfg, &()).is_err());
     }
