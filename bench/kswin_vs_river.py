@@ -40,7 +40,7 @@ def river_kswin(xs, seed):
 
 def envdrift_kswin(binary, xs, seed):
     text = "".join(f"{x!r}\n" for x in xs.tolist())
-    cmd = [binary, "detect", "--detector", "kswin", "--param", f"seed={seed}"]
+    cmd = [binary, "detect", "--river", "--detector", "kswin", "--param", f"seed={seed}"]
     res = subprocess.run(cmd, input=text, capture_output=True, text=True, check=True)
     return [int(line) for line in res.stdout.split()]
 

@@ -35,8 +35,22 @@ fn detectors(c: &mut Criterion) {
     let ctx = context();
     let mut group = c.benchmark_group("detector_update");
     group.throughput(Throughput::Elements(N as u64));
-    for name in ["page-hinkley", "adwin", "kswin", "prob-cusum"] {
-        let spec = DetectorSpec::default_for(name).expect("known detector");
+    // river's defaults (comparable with river's own speed), and envdrift's KSWIN, whose
+    // larger window and test sample cost more per update.
+    let mut specs: Vec<(String, DetectorSpec)> = ["page-hinkley", "adwin", "kswin", "prob-cusum"]
+        .iter()
+        .map(|n| {
+            (
+                n.to_string(),
+                DetectorSpec::river_for(n).expect("known detector"),
+            )
+        })
+        .collect();
+    specs.push((
+        "kswin-envdrift".into(),
+        DetectorSpec::default_for("kswin").expect("known detector"),
+    ));
+    for (name, spec) in &specs {
         group.bench_function(BenchmarkId::from_parameter(name), |b| {
             b.iter_batched_ref(
                 || spec.build(&ctx).expect("defaults build"),
@@ -59,7 +73,7 @@ fn detectors(c: &mut Criterion) {
 fn adwin_long_window(c: &mut Criterion) {
     let warm = normals(6, 1_000_000);
     let xs = normals(1, N);
-    let mut d = DetectorSpec::default_for("adwin")
+    let mut d = DetectorSpec::river_for("adwin")
         .and_then(|s| s.build(&context()))
         .expect("defaults build");
     for &x in &warm {

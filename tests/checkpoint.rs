@@ -30,7 +30,7 @@ const REWARD: &str = r#"
 name = "reward"
 agents = ["walker-*"]
 avg_reward = { window = 10, mu = 0.0, sigma = 1.0 }
-detector = { kind = "page-hinkley" }
+detector = { kind = "page-hinkley", threshold = 50.0 }
 "#;
 
 /// Healthy steps before a restart, and drifted steps after it: fewer than a fresh detector
@@ -337,7 +337,7 @@ async fn a_reload_of_the_same_model_contents_keeps_the_detector_state() {
     reward_model().save(&model).unwrap();
     let monitors = |file: &Path| {
         format!(
-            "[[monitor]]\nname = \"reward\"\nagents = [\"walker-*\"]\nmodel = \"{}\"\ndetector = {{ kind = \"page-hinkley\" }}\n",
+            "[[monitor]]\nname = \"reward\"\nagents = [\"walker-*\"]\nmodel = \"{}\"\ndetector = {{ kind = \"page-hinkley\", threshold = 50.0 }}\n",
             file.display()
         )
     };

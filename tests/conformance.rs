@@ -78,7 +78,9 @@ fn check_cases(detector: &str) -> usize {
     let mut n = 0;
     let mut failures = Vec::new();
     for case in r.cases.iter().filter(|c| c.detector == detector) {
-        let spec = DetectorSpec::parse(detector, &params_of(case)).unwrap();
+        let spec = DetectorSpec::river_for(detector)
+            .and_then(|s| s.with_params(&params_of(case)))
+            .unwrap();
         let got = run_detector(&spec, &r.streams[&case.stream]);
         if got != case.detections {
             failures.push(format!(
@@ -155,7 +157,9 @@ fn normal_stream(seed: u64, n: usize, shift_at: usize, shift: f64) -> Vec<f64> {
 }
 
 fn kswin(seed: u64) -> DetectorSpec {
-    DetectorSpec::parse("kswin", &[("seed".into(), seed.to_string())]).unwrap()
+    DetectorSpec::river_for("kswin")
+        .and_then(|s| s.with_params(&[("seed".into(), seed.to_string())]))
+        .unwrap()
 }
 
 /// On stationary N(0, 1) data each full-window update tests at alpha = 0.005, but successive
@@ -213,7 +217,7 @@ fn prob_cusum_is_seeded_and_detects_a_shift() {
         reference: Some(reference),
         seed: 3,
     };
-    let spec = DetectorSpec::default_for("prob-cusum").unwrap();
+    let spec = DetectorSpec::river_for("prob-cusum").unwrap();
     let xs = normal_stream(8, 6000, 3000, 0.5);
     let run = || {
         let mut d = spec.build(&ctx).unwrap();
@@ -263,7 +267,11 @@ fn cli_reproduces_river_detections() {
             .iter()
             .filter(|c| c.detector == detector && c.stream == "multi_drift")
         {
-            let mut args = vec!["--detector".to_string(), detector.replace('_', "-")];
+            let mut args = vec![
+                "--river".to_string(),
+                "--detector".to_string(),
+                detector.replace('_', "-"),
+            ];
             for (k, v) in params_of(case) {
                 args.push("--param".into());
                 args.push(format!("{k}={v}"));

@@ -24,14 +24,15 @@ use zenoh::qos::CongestionControl;
 
 const TOKEN: &str = "incident-secret";
 
-/// AveStepRew over 10 rewards with mu 0, sigma 1, Page-Hinkley, no alarm holdoff (so a drift
-/// raises an alarm each time the detector refills) and a short span of 100 steps.
+/// AveStepRew over 10 rewards with mu 0, sigma 1, Page-Hinkley at river's threshold, no alarm
+/// holdoff (so a drift raises an alarm each time the detector refills) and a short span of
+/// 100 steps.
 const MONITOR: &str = r#"
 [[monitor]]
 name = "reward"
 agents = ["walker-*"]
 avg_reward = { window = 10, mu = 0.0, sigma = 1.0 }
-detector = { kind = "page-hinkley" }
+detector = { kind = "page-hinkley", threshold = 50.0 }
 options = { alarm_holdoff = 0 }
 incidents = { resolve_after = 100, resolve_band = 0.5 }
 "#;

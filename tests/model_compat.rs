@@ -28,7 +28,15 @@ fn format_3_models_serve_the_scores_they_served() {
     for model in ["action", "state", "action-nlpd"] {
         let csv = out.path().join(format!("{model}.csv"));
         let status = std::process::Command::new(env!("CARGO_BIN_EXE_envdrift"))
-            .args(["replay", "--detector", "adwin", "--model"])
+            // river's ADWIN, which the committed scores were made with.
+            .args([
+                "replay",
+                "--detector",
+                "adwin",
+                "--param",
+                "delta=0.002",
+                "--model",
+            ])
             .arg(dir.join(format!("{model}.envdrift")))
             .arg("--data")
             .arg(dir.join("prod.jsonl"))

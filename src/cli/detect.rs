@@ -20,6 +20,10 @@ pub struct Args {
     /// A detector parameter by river's name, for example `--param delta=0.05`.
     #[arg(long = "param", value_parser = super::parse_key_value)]
     pub params: Vec<(String, String)>,
+    /// Start from river's defaults (the paper's detectors) instead of envdrift's, so that
+    /// the output matches river's for the same parameters.
+    #[arg(long)]
+    pub river: bool,
     /// Reference values (one number per line) on the detector's scale, to seed Prob CUSUM.
     #[arg(long)]
     pub reference: Option<PathBuf>,
@@ -35,7 +39,11 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let spec = DetectorSpec::parse(&args.detector, &args.params)?;
+    let spec = if args.river {
+        DetectorSpec::river_for(&args.detector)?.with_params(&args.params)?
+    } else {
+        DetectorSpec::parse(&args.detector, &args.params)?
+    };
     let reference = match &args.reference {
         Some(path) => Some(read_reference(path)?),
         None => None,

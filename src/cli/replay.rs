@@ -71,7 +71,8 @@ pub struct Args {
     #[arg(long)]
     pub alarm_holdoff: Option<u64>,
     /// The paper's detection rules exactly (current-value sign filter, every detection
-    /// resets, no holdoff); the flags above then refine them.
+    /// resets, no holdoff) and its detectors (river's defaults under the given `--param`s);
+    /// the flags above then refine them.
     #[arg(long)]
     pub paper_rules: bool,
     /// Scored steps without a detection, averaging within --resolve-band of the reference
@@ -155,7 +156,12 @@ fn load_model(args: &Args) -> anyhow::Result<Arc<LoadedModel>> {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let model = load_model(&args)?;
-    let spec = DetectorSpec::parse(&args.detector, &args.params)?;
+    // The paper's rules include its detectors: river's defaults under the given parameters.
+    let spec = if args.paper_rules {
+        DetectorSpec::river_for(&args.detector)?.with_params(&args.params)?
+    } else {
+        DetectorSpec::parse(&args.detector, &args.params)?
+    };
     let mut options = if args.paper_rules {
         PipelineOptions::PAPER
     } else {

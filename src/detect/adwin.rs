@@ -13,7 +13,10 @@ use serde::{Deserialize, Serialize};
 use super::state::{finite, invalid, same_params};
 use super::{Detector, DetectorError, DetectorState, StateError};
 
-/// ADWIN's parameters, by river's names and with river's defaults; checked by [`Adwin::new`].
+/// ADWIN's parameters, by river's names; checked by [`Adwin::new`]. The defaults are
+/// envdrift's: river's ([`AdwinParams::RIVER`]) with `delta` 2e-5, a hundredth of river's,
+/// which trims the false alarms of the learned policies' runs for a longer delay
+/// (docs/evaluation.md, "Detector parameters").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AdwinParams {
@@ -24,14 +27,22 @@ pub struct AdwinParams {
     pub grace_period: u64,
 }
 
+impl AdwinParams {
+    /// river's defaults, which the paper ran with.
+    pub const RIVER: Self = Self {
+        delta: 0.002,
+        clock: 32,
+        max_buckets: 5,
+        min_window_length: 5,
+        grace_period: 10,
+    };
+}
+
 impl Default for AdwinParams {
     fn default() -> Self {
         Self {
-            delta: 0.002,
-            clock: 32,
-            max_buckets: 5,
-            min_window_length: 5,
-            grace_period: 10,
+            delta: 2e-5,
+            ..Self::RIVER
         }
     }
 }
@@ -494,7 +505,7 @@ mod tests {
     use super::*;
 
     fn adwin() -> Adwin {
-        Adwin::new(&AdwinParams::default()).unwrap()
+        Adwin::new(&AdwinParams::RIVER).unwrap()
     }
 
     #[test]

@@ -20,7 +20,11 @@ use serde::{Deserialize, Serialize};
 use super::state::{finite, invalid, probability, same_params};
 use super::{Detector, DetectorError, DetectorState, StateError};
 
-/// KSWIN's parameters, by river's names and with river's defaults; checked by [`Kswin::new`].
+/// KSWIN's parameters, by river's names; checked by [`Kswin::new`]. The defaults are
+/// envdrift's: river's ([`KswinParams::RIVER`]) with a window of 500 and a test sample of 100.
+/// river's window of 100 is shorter than an episode of most environments, so the test compares
+/// phases of one episode and fires on the undrifted runs 1.8-3.3 times per 3,000 steps; 500
+/// covers several (docs/evaluation.md, "Detector parameters").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct KswinParams {
@@ -31,13 +35,22 @@ pub struct KswinParams {
     pub seed: Option<u64>,
 }
 
+impl KswinParams {
+    /// river's defaults, which the paper ran with.
+    pub const RIVER: Self = Self {
+        alpha: 0.005,
+        window_size: 100,
+        stat_size: 30,
+        seed: None,
+    };
+}
+
 impl Default for KswinParams {
     fn default() -> Self {
         Self {
-            alpha: 0.005,
-            window_size: 100,
-            stat_size: 30,
-            seed: None,
+            window_size: 500,
+            stat_size: 100,
+            ..Self::RIVER
         }
     }
 }
@@ -328,7 +341,7 @@ mod tests {
     use rand_distr::{Distribution, StandardNormal};
 
     fn kswin(seed: u64) -> Kswin {
-        Kswin::new(&KswinParams::default(), seed).unwrap()
+        Kswin::new(&KswinParams::RIVER, seed).unwrap()
     }
 
     fn normals(seed: u64, n: usize) -> Vec<f64> {

@@ -21,8 +21,10 @@ pub enum PageHinkleyMode {
     Both,
 }
 
-/// Page-Hinkley's parameters, by river's names and with river's defaults; checked by
-/// [`PageHinkley::new`].
+/// Page-Hinkley's parameters, by river's names; checked by [`PageHinkley::new`]. The defaults
+/// are envdrift's: river's ([`PageHinkleyParams::RIVER`]) with a threshold of 100, which on
+/// the learned policies' runs halves the false alarms for a longer delay (docs/evaluation.md,
+/// "Detector parameters").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PageHinkleyParams {
@@ -34,14 +36,22 @@ pub struct PageHinkleyParams {
     pub mode: Option<PageHinkleyMode>,
 }
 
+impl PageHinkleyParams {
+    /// river's defaults, which the paper ran with.
+    pub const RIVER: Self = Self {
+        min_instances: 30,
+        delta: 0.005,
+        threshold: 50.0,
+        alpha: 1.0 - 1e-4,
+        mode: None,
+    };
+}
+
 impl Default for PageHinkleyParams {
     fn default() -> Self {
         Self {
-            min_instances: 30,
-            delta: 0.005,
-            threshold: 50.0,
-            alpha: 1.0 - 1e-4,
-            mode: None,
+            threshold: 100.0,
+            ..Self::RIVER
         }
     }
 }
@@ -273,7 +283,7 @@ mod tests {
     use super::*;
 
     fn ph(mode: PageHinkleyMode) -> PageHinkley {
-        PageHinkley::new(&PageHinkleyParams::default(), mode).unwrap()
+        PageHinkley::new(&PageHinkleyParams::RIVER, mode).unwrap()
     }
 
     #[test]

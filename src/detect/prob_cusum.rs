@@ -53,15 +53,26 @@ pub struct ProbCusumParams {
     pub seed: Option<u64>,
 }
 
+impl ProbCusumParams {
+    /// The authors' settings, which the paper ran with.
+    pub const PAPER: Self = Self {
+        p_limit: 0.05,
+        mu: 0.0,
+        sigma: 1.0,
+        seed_size: 200,
+        alternative: None,
+        seed: None,
+    };
+}
+
+/// envdrift's defaults: the authors' with `p_limit` 0.001. At 0.05 the test alarms once in
+/// twenty quiet looks at a sum that is re-tested every step; 0.001 cuts the learned policies'
+/// false alarms by a third to a half (docs/evaluation.md, "Detector parameters").
 impl Default for ProbCusumParams {
     fn default() -> Self {
         Self {
-            p_limit: 0.05,
-            mu: 0.0,
-            sigma: 1.0,
-            seed_size: 200,
-            alternative: None,
-            seed: None,
+            p_limit: 0.001,
+            ..Self::PAPER
         }
     }
 }

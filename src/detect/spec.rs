@@ -6,7 +6,9 @@ use super::{
     ProbCusumParams,
 };
 
-/// A detector and its parameters, by river's names and with river's defaults.
+/// A detector and its parameters, by river's names. The defaults are envdrift's (river's,
+/// with the changes each parameter struct names and docs/evaluation.md measures);
+/// [`DetectorSpec::river_for`] gives river's own, which the paper ran with.
 ///
 /// In TOML: `detector = { kind = "adwin", delta = 0.002 }`; on the command line:
 /// `--detector adwin --param delta=0.002`. Both go through serde into the detector's own
@@ -33,7 +35,18 @@ impl DetectorSpec {
         }
     }
 
-    /// A detector by CLI name with river's defaults.
+    /// A detector by CLI name with river's defaults (the authors' for Prob CUSUM): the
+    /// paper's detectors, for `--paper-rules` and the evaluation's `paper` variant.
+    pub fn river_for(name: &str) -> Result<Self, DetectorError> {
+        Ok(match Self::default_for(name)? {
+            DetectorSpec::PageHinkley(_) => DetectorSpec::PageHinkley(PageHinkleyParams::RIVER),
+            DetectorSpec::Adwin(_) => DetectorSpec::Adwin(AdwinParams::RIVER),
+            DetectorSpec::Kswin(_) => DetectorSpec::Kswin(KswinParams::RIVER),
+            DetectorSpec::ProbCusum(_) => DetectorSpec::ProbCusum(ProbCusumParams::PAPER),
+        })
+    }
+
+    /// A detector by CLI name with envdrift's defaults.
     pub fn default_for(name: &str) -> Result<Self, DetectorError> {
         Ok(match name {
             "page-hinkley" | "page_hinkley" | "ph" => DetectorSpec::PageHinkley(Default::default()),
@@ -246,12 +259,60 @@ mod tests {
             seed: 1,
         };
         for name in ["page-hinkley", "adwin", "kswin", "prob-cusum"] {
-            let d = DetectorSpec::default_for(name)
-                .unwrap()
-                .build(&ctx)
-                .unwrap();
-            assert_eq!(d.name(), name);
+            for spec in [
+                DetectorSpec::default_for(name),
+                DetectorSpec::river_for(name),
+            ] {
+                let d = spec.unwrap().build(&ctx).unwrap();
+                assert_eq!(d.name(), name);
+            }
         }
+    }
+
+    #[test]
+    fn river_defaults_are_rivers_and_envdrifts_differ_where_documented() {
+        let river = |n| DetectorSpec::river_for(n).unwrap();
+        let ours = |n| DetectorSpec::default_for(n).unwrap();
+        // river 0.27's signatures (the authors' code for Prob CUSUM).
+        assert_eq!(
+            serde_json::to_value(river("kswin")).unwrap(),
+            serde_json::json!({"kind": "kswin", "alpha": 0.005, "window_size": 100, "stat_size": 30, "seed": null})
+        );
+        assert_eq!(
+            serde_json::to_value(river("adwin")).unwrap(),
+            serde_json::json!({"kind": "adwin", "delta": 0.002, "clock": 32, "max_buckets": 5, "min_window_length": 5, "grace_period": 10})
+        );
+        assert_eq!(
+            serde_json::to_value(river("page-hinkley")).unwrap(),
+            serde_json::json!({"kind": "page-hinkley", "min_instances": 30, "delta": 0.005, "threshold": 50.0, "alpha": 1.0 - 1e-4, "mode": null})
+        );
+        assert_eq!(
+            serde_json::to_value(river("prob-cusum")).unwrap(),
+            serde_json::json!({"kind": "prob-cusum", "p_limit": 0.05, "mu": 0.0, "sigma": 1.0, "seed_size": 200, "alternative": null, "seed": null})
+        );
+        let differ = |n| {
+            let (a, b) = (
+                serde_json::to_value(ours(n)).unwrap(),
+                serde_json::to_value(river(n)).unwrap(),
+            );
+            let (Some(a), Some(b)) = (a.as_object(), b.as_object()) else {
+                return Vec::new();
+            };
+            let mut keys: Vec<String> = a
+                .iter()
+                .filter(|(k, v)| b.get(*k) != Some(*v))
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect();
+            keys.sort();
+            keys
+        };
+        assert_eq!(differ("kswin"), ["stat_size=100", "window_size=500"]);
+        assert_eq!(differ("adwin"), ["delta=0.00002"]);
+        assert_eq!(differ("page-hinkley"), ["threshold=100.0"]);
+        assert_eq!(differ("prob-cusum"), ["p_limit=0.001"]);
+        // A configuration table without a parameter takes envdrift's default.
+        let t: DetectorSpec = serde_json::from_value(serde_json::json!({"kind": "kswin"})).unwrap();
+        assert_eq!(t, ours("kswin"));
     }
 
     #[test]

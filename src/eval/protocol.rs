@@ -38,20 +38,24 @@ pub struct Variant {
     pub scoring: Scoring,
     /// The pipeline options (their seed is replaced by each run's).
     pub options: PipelineOptions,
+    /// The detectors start from river's defaults (the paper's) rather than the parameters
+    /// the evaluation runs them with (envdrift's defaults).
+    pub river_detectors: bool,
     /// Detector parameters this variant sets, as `(detector, parameter, value)` in the
     /// detector's canonical name and river's spelling (`kswin.alpha=1e-4` in a spec), over
-    /// the parameters the evaluation runs the detector with.
+    /// those it starts from.
     pub detector_params: Vec<(String, String, String)>,
 }
 
 impl Variant {
     /// The paper's method exactly: MSE of every step, no floor, current-value sign filter,
-    /// every detection resets.
+    /// every detection resets, river's detectors.
     pub fn paper() -> Self {
         Self {
             name: "paper".into(),
             scoring: Scoring::PAPER,
             options: PipelineOptions::PAPER,
+            river_detectors: true,
             detector_params: Vec::new(),
         }
     }
@@ -62,6 +66,7 @@ impl Variant {
             name: "envdrift".into(),
             scoring: Scoring::DEFAULT,
             options: PipelineOptions::DEFAULT,
+            river_detectors: false,
             detector_params: Vec::new(),
         }
     }
@@ -72,6 +77,9 @@ impl Variant {
             self.scoring.describe(),
             self.options.describe()
         );
+        if self.river_detectors {
+            d.push_str("; river's detectors");
+        }
         for (det, k, v) in &self.detector_params {
             d.push_str(&format!("; {det} {k} = {v}"));
         }
@@ -86,7 +94,12 @@ impl Variant {
             .filter(|(d, ..)| d == spec.name())
             .map(|(_, k, v)| (k.clone(), v.clone()))
             .collect();
-        spec.with_params(&pairs)
+        let base = if self.river_detectors {
+            DetectorSpec::river_for(spec.name())
+        } else {
+            Ok(spec.clone())
+        };
+        base.and_then(|b| b.with_params(&pairs))
             .map_err(|e| format!("variant `{}`: {e}", self.name))
     }
 
@@ -95,7 +108,9 @@ impl Variant {
     /// `floor` (fraction of the score's scale), `skip` (steps after a reset), `sign`
     /// (current, window-mean, off), `window` (the window mean's length), `reset` (true, false:
     /// whether a suppressed detection resets the detector), `compress` (the score's
-    /// compression, a fraction of its scale; 0 for none), `hold` (the alarm holdoff, steps).
+    /// compression, a fraction of its scale; 0 for none), `hold` (the alarm holdoff, steps),
+    /// `detectors` (river, envdrift: whose defaults the detectors start from) and
+    /// `DETECTOR.PARAMETER` (one detector parameter, e.g. `kswin.alpha`).
     pub fn parse(spec: &str) -> Result<Self, String> {
         match spec {
             "paper" => return Ok(Self::paper()),
@@ -126,12 +141,19 @@ impl Variant {
                     "paper" => {
                         v.scoring = Scoring::PAPER;
                         v.options = PipelineOptions::PAPER;
+                        v.river_detectors = true;
                     }
                     "envdrift" => {
                         v.scoring = Scoring::DEFAULT;
                         v.options = PipelineOptions::DEFAULT;
+                        v.river_detectors = false;
                     }
                     _ => return Err(bad(format!("`{val}` is not paper or envdrift"))),
+                },
+                "detectors" => match val {
+                    "river" => v.river_detectors = true,
+                    "envdrift" => v.river_detectors = false,
+                    _ => return Err(bad(format!("`{val}` is not river or envdrift"))),
                 },
                 "score" => {
                     v.scoring.settings = v.scoring.settings.with_kind(val.parse().map_err(bad)?)
@@ -191,7 +213,7 @@ impl Variant {
                     }
                     None => {
                         return Err(format!(
-                            "variant `{name}`: unknown key `{k}` (known: base, score, floor, compress, skip, sign, window, reset, hold, or DETECTOR.PARAMETER)"
+                            "variant `{name}`: unknown key `{k}` (known: base, detectors, score, floor, compress, skip, sign, window, reset, hold, or DETECTOR.PARAMETER)"
                         ));
                     }
                 },
@@ -935,6 +957,24 @@ mod tests {
         // Other detectors are untouched.
         let adwin = DetectorSpec::default_for("adwin").unwrap();
         assert_eq!(v.detector(&adwin).unwrap(), adwin);
+        // The paper's variant, and any on its base, run river's detectors under its settings.
+        let river = DetectorSpec::river_for("adwin").unwrap();
+        assert_eq!(Variant::paper().detector(&adwin).unwrap(), river);
+        let p = Variant::parse("p:kswin.alpha=0.001").unwrap();
+        assert_eq!(p.detector(&adwin).unwrap(), river);
+        match p.detector(&kswin).unwrap() {
+            DetectorSpec::Kswin(k) => assert_eq!(
+                (k.alpha, k.window_size),
+                (0.001, crate::detect::KswinParams::RIVER.window_size)
+            ),
+            other => panic!("{other:?}"),
+        }
+        let e = Variant::parse("e:base=paper,base=envdrift").unwrap();
+        assert_eq!(e.detector(&adwin).unwrap(), adwin);
+        let r = Variant::parse("r:base=envdrift,detectors=river").unwrap();
+        assert_eq!(r.detector(&adwin).unwrap(), river);
+        assert_eq!(r.scoring, Variant::envdrift().scoring);
+        assert!(Variant::parse("r:detectors=mine").is_err());
     }
 
     #[test]
@@ -946,7 +986,10 @@ mod tests {
         let e = run_protocol(&source, &cfg, &())
             .err()
             .map(|e| e.to_string());
-        assert!(e.as_deref().is_some_and(|e| e.contains("threshold")), "{e:?}");
+        assert!(
+            e.as_deref().is_some_and(|e| e.contains("threshold")),
+            "{e:?}"
+        );
         cfg.variants.clear();
         assert!(run_protocol(&source, &cfg, &()).is_err());
     }
