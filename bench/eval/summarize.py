@@ -10,13 +10,16 @@ mean false alarms F (alarms before the drift), mean delay D, runs detected, the 
 average rank on the normalised score S (among the 4 methods, within that variant). Also
 `F/kstep`: false alarms per 1,000 undrifted steps, the worst over the detectors.
 """
+import gzip
 import json
 import sys
 
 
 def load(path):
-    """The reports of one `envdrift eval --json` file (a list; an older single object too)."""
-    with open(path) as f:
+    """The reports of one `envdrift eval --json` file (a list; an older single object too),
+    gzipped if its name ends in .gz."""
+    opener = gzip.open if path.endswith(".gz") else open
+    with opener(path, "rt") as f:
         reports = json.load(f)
     return [reports] if isinstance(reports, dict) else reports
 
