@@ -77,9 +77,11 @@ impl Variant {
             self.scoring.describe(),
             self.options.describe()
         );
-        if self.river_detectors {
-            d.push_str("; river's detectors");
-        }
+        d.push_str(if self.river_detectors {
+            "; river's detectors"
+        } else {
+            "; envdrift's detectors"
+        });
         for (det, k, v) in &self.detector_params {
             d.push_str(&format!("; {det} {k} = {v}"));
         }
