@@ -10,7 +10,8 @@
 # For each agent count and mode, on a fresh daemon:
 #   1. paced run at RATE steps/s for DURATION s, every agent drifting half way: what the
 #      daemon processed (its own envdrift_steps_total), dropped and rejected; the daemon's
-#      processing rate measured between 25% and 90% of the run; publish-to-alarm latency;
+#      processing rate and its steps per second of the daemon's own CPU time, measured
+#      between 25% and 90% of the run; publish-to-alarm latency;
 #      the daemon's VmRSS before any agent and after the run (and VmHWM);
 #   2. unpaced run (loadgen as fast as it goes) for DURATION s with other agent names: the
 #      processing rate the daemon sustains when saturated, and what it dropped.
@@ -70,6 +71,9 @@ hist_q_ms() { # family q
     }'
 }
 rss_kib() { awk '/^VmRSS/ { print $2 }' "/proc/$DAEMON_PID/status"; }
+# The daemon's CPU time so far (user + system, all threads), in seconds.
+TICKS=$(getconf CLK_TCK)
+cpu_s() { awk -v hz="$TICKS" '{ sub(/^.*\) /, ""); printf "%.3f\n", ($12 + $13) / hz }' "/proc/$DAEMON_PID/stat"; }
 hwm_kib() { awk '/^VmHWM/ { print $2 }' "/proc/$DAEMON_PID/status"; }
 
 start_daemon() {
@@ -113,8 +117,9 @@ stop_daemon() {
   kill -TERM "$DAEMON_PID"; wait "$DAEMON_PID" || true; DAEMON_PID=
 }
 
-# Runs loadgen in the background and samples the daemon's step counter at 25% and 90% of
-# the run. Sets REPORT (loadgen JSON) and PROC_RATE (daemon steps/s between the samples).
+# Runs loadgen in the background and samples the daemon's step counter and CPU time at 25%
+# and 90% of the run. Sets REPORT (loadgen JSON), PROC_RATE (daemon steps/s between the
+# samples) and PER_CPU (steps per second of the daemon's own CPU time between them).
 drive() { # name rate drift_at mode_args...
   local name=$1 rate=$2 drift=$3; shift 3
   local drift_args=()
@@ -124,14 +129,15 @@ drive() { # name rate drift_at mode_args...
     >"$WORK/report.json" 2>"$WORK/loadgen.log" &
   local lg=$!
   sleep 1 # matching
-  local t1 t2 s1 s2
+  local t1 t2 s1 s2 c1 c2
   sleep "$(echo "$DURATION * 0.25" | bc -l)"
-  t1=$(date +%s.%N); s1=$(metric_sum envdrift_steps_total "agent=\"$name-")
+  t1=$(date +%s.%N); s1=$(metric_sum envdrift_steps_total "agent=\"$name-"); c1=$(cpu_s)
   sleep "$(echo "$DURATION * 0.65" | bc -l)"
-  t2=$(date +%s.%N); s2=$(metric_sum envdrift_steps_total "agent=\"$name-")
+  t2=$(date +%s.%N); s2=$(metric_sum envdrift_steps_total "agent=\"$name-"); c2=$(cpu_s)
   wait "$lg" || { cat "$WORK/loadgen.log" >&2; exit 1; }
   REPORT=$(cat "$WORK/report.json")
   PROC_RATE=$(echo "($s2 - $s1) / ($t2 - $t1)" | bc -l)
+  PER_CPU=$(echo "($s2 - $s1) / ($c2 - $c1 + 0.0005)" | bc -l)
   # Wait until the daemon has drained its queue (counter stable for 1 s, at most 120 s).
   local prev=-1 cur
   for _ in $(seq 1 120); do
@@ -158,7 +164,7 @@ for MODE in $MODES; do
   RSS1=$(rss_kib); HWM1=$(hwm_kib)
   DROPPED=$(metric_sum envdrift_dropped_messages_total)
   REJECTED=$(metric_sum envdrift_rejected_messages_total)
-  P_REPORT=$REPORT; P_RATE=$PROC_RATE; P_PROCESSED=$PROCESSED; P_DROPPED=$DROPPED
+  P_REPORT=$REPORT; P_RATE=$PROC_RATE; P_PROCESSED=$PROCESSED; P_DROPPED=$DROPPED; P_CPU=$PER_CPU
   # Inside the daemon during the paced run: the ingest queue's wait and the alarm log's
   # group commits (zeros and nulls from a daemon that does not export them).
   DAEMON=$(jq -c -n --argjson w50 "$(hist_q_ms envdrift_ingest_wait_seconds 0.5)" \
@@ -174,7 +180,7 @@ for MODE in $MODES; do
   if [[ $UNPACED == 1 ]]; then
     drive "pendulum-u" 0 none "${mode_args[@]}"
   else
-    REPORT='{"steps": 0, "steps_per_second": 0}'; PROC_RATE=0; PROCESSED=0
+    REPORT='{"steps": 0, "steps_per_second": 0}'; PROC_RATE=0; PROCESSED=0; PER_CPU=0
   fi
   U_DROPPED=$(( $(metric_sum envdrift_dropped_messages_total) - DROPPED ))
   HWM2=$(hwm_kib)
@@ -183,17 +189,20 @@ for MODE in $MODES; do
     --arg n "$N" --arg mode "$MODE" --arg rep "$rep" \
     --arg prate "$P_RATE" --arg pproc "$P_PROCESSED" --arg pdrop "$P_DROPPED" \
     --arg urate "$PROC_RATE" --arg uproc "$PROCESSED" --arg udrop "$U_DROPPED" \
+    --arg pcpu "$P_CPU" --arg ucpu "$PER_CPU" \
     --argjson daemon "$DAEMON" --arg rej "$REJECTED" --arg rss0 "$RSS0" --arg rss1 "$RSS1" --arg hwm1 "$HWM1" --arg hwm2 "$HWM2" \
     '{agents: ($n|tonumber), mode: $mode, rep: ($rep|tonumber),
       paced: {sent: $p.steps, processed: ($pproc|tonumber), dropped: ($pdrop|tonumber),
               rejected: ($rej|tonumber), sent_per_s: $p.steps_per_second,
-              processed_per_s: ($prate|tonumber), alarms: $p.alarms, latency: $p.latency,
+              processed_per_s: ($prate|tonumber), per_cpu_s: ($pcpu|tonumber),
+              alarms: $p.alarms, latency: $p.latency,
               daemon: $daemon},
       unpaced: {sent: $u.steps, processed: ($uproc|tonumber), dropped_messages: ($udrop|tonumber),
-                sent_per_s: $u.steps_per_second, processed_per_s: ($urate|tonumber)},
+                sent_per_s: $u.steps_per_second, processed_per_s: ($urate|tonumber),
+                per_cpu_s: ($ucpu|tonumber)},
       rss_kib: {before: ($rss0|tonumber), after_paced: ($rss1|tonumber),
                 hwm_paced: ($hwm1|tonumber), hwm_unpaced: ($hwm2|tonumber)}}' | tee -a "$OUT" |
-  jq -r '"\(.agents) agents \(.mode): paced sent \(.paced.sent) processed \(.paced.processed) dropped \(.paced.dropped) rejected \(.paced.rejected), daemon \(.paced.processed_per_s|floor)/s; alarms \(.paced.alarms) latency p50 \(.paced.latency.p50_ms) p99 \(.paced.latency.p99_ms) ms (ingest wait p50 <= \(.paced.daemon.ingest_wait_p50_ms_le) p99 <= \(.paced.daemon.ingest_wait_p99_ms_le) ms, \(.paced.daemon.alarms) alarms in \(.paced.daemon.log_commits) commits, commit p99 <= \(.paced.daemon.commit_p99_ms_le) ms, publishing a group p99 <= \(.paced.daemon.publish_p99_ms_le) ms, writer queue full \(.paced.daemon.alarm_queue_full) times); unpaced sent \(.unpaced.sent_per_s|floor)/s daemon \(.unpaced.processed_per_s|floor)/s dropped msgs \(.unpaced.dropped_messages); RSS \(.rss_kib.before) -> \(.rss_kib.after_paced) KiB (hwm \(.rss_kib.hwm_paced), unpaced hwm \(.rss_kib.hwm_unpaced))"'
+  jq -r '"\(.agents) agents \(.mode): paced sent \(.paced.sent) processed \(.paced.processed) dropped \(.paced.dropped) rejected \(.paced.rejected), daemon \(.paced.processed_per_s|floor)/s (\(.paced.per_cpu_s|floor) per daemon CPU-s); alarms \(.paced.alarms) latency p50 \(.paced.latency.p50_ms) p99 \(.paced.latency.p99_ms) ms (ingest wait p50 <= \(.paced.daemon.ingest_wait_p50_ms_le) p99 <= \(.paced.daemon.ingest_wait_p99_ms_le) ms, \(.paced.daemon.alarms) alarms in \(.paced.daemon.log_commits) commits, commit p99 <= \(.paced.daemon.commit_p99_ms_le) ms, publishing a group p99 <= \(.paced.daemon.publish_p99_ms_le) ms, writer queue full \(.paced.daemon.alarm_queue_full) times); unpaced sent \(.unpaced.sent_per_s|floor)/s daemon \(.unpaced.processed_per_s|floor)/s (\(.unpaced.per_cpu_s|floor) per daemon CPU-s) dropped msgs \(.unpaced.dropped_messages); RSS \(.rss_kib.before) -> \(.rss_kib.after_paced) KiB (hwm \(.rss_kib.hwm_paced), unpaced hwm \(.rss_kib.hwm_unpaced))"'
 done
 done
 done
