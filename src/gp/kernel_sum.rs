@@ -76,24 +76,55 @@ mod v3 {
     /// Below this the result is flushed to 0: `exp(-708)` is 3.3e-308, near f64's smallest
     /// normal (2.2e-308), far below any weight's ulp.
     const MIN_ARG: f64 = -708.0;
+    /// `1 / k!` for k = 0 to 13: the Taylor coefficients of `e^r`.
+    const INV_FACTORIAL: [f64; 14] = [
+        1.0,
+        1.0,
+        0.5,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+        1.0 / 6_227_020_800.0,
+    ];
+
+    /// Inducing points per block of the dimension-major loop: 16 vectors of partial
+    /// distances, which stay in the core's first-level cache between the dimensions.
+    const BLOCK: usize = 16;
 
     #[inline(always)]
     pub fn sum(simd: V3, z: &[f64], x: &[f64], il: &[f64], alpha: &[f64]) -> f64 {
         let mp = alpha.len();
-        let mut acc = simd.splat_f64x4(0.0);
-        let mut j = 0;
-        while j + super::LANES <= mp {
-            let mut r = simd.splat_f64x4(0.0);
+        let zero = simd.splat_f64x4(0.0);
+        let mut acc = zero;
+        let mut j0 = 0;
+        while j0 + super::LANES <= mp {
+            let nb = ((mp - j0) / super::LANES).min(BLOCK);
+            // Dimension-major, as the floor kernel: for each dimension one broadcast of the
+            // scaled input, then the block's points in independent lanes, each partial
+            // distance its own chain of multiply-adds (the scalar path rounds by
+            // multiply-then-add, a few ulp of the distance apart).
+            let mut r = [zero; BLOCK];
             for (k, (&xk, &ilk)) in x.iter().zip(il).enumerate() {
-                let zk = load(&z[k * mp + j..k * mp + j + 4]);
-                let t = simd.sub_f64x4(simd.splat_f64x4(xk * ilk), zk);
-                // Multiply, then add (no FMA): the distance rounds exactly as the scalar
-                // path's, so the two differ only by the exponential and the summation order.
-                r = simd.add_f64x4(r, simd.mul_f64x4(t, t));
+                let xs = simd.splat_f64x4(xk * ilk);
+                let row = &z[k * mp + j0..k * mp + j0 + nb * super::LANES];
+                for (rb, zb) in r.iter_mut().zip(row.chunks_exact(super::LANES)) {
+                    let t = simd.sub_f64x4(xs, load(zb));
+                    *rb = simd.mul_add_f64x4(t, t, *rb);
+                }
             }
-            let e = exp(simd, simd.mul_f64x4(simd.splat_f64x4(-0.5), r));
-            acc = simd.mul_add_f64x4(load(&alpha[j..j + 4]), e, acc);
-            j += super::LANES;
+            let weights = &alpha[j0..j0 + nb * super::LANES];
+            for (rb, ab) in r.iter().zip(weights.chunks_exact(super::LANES)) {
+                let e = exp(simd, simd.mul_f64x4(simd.splat_f64x4(-0.5), *rb));
+                acc = simd.mul_add_f64x4(load(ab), e, acc);
+            }
+            j0 += nb * super::LANES;
         }
         let a: [f64; 4] = pulp::cast(acc);
         (a[0] + a[1]) + (a[2] + a[3])
@@ -118,9 +149,16 @@ mod v3 {
         (a[0] + a[1]) + (a[2] + a[3])
     }
 
+    /// Four consecutive values as one vector: one bounds check, then a 32-byte copy that
+    /// compiles to one unaligned vector load (four indexed reads, each with its own check,
+    /// did not combine into one).
     #[inline(always)]
     fn load(s: &[f64]) -> f64x4 {
-        f64x4(s[0], s[1], s[2], s[3])
+        let a: [f64; 4] = match s.first_chunk::<4>() {
+            Some(a) => *a,
+            None => [0.0; 4],
+        };
+        pulp::cast(a)
     }
 
     /// `e^x` for `x <= 0` (and moderately positive `x`), four lanes.
@@ -131,27 +169,22 @@ mod v3 {
         let n = simd.round_f64x4(simd.mul_f64x4(x, simd.splat_f64x4(LOG2E)));
         let r = simd.negate_mul_add_f64x4(n, simd.splat_f64x4(LN2_HI), x);
         let r = simd.negate_mul_add_f64x4(n, simd.splat_f64x4(LN2_LO), r);
-        // e^r, |r| <= ln2/2: Horner on 1/k!, k = 13 down to 0.
-        const C: [f64; 14] = [
-            1.0 / 6_227_020_800.0,
-            1.0 / 479_001_600.0,
-            1.0 / 39_916_800.0,
-            1.0 / 3_628_800.0,
-            1.0 / 362_880.0,
-            1.0 / 40_320.0,
-            1.0 / 5_040.0,
-            1.0 / 720.0,
-            1.0 / 120.0,
-            1.0 / 24.0,
-            1.0 / 6.0,
-            0.5,
-            1.0,
-            1.0,
-        ];
-        let mut p = simd.splat_f64x4(C[0]);
-        for &c in &C[1..] {
-            p = simd.mul_add_f64x4(p, r, simd.splat_f64x4(c));
-        }
+        // e^r, |r| <= ln2/2: the Taylor polynomial to degree 13, by Estrin's scheme (pairs
+        // of terms, then pairs of pairs in r^2, r^4, r^8), whose dependency chain is four
+        // multiply-adds deep rather than Horner's thirteen: the exponentials of neighbouring
+        // lanes' chunks then overlap instead of waiting on each other.
+        let c = |k: usize| simd.splat_f64x4(INV_FACTORIAL[k]);
+        let r2 = simd.mul_f64x4(r, r);
+        let r4 = simd.mul_f64x4(r2, r2);
+        let r8 = simd.mul_f64x4(r4, r4);
+        let q = |k: usize| simd.mul_add_f64x4(c(k + 1), r, c(k));
+        let (q0, q1, q2, q3, q4, q5, q6) = (q(0), q(2), q(4), q(6), q(8), q(10), q(12));
+        let s0 = simd.mul_add_f64x4(q1, r2, q0);
+        let s1 = simd.mul_add_f64x4(q3, r2, q2);
+        let s2 = simd.mul_add_f64x4(q5, r2, q4);
+        let t0 = simd.mul_add_f64x4(s1, r4, s0);
+        let t1 = simd.mul_add_f64x4(q6, r4, s2);
+        let p = simd.mul_add_f64x4(t1, r8, t0);
         // 2^n: n + 1023 in the exponent field. n is a whole number in [-1022, 1024): adding
         // 2^52 + 1023 puts n + 1023 in the low mantissa bits exactly.
         let biased = simd.add_f64x4(n, simd.splat_f64x4(4_503_599_627_370_496.0 + 1023.0));
