@@ -54,7 +54,8 @@ def main() -> None:
                         "--out", str(data)], check=True, stdout=subprocess.DEVNULL)
         subprocess.run([a.example, "gp-action", "3", "1", "100", "0", str(model)], check=True,
                        stdout=subprocess.DEVNULL)
-        common = ["replay", "--data", str(data), "--detector", "adwin"]
+        # river's ADWIN in every build, so builds with other detector defaults compare alike.
+        common = ["replay", "--data", str(data), "--detector", "adwin", "--param", "delta=0.002"]
         cases = {
             "model_free": [a.bin, *common, "--monitor", "avg-reward", "--mu", "-150", "--sigma", "80"],
             "gp_action": [a.bin, *common, "--model", str(model)],

@@ -16,7 +16,7 @@ use envdrift::model::{MonitorKind, synthetic_snapshot};
 use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions};
 
 fn bench(c: &mut Criterion) {
-    for (obs_dim, action_dim) in [(3usize, 1usize), (11, 2)] {
+    for (obs_dim, action_dim) in [(3usize, 1usize), (6, 1), (11, 2)] {
         let d = 2 * obs_dim;
         let snap =
             synthetic_snapshot(MonitorKind::GpAction, obs_dim, action_dim, 100, 1).expect("model");

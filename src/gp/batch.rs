@@ -29,6 +29,14 @@ pub const BATCH_INPUTS: usize = 64;
 /// measured faster (16) at both widths.
 pub const BATCH_MIN_INPUTS: usize = 16;
 
+/// Below this many GP features a batch is predicted one input at a time. What the product
+/// saves is the distance loop, and since the one-input kernel runs dimension-major
+/// (`kernel_sum.rs`) a narrow model has too little of it left: measured per input
+/// (`benches/gp_step.rs`, `gp_mean_batch`, m = 100, quiet machine), at d = 6 one at a time was
+/// 3-11% faster than the batch at 16, 64 and 256 inputs, at d = 12 the batch 6-38% faster,
+/// at d = 22 1.4-1.9 times. The threshold sits between the two measured widths.
+pub const BATCH_MIN_FEATURES: usize = 8;
+
 /// Scratch for [`GpModel::predict_mean_batch`], sized once for a model and a largest batch:
 /// a batch of up to `capacity` inputs allocates nothing.
 #[derive(Debug, Clone)]

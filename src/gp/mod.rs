@@ -20,7 +20,7 @@ mod model;
 mod sparse_gp;
 mod standardize;
 
-pub use batch::{BATCH_INPUTS, BATCH_MIN_INPUTS, MeanBatch};
+pub use batch::{BATCH_INPUTS, BATCH_MIN_FEATURES, BATCH_MIN_INPUTS, MeanBatch};
 pub use cholesky::{JITTER_START, cholesky_jittered};
 pub use kernel::SeArd;
 pub use model::GpModel;

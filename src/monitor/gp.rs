@@ -6,7 +6,7 @@ use super::{
 };
 use crate::data::TransitionRef;
 use crate::detect::{DriftDirection, StateError};
-use crate::gp::{BATCH_INPUTS, BATCH_MIN_INPUTS};
+use crate::gp::{BATCH_INPUTS, BATCH_MIN_FEATURES, BATCH_MIN_INPUTS};
 use crate::model::{LabelTransform, MonitorKind, ScoreSettings};
 
 /// The one definition of the GP monitors' regression problems, shared by the monitors and the
@@ -98,8 +98,8 @@ impl GpMonitor {
 impl GpMonitor {
     /// [`Monitor::score_many`] for at most [`BATCH_INPUTS`] transitions: the checks and the
     /// episode counting row by row as [`Monitor::score`] does them, then one batched
-    /// prediction (or, under [`BATCH_MIN_INPUTS`] rows, one at a time), then the scores. If
-    /// any score is not finite, the chunk is scored again one transition at a time from the
+    /// prediction (or, under [`BATCH_MIN_INPUTS`] rows or [`BATCH_MIN_FEATURES`] features, one
+    /// at a time), then the scores. If any score is not finite, the chunk is scored again one transition at a time from the
     /// state before it, so the results and the episode count are exactly `score`'s.
     fn score_chunk(
         &mut self,
@@ -144,7 +144,7 @@ impl GpMonitor {
             b.rows.push(i);
         }
         let n = b.rows.len();
-        let predicted = if n >= BATCH_MIN_INPUTS {
+        let predicted = if n >= BATCH_MIN_INPUTS && gp.feature_dim() >= BATCH_MIN_FEATURES {
             let GpBatch {
                 mean,
                 inputs,
@@ -420,8 +420,12 @@ mod tests {
         assert!(mon.score(&transition(&o, &a, &o, false)).unwrap().is_none());
     }
 
-    /// Transitions of a 3-observation, 1-action agent: episodes of 7, some of them rejects
-    /// (a short observation, a NaN).
+    /// Observations per transition of [`run`]: ten GP features for GPAction, enough for the
+    /// batched path ([`BATCH_MIN_FEATURES`]).
+    const OBS: usize = 5;
+
+    /// Transitions of an [`OBS`]-observation, 1-action agent: episodes of 7, some of them
+    /// rejects (a short observation, a NaN).
     /// Observation, action, next observation, episode end.
     type Row = (Vec<f64>, Vec<f64>, Vec<f64>, bool);
 
@@ -435,7 +439,7 @@ mod tests {
         };
         (0..n)
             .map(|i| {
-                let mut obs: Vec<f64> = (0..3).map(|_| next()).collect();
+                let mut obs: Vec<f64> = (0..OBS).map(|_| next()).collect();
                 let next_obs: Vec<f64> = obs.iter().map(|x| x + 0.1 * next()).collect();
                 let action = vec![next()];
                 if i % 37 == 5 {
@@ -453,7 +457,7 @@ mod tests {
     fn scoring_many_at_once_is_scoring_each_in_turn() {
         let m = {
             let mut s =
-                crate::model::synthetic_snapshot(MonitorKind::GpAction, 3, 1, 20, 4).unwrap();
+                crate::model::synthetic_snapshot(MonitorKind::GpAction, OBS, 1, 20, 4).unwrap();
             s.score = ScoreSettings {
                 skip_after_reset: 2,
                 ..ScoreSettings::PAPER
@@ -505,9 +509,9 @@ mod tests {
             )
             .unwrap()
         };
-        // Three inputs and 20 points, five inputs and 20, three and 40: three shapes.
-        let models = [model(3, 20), model(5, 20), model(3, 40)];
-        let runs: Vec<Vec<_>> = [3usize, 5, 3]
+        // Ten features and 20 points, fourteen and 20, ten and 40: three shapes.
+        let models = [model(5, 20), model(7, 20), model(5, 40)];
+        let runs: Vec<Vec<_>> = [5usize, 7, 5]
             .iter()
             .map(|&obs| {
                 run(100)
@@ -552,19 +556,20 @@ mod tests {
     fn a_pipeline_stepping_many_raises_what_stepping_each_raises() {
         use crate::detect::DetectorSpec;
         use crate::monitor::{Pipeline, PipelineOptions};
-        let m = model_with(ScoreSettings::PAPER);
+        let m = {
+            let mut s =
+                crate::model::synthetic_snapshot(MonitorKind::GpAction, OBS, 2, 8, 11).unwrap();
+            s.score = ScoreSettings::PAPER;
+            LoadedModel::new(s).unwrap()
+        };
         let spec = DetectorSpec::parse("page-hinkley", &[]).unwrap();
         // Steady, then actions far from what the dynamics imply: alarms.
         let data: Vec<_> = run(400)
             .into_iter()
             .enumerate()
             .map(|(i, (o, a, n, end))| {
-                let mut o2 = o.clone();
-                o2.resize(2, 0.1);
-                let mut n2 = n.clone();
-                n2.resize(2, 0.1);
                 let shift = if i >= 200 { 3.0 } else { 0.0 };
-                (o2, vec![a[0] + shift, a[0] - shift], n2, end)
+                (o, vec![a[0] + shift, a[0] - shift], n, end)
             })
             .collect();
         let trs: Vec<TransitionRef<'_>> = data
