@@ -1042,8 +1042,17 @@ impl Sink for AgentSink<'_> {
     }
 
     fn transitions(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
-        // Admission first, in order (it tracks `t`), then the admitted steps in maximal
-        // consecutive runs: usually the whole run.
+        // The decoders hand over at most SINK_RUN at once; a longer slice goes in pieces.
+        for (trs, metas) in trs.chunks(SINK_RUN).zip(metas.chunks(SINK_RUN)) {
+            self.run_of(trs, metas);
+        }
+    }
+}
+
+impl AgentSink<'_> {
+    /// At most [`SINK_RUN`] steps: admission first, in order (it tracks `t`), then the
+    /// admitted steps in maximal consecutive runs, usually the whole of them.
+    fn run_of(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
         let mut admitted = [false; SINK_RUN];
         for ((ok, tr), meta) in admitted.iter_mut().zip(trs).zip(metas) {
             *ok = self.admit(tr, *meta);
