@@ -1027,29 +1027,7 @@ impl AgentSink<'_> {
             .0
             .observe(start.elapsed().as_secs_f64() / trs.len().max(1) as f64);
     }
-}
 
-impl Sink for AgentSink<'_> {
-    fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display) {
-        self.metrics.reject(reason);
-        self.log.warn(reason, self.agent, detail);
-    }
-
-    fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
-        if self.admit(tr, meta) {
-            self.score_one(tr, meta.t);
-        }
-    }
-
-    fn transitions(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
-        // The decoders hand over at most SINK_RUN at once; a longer slice goes in pieces.
-        for (trs, metas) in trs.chunks(SINK_RUN).zip(metas.chunks(SINK_RUN)) {
-            self.run_of(trs, metas);
-        }
-    }
-}
-
-impl AgentSink<'_> {
     /// At most [`SINK_RUN`] steps: admission first, in order (it tracks `t`), then the
     /// admitted steps in maximal consecutive runs, usually the whole of them.
     fn run_of(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
@@ -1071,6 +1049,26 @@ impl AgentSink<'_> {
                 _ => {}
             }
             at = end;
+        }
+    }
+}
+
+impl Sink for AgentSink<'_> {
+    fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display) {
+        self.metrics.reject(reason);
+        self.log.warn(reason, self.agent, detail);
+    }
+
+    fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
+        if self.admit(tr, meta) {
+            self.score_one(tr, meta.t);
+        }
+    }
+
+    fn transitions(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
+        // The decoders hand over at most SINK_RUN at once; a longer slice goes in pieces.
+        for (trs, metas) in trs.chunks(SINK_RUN).zip(metas.chunks(SINK_RUN)) {
+            self.run_of(trs, metas);
         }
     }
 }
@@ -1145,10 +1143,10 @@ detector = { kind = "adwin" }
     }
 
     /// The alarms (monitor, step, score) and rejections of an engine with a GPAction and an
-    /// AveStepRew monitor fed `steps` in binary batches of `batch`.
+    /// AveStepRew monitor fed `input` in binary batches of `batch`.
     fn run_batched(
         model: &std::path::Path,
-        steps: &[crate::data::Transition],
+        input: &[crate::data::Transition],
         batch: usize,
     ) -> (Vec<(String, u64, f64)>, u64, [u64; 2]) {
         let text = format!(
@@ -1182,7 +1180,7 @@ detector = {{ kind = "page-hinkley", threshold = 5.0 }}
             Arc::new(AgentsView::default()),
             tx,
         );
-        for chunk in steps.chunks(batch) {
+        for chunk in input.chunks(batch) {
             let bytes = wire::encode_binary_steps(chunk).unwrap();
             e.handle("envdrift/x-1/step", true, &bytes);
         }
@@ -1191,12 +1189,11 @@ detector = {{ kind = "page-hinkley", threshold = 5.0 }}
         alarms.sort_by(|a, b| (&a.0, a.1).cmp(&(&b.0, b.1)));
         let rejected =
             rejected(&metrics, Reason::NonFinite) + rejected(&metrics, Reason::DuplicateT);
-        let counts = [steps_of(&metrics, "gp"), steps_of(&metrics, "reward")];
+        let counts = [
+            steps(&metrics, "x-1", "gp"),
+            steps(&metrics, "x-1", "reward"),
+        ];
         (alarms, rejected, counts)
-    }
-
-    fn steps_of(m: &Metrics, monitor: &str) -> u64 {
-        steps(m, "x-1", monitor)
     }
 
     #[test]

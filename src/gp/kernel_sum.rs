@@ -1,13 +1,13 @@
 //! The predictive mean's inner sum, `sum_j alpha_j exp(-r_j / 2)` with
 //! `r_j = sum_k (x_k - z_kj)^2`, over inducing points laid out dimension-major and padded to a
-//! multiple of [`LANES`]: the distances accumulate over four points at once in independent
-//! SIMD lanes, and the exponential is evaluated four at a time.
+//! multiple of [`LANES`]: the distances accumulate dimension by dimension over blocks of 64
+//! points, four to a SIMD register, and the exponential is evaluated four at a time.
 //!
 //! Runtime CPU dispatch through `pulp` (faer's SIMD layer): AVX2 + FMA when the CPU has them
 //! (`pulp::x86::V3`), else a scalar loop over the same layout. The vector exponential is ours
 //! (pulp has none): range reduction `x = n ln 2 + r`, `|r| <= ln 2 / 2`, a degree-13 Taylor
-//! polynomial for `e^r` (truncation below 1e-17 relative), and `2^n` built in the exponent
-//! bits. Its error is a few ulp, against `f64::exp`'s correctly rounded-or-so result; the
+//! polynomial for `e^r` by Estrin's scheme (truncation below 1e-17 relative), and `2^n` built
+//! in the exponent bits. Its error is a few ulp, against `f64::exp`'s correctly rounded-or-so result; the
 //! agreement of whole predictions with the scalar path is tested at 1e-12 relative.
 
 /// Inducing points per vector: the cache is padded to a multiple of this.

@@ -99,8 +99,9 @@ impl GpMonitor {
     /// [`Monitor::score_many`] for at most [`BATCH_INPUTS`] transitions: the checks and the
     /// episode counting row by row as [`Monitor::score`] does them, then one batched
     /// prediction (or, under [`BATCH_MIN_INPUTS`] rows or [`BATCH_MIN_FEATURES`] features, one
-    /// at a time), then the scores. If any score is not finite, the chunk is scored again one transition at a time from the
-    /// state before it, so the results and the episode count are exactly `score`'s.
+    /// at a time), then the scores. If any score is not finite, the chunk is scored again one
+    /// transition at a time from the state before it, so the results and the episode count
+    /// are exactly `score`'s.
     fn score_chunk(
         &mut self,
         chunk: &[TransitionRef<'_>],
@@ -332,10 +333,24 @@ mod tests {
         }
     }
 
-    fn model_with(score: ScoreSettings) -> Arc<LoadedModel> {
-        let mut s = crate::model::synthetic_snapshot(MonitorKind::GpAction, 2, 2, 8, 11).unwrap();
+    /// A synthetic GPAction model of `obs` observations, `action` actions and `points`
+    /// inducing points, scored as `score` says.
+    fn model_of(
+        obs: usize,
+        action: usize,
+        points: usize,
+        seed: u64,
+        score: ScoreSettings,
+    ) -> Arc<LoadedModel> {
+        let mut s =
+            crate::model::synthetic_snapshot(MonitorKind::GpAction, obs, action, points, seed)
+                .unwrap();
         s.score = score;
         LoadedModel::new(s).unwrap()
+    }
+
+    fn model_with(score: ScoreSettings) -> Arc<LoadedModel> {
+        model_of(2, 2, 8, 11, score)
     }
 
     #[test]
@@ -455,15 +470,11 @@ mod tests {
 
     #[test]
     fn scoring_many_at_once_is_scoring_each_in_turn() {
-        let m = {
-            let mut s =
-                crate::model::synthetic_snapshot(MonitorKind::GpAction, OBS, 1, 20, 4).unwrap();
-            s.score = ScoreSettings {
-                skip_after_reset: 2,
-                ..ScoreSettings::PAPER
-            };
-            LoadedModel::new(s).unwrap()
+        let score = ScoreSettings {
+            skip_after_reset: 2,
+            ..ScoreSettings::PAPER
         };
+        let m = model_of(OBS, 1, 20, 4, score);
         let data = run(300);
         let trs: Vec<TransitionRef<'_>> = data
             .iter()
@@ -503,12 +514,7 @@ mod tests {
 
     #[test]
     fn one_scratch_serves_models_of_different_shapes_in_turn() {
-        let model = |obs, points| {
-            LoadedModel::new(
-                crate::model::synthetic_snapshot(MonitorKind::GpAction, obs, 1, points, 7).unwrap(),
-            )
-            .unwrap()
-        };
+        let model = |obs, points| model_of(obs, 1, points, 7, ScoreSettings::PAPER);
         // Ten features and 20 points, fourteen and 20, ten and 40: three shapes.
         let models = [model(5, 20), model(7, 20), model(5, 40)];
         let runs: Vec<Vec<_>> = [5usize, 7, 5]
@@ -556,12 +562,7 @@ mod tests {
     fn a_pipeline_stepping_many_raises_what_stepping_each_raises() {
         use crate::detect::DetectorSpec;
         use crate::monitor::{Pipeline, PipelineOptions};
-        let m = {
-            let mut s =
-                crate::model::synthetic_snapshot(MonitorKind::GpAction, OBS, 2, 8, 11).unwrap();
-            s.score = ScoreSettings::PAPER;
-            LoadedModel::new(s).unwrap()
-        };
+        let m = model_of(OBS, 2, 8, 11, ScoreSettings::PAPER);
         let spec = DetectorSpec::parse("page-hinkley", &[]).unwrap();
         // Steady, then actions far from what the dynamics imply: alarms.
         let data: Vec<_> = run(400)
