@@ -49,6 +49,30 @@ pub fn weighted_gaussian_sum(cross: &[f64], znorm: &[f64], xnorm: f64, alpha: &[
         .sum()
 }
 
+/// `v[j] <- s * exp(-v[j] / 2)` for squared scaled distances `v[j] >= 0`: a column of a fit's
+/// `k(Z, X)` (`train::kernel_grad`), whose `m x n` exponentials were the largest single cost
+/// of a fit after the matrix products, glibc's scalar `exp` taking 15% of it. Four at a time
+/// on AVX2 + FMA, the same exponential as the predictive mean's; scalar elsewhere and for the
+/// tail. A distance whose exponential underflows gives exactly 0 on both paths.
+pub fn scaled_gaussians(v: &mut [f64], s: f64) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if let Some(simd) = pulp::x86::V3::try_new() {
+        done = simd.vectorize(|| v3::scaled_gaussians(simd, v, s));
+    }
+    for r in v.iter_mut().skip(done) {
+        // glibc's underflow path is ~50x slower than its normal one; the value is 0 anyway.
+        *r = if *r < SCALAR_UNDERFLOW {
+            s * (-0.5 * *r).exp()
+        } else {
+            0.0
+        };
+    }
+}
+
+/// Squared distances beyond this give `exp(-r/2) < 1e-304`: taken as exactly 0.
+const SCALAR_UNDERFLOW: f64 = 1400.0;
+
 /// The same sum, one point at a time: the fallback on CPUs without AVX2 and FMA.
 pub fn scalar(z: &[f64], x: &[f64], il: &[f64], alpha: &[f64]) -> f64 {
     let mp = alpha.len();
@@ -149,6 +173,19 @@ mod v3 {
         (a[0] + a[1]) + (a[2] + a[3])
     }
 
+    /// Whole vectors of `v` as [`super::scaled_gaussians`] says; returns how many values it did.
+    #[inline(always)]
+    pub fn scaled_gaussians(simd: V3, v: &mut [f64], s: f64) -> usize {
+        let (half, scale) = (simd.splat_f64x4(-0.5), simd.splat_f64x4(s));
+        let whole = v.len() - v.len() % super::LANES;
+        for c in v.chunks_exact_mut(super::LANES) {
+            let e = exp(simd, simd.mul_f64x4(half, load(c)));
+            let out: [f64; 4] = pulp::cast(simd.mul_f64x4(scale, e));
+            c.copy_from_slice(&out);
+        }
+        whole
+    }
+
     /// Four consecutive values as one vector: one bounds check, then a 32-byte copy that
     /// compiles to one unaligned vector load (four indexed reads, each with its own check,
     /// did not combine into one).
@@ -242,6 +279,23 @@ mod tests {
                 assert!(
                     (v - s).abs() <= 1e-13 * scale,
                     "m {m} d {d} seed {seed}: {v} vs {s}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn scaled_gaussians_match_the_scalar_exponential() {
+        for len in 0..11 {
+            let mut v: Vec<f64> = (0..len).map(|i| (i * i) as f64 * 0.73).collect();
+            v.extend([0.0, 1e-300, 1399.0, 1401.0, 1500.0, 5e3]);
+            let want: Vec<f64> = v.iter().map(|r| 2.5 * (-0.5 * r).exp()).collect();
+            scaled_gaussians(&mut v, 2.5);
+            for (g, w) in v.iter().zip(&want) {
+                // Below exp(-700) a path may give 0 where the exponential is subnormal.
+                assert!(
+                    (g - w).abs() <= 4.0 * f64::EPSILON * w || (*w < 1e-300 && *g < 1e-300),
+                    "{g} vs {w}"
                 );
             }
         }

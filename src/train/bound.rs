@@ -17,7 +17,7 @@ use faer::linalg::matmul::matmul;
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 use crate::gp::GpError;
 
@@ -41,16 +41,10 @@ pub struct BoundGrads {
 struct Factors {
     /// `chol(Kmm)`, lower, full matrix with zeros above the diagonal.
     l: Mat<f64>,
-    /// `L^-1 Kmn / s`, `m x n`.
-    a: Mat<f64>,
-    /// `I + A A^T`.
-    b: Mat<f64>,
     /// `chol(B)`, lower.
     lb: Mat<f64>,
     /// `LB^-1 A r / s`.
     c: Mat<f64>,
-    /// `r = y - mean`, `n x 1`.
-    r: Mat<f64>,
 }
 
 fn check(kmm: MatRef<'_, f64>, kmn: MatRef<'_, f64>, y: &[f64], noise: f64) -> Result<(), GpError> {
@@ -76,6 +70,10 @@ fn check(kmm: MatRef<'_, f64>, kmn: MatRef<'_, f64>, y: &[f64], noise: f64) -> R
             got: y.len(),
         });
     }
+    check_noise(noise)
+}
+
+fn check_noise(noise: f64) -> Result<(), GpError> {
     if !(noise.is_finite() && noise > 0.0) {
         return Err(GpError::NotPositive {
             what: "noise",
@@ -85,50 +83,94 @@ fn check(kmm: MatRef<'_, f64>, kmn: MatRef<'_, f64>, y: &[f64], noise: f64) -> R
     Ok(())
 }
 
-fn factorise(
-    kmm: MatRef<'_, f64>,
-    kmn: MatRef<'_, f64>,
-    y: &[f64],
-    mean: f64,
+/// `chol(X)`, lower, as a full matrix with zeros above the diagonal.
+pub fn cholesky(x: MatRef<'_, f64>) -> Result<Mat<f64>, GpError> {
+    Ok(x.llt(faer::Side::Lower)
+        .map_err(|_| GpError::NotPositiveDefinite { jitter: 0.0 })?
+        .L()
+        .to_owned())
+}
+
+/// The sums over rows that the bound takes from its first pass, for one block of rows or,
+/// added up, for all of them. With `A = L^-1 Kmn / s` and `r = y - c`: `A A^T`, `A r`, `|r|^2`
+/// and `|A|_F^2`. Only these `m x m` and `m` sized sums cross between blocks, so a fit can
+/// evaluate its rows in blocks on several threads (`super::blocks`) and add the blocks' sums
+/// in a fixed order: the result does not depend on the number of threads.
+#[derive(Debug, Clone)]
+pub struct RowSums {
+    aat: Mat<f64>,
+    ar: Mat<f64>,
+    rr: f64,
+    a_fro2: f64,
+}
+
+impl RowSums {
+    /// The sums of one block: `kmn` holds its columns of `Kmn`, `y` its targets; `a` (the same
+    /// shape as `kmn`) is scratch and is left holding the block's `A`.
+    pub fn of_block(
+        l: MatRef<'_, f64>,
+        kmn: MatRef<'_, f64>,
+        y: &[f64],
+        mean: f64,
+        inv_s: f64,
+        mut a: MatMut<'_, f64>,
+    ) -> Self {
+        let m = kmn.nrows();
+        a.copy_from(kmn);
+        solve_lower_triangular_in_place(l, a.as_mut(), Par::Seq);
+        a *= faer::Scale(inv_s);
+        let mut aat = Mat::<f64>::zeros(m, m);
+        matmul(
+            aat.as_mut(),
+            Accum::Replace,
+            a.as_ref(),
+            a.as_ref().transpose(),
+            1.0,
+            Par::Seq,
+        );
+        let r = Mat::from_fn(y.len(), 1, |i, _| y[i] - mean);
+        let mut ar = Mat::<f64>::zeros(m, 1);
+        matmul(
+            ar.as_mut(),
+            Accum::Replace,
+            a.as_ref(),
+            r.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        Self {
+            aat,
+            ar,
+            rr: r.squared_norm_l2(),
+            a_fro2: a.as_ref().squared_norm_l2(),
+        }
+    }
+
+    /// Adds another block's sums.
+    pub fn add(&mut self, other: &Self) {
+        self.aat += &other.aat;
+        self.ar += &other.ar;
+        self.rr += other.rr;
+        self.a_fro2 += other.a_fro2;
+    }
+}
+
+/// The bound once every row's [`RowSums`] are in: its value, `dL/dKmm`, and what the second
+/// pass over the rows needs for `dL/dKmn`.
+#[derive(Debug, Clone)]
+pub struct Solved {
+    pub value: f64,
+    pub d_kmm: Mat<f64>,
+    /// `w = P^-1 Kmn r / s2`: the predictive weights, `mean(x) = c + k(x, Z) w`.
+    w: Mat<f64>,
+    /// `Kmm^-1 - P^-1`.
+    m1: Mat<f64>,
     noise: f64,
-) -> Result<Factors, GpError> {
-    check(kmm, kmn, y, noise)?;
-    let (m, n) = kmn.shape();
-    let l = kmm
-        .llt(faer::Side::Lower)
-        .map_err(|_| GpError::NotPositiveDefinite { jitter: 0.0 })?
-        .L()
-        .to_owned();
-    let inv_s = 1.0 / noise.sqrt();
-    let mut a = kmn.to_owned();
-    solve_lower_triangular_in_place(l.as_ref(), a.as_mut(), Par::Seq);
-    a *= faer::Scale(inv_s);
-    let mut b = Mat::<f64>::identity(m, m);
-    matmul(
-        b.as_mut(),
-        Accum::Add,
-        a.as_ref(),
-        a.transpose(),
-        1.0,
-        Par::Seq,
-    );
-    let lb = b
-        .llt(faer::Side::Lower)
-        .map_err(|_| GpError::NotPositiveDefinite { jitter: 0.0 })?
-        .L()
-        .to_owned();
-    let r = Mat::from_fn(n, 1, |i, _| y[i] - mean);
-    let mut c = Mat::<f64>::zeros(m, 1);
-    matmul(
-        c.as_mut(),
-        Accum::Replace,
-        a.as_ref(),
-        r.as_ref(),
-        inv_s,
-        Par::Seq,
-    );
-    solve_lower_triangular_in_place(lb.as_ref(), c.as_mut(), Par::Seq);
-    Ok(Factors { l, a, b, lb, c, r })
+    n: usize,
+    m: usize,
+    tr_b_inv: f64,
+    a_fro2: f64,
+    kdiag: f64,
 }
 
 /// `L^-T X L^-1` for symmetric `X`, symmetrised against rounding.
@@ -141,8 +183,182 @@ fn sandwich_inv(l: MatRef<'_, f64>, x: Mat<f64>) -> Mat<f64> {
     Mat::from_fn(m, m, |i, j| 0.5 * (u[(i, j)] + u[(j, i)]))
 }
 
-/// Evaluates the bound and its gradient. `kmm` must already carry the jitter the model uses;
-/// `knn_diag` is `k(x_i, x_i)` for every row.
+/// Factorises `B = I + A A^T` from all rows' sums and evaluates the bound: `l` is `chol(Kmm)`
+/// (with the model's jitter), `kdiag` the sum of `k(x_i, x_i)` over the `n` rows.
+pub fn solve(
+    l: MatRef<'_, f64>,
+    sums: &RowSums,
+    kdiag: f64,
+    n: usize,
+    noise: f64,
+) -> Result<Solved, GpError> {
+    check_noise(noise)?;
+    let m = l.nrows();
+    if sums.aat.nrows() != m {
+        return Err(GpError::Dimension {
+            what: "row sums",
+            expected: m,
+            got: sums.aat.nrows(),
+        });
+    }
+    let nf = n as f64;
+    let inv_s = 1.0 / noise.sqrt();
+    let eye = Mat::<f64>::identity(m, m);
+    let b = &eye + &sums.aat;
+    let lb = cholesky(b.as_ref())?;
+    let mut c = &sums.ar * faer::Scale(inv_s);
+    solve_lower_triangular_in_place(lb.as_ref(), c.as_mut(), Par::Seq);
+    let cc = c.squared_norm_l2();
+    let log_det_b: f64 = (0..m).map(|i| lb[(i, i)].ln()).sum::<f64>() * 2.0;
+    let value = -0.5 * nf * (2.0 * std::f64::consts::PI).ln()
+        - 0.5 * nf * noise.ln()
+        - 0.5 * log_det_b
+        - 0.5 * sums.rr / noise
+        + 0.5 * cc
+        - 0.5 * kdiag / noise
+        + 0.5 * sums.a_fro2;
+    if !value.is_finite() {
+        return Err(GpError::NonFinite {
+            what: "collapsed bound",
+        });
+    }
+
+    // w = P^-1 Kmn r / s2 = L^-T LB^-T c.
+    let mut w = c;
+    solve_upper_triangular_in_place(lb.transpose(), w.as_mut(), Par::Seq);
+    solve_upper_triangular_in_place(l.transpose(), w.as_mut(), Par::Seq);
+    // B^-1 = LB^-T LB^-1.
+    let mut lb_inv = Mat::<f64>::identity(m, m);
+    solve_lower_triangular_in_place(lb.as_ref(), lb_inv.as_mut(), Par::Seq);
+    let mut b_inv = Mat::<f64>::zeros(m, m);
+    matmul(
+        b_inv.as_mut(),
+        Accum::Replace,
+        lb_inv.transpose(),
+        lb_inv.as_ref(),
+        1.0,
+        Par::Seq,
+    );
+    let tr_b_inv: f64 = (0..m).map(|i| b_inv[(i, i)]).sum();
+    // (Kmm^-1 - P^-1) = L^-T (I - B^-1) L^-1.
+    let i_minus_binv = &eye - &b_inv;
+    let m1 = sandwich_inv(l, i_minus_binv.clone());
+    // Kmm^-1 - P^-1 - Kmm^-1 Kmn Knm Kmm^-1 / s2 = L^-T (I - B^-1 - (B - I)) L^-1.
+    let m2 = sandwich_inv(l, &i_minus_binv - (&b - &eye));
+    let d_kmm = Mat::from_fn(m, m, |i, j| 0.5 * m2[(i, j)] - 0.5 * w[(i, 0)] * w[(j, 0)]);
+    Ok(Solved {
+        value,
+        d_kmm,
+        w,
+        m1,
+        noise,
+        n,
+        m,
+        tr_b_inv,
+        a_fro2: sums.a_fro2,
+        kdiag,
+    })
+}
+
+/// The second pass's sums over rows: `|e|^2` and `sum e`, with `e = r - Knm w`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ResidualSums {
+    pub ee: f64,
+    pub e: f64,
+}
+
+impl ResidualSums {
+    pub fn add(&mut self, other: &Self) {
+        self.ee += other.ee;
+        self.e += other.e;
+    }
+}
+
+impl Solved {
+    /// Writes one block's `dL/dKmn` into `d_kmn` (the shape of `kmn`, the block's columns of
+    /// `Kmn`; `y` its targets) and returns the block's residual sums.
+    pub fn d_kmn_block(
+        &self,
+        kmn: MatRef<'_, f64>,
+        y: &[f64],
+        mean: f64,
+        mut d_kmn: MatMut<'_, f64>,
+    ) -> ResidualSums {
+        let inv_noise = 1.0 / self.noise;
+        // e = r - Knm w.
+        let mut e = Mat::from_fn(y.len(), 1, |i, _| y[i] - mean);
+        matmul(
+            e.as_mut(),
+            Accum::Add,
+            kmn.transpose(),
+            self.w.as_ref(),
+            -1.0,
+            Par::Seq,
+        );
+        matmul(
+            d_kmn.as_mut(),
+            Accum::Replace,
+            self.m1.as_ref(),
+            kmn,
+            inv_noise,
+            Par::Seq,
+        );
+        matmul(
+            d_kmn,
+            Accum::Add,
+            self.w.as_ref(),
+            e.transpose(),
+            inv_noise,
+            Par::Seq,
+        );
+        ResidualSums {
+            ee: e.squared_norm_l2(),
+            e: (0..y.len()).map(|i| e[(i, 0)]).sum(),
+        }
+    }
+
+    /// `dL/dKnn[i, i]`, the same for every `i`.
+    pub fn d_knn_diag(&self) -> f64 {
+        -0.5 / self.noise
+    }
+
+    /// `dL/d s2` (kernel matrices held fixed) and `dL/dc` from all rows' residual sums.
+    pub fn d_noise_and_mean(&self, res: &ResidualSums) -> (f64, f64) {
+        let (noise, nf) = (self.noise, self.n as f64);
+        let inv_noise = 1.0 / noise;
+        let d_noise = -0.5 * nf * inv_noise
+            + 0.5
+                * inv_noise
+                * inv_noise
+                * (noise * (self.m as f64 - self.tr_b_inv) + res.ee + self.kdiag
+                    - noise * self.a_fro2);
+        (d_noise, res.e * inv_noise)
+    }
+}
+
+fn factorise(
+    kmm: MatRef<'_, f64>,
+    kmn: MatRef<'_, f64>,
+    y: &[f64],
+    mean: f64,
+    noise: f64,
+) -> Result<Factors, GpError> {
+    check(kmm, kmn, y, noise)?;
+    let l = cholesky(kmm)?;
+    let inv_s = 1.0 / noise.sqrt();
+    let mut a = Mat::<f64>::zeros(kmn.nrows(), kmn.ncols());
+    let sums = RowSums::of_block(l.as_ref(), kmn, y, mean, inv_s, a.as_mut());
+    let b = Mat::<f64>::identity(l.nrows(), l.nrows()) + &sums.aat;
+    let lb = cholesky(b.as_ref())?;
+    let mut c = &sums.ar * faer::Scale(inv_s);
+    solve_lower_triangular_in_place(lb.as_ref(), c.as_mut(), Par::Seq);
+    Ok(Factors { l, lb, c })
+}
+
+/// Evaluates the bound and its gradient over all rows at once (one block): `kmm` must already
+/// carry the jitter the model uses; `knn_diag` is `k(x_i, x_i)` for every row. A fit evaluates
+/// the same pieces block by block (`super::blocks`); this is their composition for one block,
+/// which the tests check against the dense definition.
 pub fn collapsed_bound(
     kmm: MatRef<'_, f64>,
     kmn: MatRef<'_, f64>,
@@ -158,98 +374,26 @@ pub fn collapsed_bound(
             got: knn_diag.len(),
         });
     }
-    let f = factorise(kmm, kmn, y, mean, noise)?;
+    check(kmm, kmn, y, noise)?;
+    let l = cholesky(kmm)?;
     let (m, n) = kmn.shape();
-    let nf = n as f64;
-    let a_fro2: f64 = f.a.squared_norm_l2();
-    let rr = f.r.squared_norm_l2();
-    let cc = f.c.squared_norm_l2();
-    let kdiag: f64 = knn_diag.iter().sum();
-    let log_det_b: f64 = (0..m).map(|i| f.lb[(i, i)].ln()).sum::<f64>() * 2.0;
-    let value = -0.5 * nf * (2.0 * std::f64::consts::PI).ln()
-        - 0.5 * nf * noise.ln()
-        - 0.5 * log_det_b
-        - 0.5 * rr / noise
-        + 0.5 * cc
-        - 0.5 * kdiag / noise
-        + 0.5 * a_fro2;
-
-    // w = P^-1 Kmn r / s2 = L^-T LB^-T c: the predictive weights, mean(x) = c + k(x, Z) w.
-    let mut w = f.c.clone();
-    solve_upper_triangular_in_place(f.lb.transpose(), w.as_mut(), Par::Seq);
-    solve_upper_triangular_in_place(f.l.transpose(), w.as_mut(), Par::Seq);
-    // B^-1 = LB^-T LB^-1.
-    let mut lb_inv = Mat::<f64>::identity(m, m);
-    solve_lower_triangular_in_place(f.lb.as_ref(), lb_inv.as_mut(), Par::Seq);
-    let mut b_inv = Mat::<f64>::zeros(m, m);
-    matmul(
-        b_inv.as_mut(),
-        Accum::Replace,
-        lb_inv.transpose(),
-        lb_inv.as_ref(),
-        1.0,
-        Par::Seq,
-    );
-    let tr_b_inv: f64 = (0..m).map(|i| b_inv[(i, i)]).sum();
-    let eye = Mat::<f64>::identity(m, m);
-    // (Kmm^-1 - P^-1) = L^-T (I - B^-1) L^-1.
-    let i_minus_binv = &eye - &b_inv;
-    let m1 = sandwich_inv(f.l.as_ref(), i_minus_binv.clone());
-    // Kmm^-1 - P^-1 - Kmm^-1 Kmn Knm Kmm^-1 / s2 = L^-T (I - B^-1 - (B - I)) L^-1.
-    let m2 = sandwich_inv(f.l.as_ref(), &i_minus_binv - (&f.b - &eye));
-
-    // e = r - Knm w.
-    let mut e = f.r.clone();
-    matmul(
-        e.as_mut(),
-        Accum::Add,
-        kmn.transpose(),
-        w.as_ref(),
-        -1.0,
-        Par::Seq,
-    );
-    let ee = e.squared_norm_l2();
-
-    let mut d_kmm = Mat::<f64>::zeros(m, m);
-    for j in 0..m {
-        for i in 0..m {
-            d_kmm[(i, j)] = 0.5 * m2[(i, j)] - 0.5 * w[(i, 0)] * w[(j, 0)];
-        }
-    }
-    let inv_noise = 1.0 / noise;
-    let mut d_kmn = Mat::<f64>::zeros(m, n);
-    matmul(
-        d_kmn.as_mut(),
-        Accum::Replace,
-        m1.as_ref(),
+    let mut scratch = Mat::<f64>::zeros(m, n);
+    let sums = RowSums::of_block(
+        l.as_ref(),
         kmn,
-        inv_noise,
-        Par::Seq,
+        y,
+        mean,
+        1.0 / noise.sqrt(),
+        scratch.as_mut(),
     );
-    matmul(
-        d_kmn.as_mut(),
-        Accum::Add,
-        w.as_ref(),
-        e.transpose(),
-        inv_noise,
-        Par::Seq,
-    );
-    let d_noise = -0.5 * nf * inv_noise
-        + 0.5
-            * inv_noise
-            * inv_noise
-            * (noise * (m as f64 - tr_b_inv) + ee + kdiag - noise * a_fro2);
-    let d_mean = (0..n).map(|i| e[(i, 0)]).sum::<f64>() * inv_noise;
-    if !value.is_finite() {
-        return Err(GpError::NonFinite {
-            what: "collapsed bound",
-        });
-    }
+    let solved = solve(l.as_ref(), &sums, knn_diag.iter().sum(), n, noise)?;
+    let res = solved.d_kmn_block(kmn, y, mean, scratch.as_mut());
+    let (d_noise, d_mean) = solved.d_noise_and_mean(&res);
     Ok(BoundGrads {
-        value,
-        d_kmm,
-        d_kmn,
-        d_knn_diag: -0.5 * inv_noise,
+        value: solved.value,
+        d_knn_diag: solved.d_knn_diag(),
+        d_kmm: solved.d_kmm,
+        d_kmn: scratch,
         d_noise,
         d_mean,
     })

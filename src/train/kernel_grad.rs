@@ -14,9 +14,9 @@
 //! `Kmm` itself, jitter included, and the model's objective stays smooth in `s`.
 
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
-use crate::gp::SeArd;
+use crate::gp::{SeArd, kernel_sum};
 
 /// The gradient of a scalar with respect to the kernel's parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -35,9 +35,6 @@ fn clear_upper_simd_state() {
     std::hint::black_box(Mat::<f64>::zeros(8, 8).sum());
 }
 
-/// Squared scaled distances beyond this give `exp(-r/2) < 1e-304`: taken as exactly 0.
-const UNDERFLOW: f64 = 1400.0;
-
 /// `k(Z, Z) + rel_jitter * s * I` (`m x m`) for row-major `z`.
 pub fn kmm(kernel: &SeArd, z: &[f64], rel_jitter: f64) -> Mat<f64> {
     let mut k = kernel.cross(z, z);
@@ -48,37 +45,99 @@ pub fn kmm(kernel: &SeArd, z: &[f64], rel_jitter: f64) -> Mat<f64> {
     k
 }
 
-/// `k(Z, X)` (`m x n`) for row-major `z` and `x`. Scales both by the lengthscales once, so the
-/// inner loop is a plain squared distance and one `exp`.
+/// `k(Z, X)` (`m x n`) for row-major `z` and `x`.
 pub fn kmn(kernel: &SeArd, z: &[f64], x: &[f64]) -> Mat<f64> {
-    let d = kernel.dim();
-    let inv_l: Vec<f64> = kernel.lengthscales.iter().map(|l| 1.0 / l).collect();
-    let scale = |p: &[f64]| -> Vec<f64> {
-        p.chunks_exact(d)
-            .flat_map(|row| row.iter().zip(&inv_l).map(|(v, il)| v * il))
-            .collect()
-    };
-    let (zs, xs) = (scale(z), scale(x));
-    let (m, n) = (zs.len() / d, xs.len() / d);
-    let s = kernel.outputscale;
-    let mut k = Mat::<f64>::zeros(m, n);
+    let d = kernel.dim().max(1);
+    let mut k = Mat::<f64>::zeros(z.len() / d, x.len() / d);
+    let zs = scaled_inducing(kernel, z);
+    kmn_into(kernel, &zs, x, k.as_mut());
+    k
+}
+
+/// `Z` divided by the lengthscales, row-major: computed once per evaluation for
+/// [`kmn_into`], whose inner loop is then a plain squared distance.
+pub fn scaled_inducing(kernel: &SeArd, z: &[f64]) -> Vec<f64> {
+    let d = kernel.dim().max(1);
+    z.chunks_exact(d)
+        .flat_map(|row| row.iter().zip(&kernel.lengthscales).map(|(v, l)| v / l))
+        .collect()
+}
+
+/// Writes `k(Z, X)` into `out` (`m x n_block`) for the rows `x` (row-major) of one block, from
+/// the [`scaled_inducing`] `zs`. The distances are a scalar loop per column; the column's
+/// exponentials are vectorised (`gp::kernel_sum::scaled_gaussians`).
+pub fn kmn_into(kernel: &SeArd, zs: &[f64], x: &[f64], mut out: MatMut<'_, f64>) {
+    let d = kernel.dim().max(1);
+    let mut xs = vec![0.0; d];
     clear_upper_simd_state();
-    for (j, xj) in xs.chunks_exact(d).enumerate() {
-        let col = k.col_mut(j).try_as_col_major_mut();
-        let Some(col) = col else { continue };
+    for (j, xj) in x.chunks_exact(d).enumerate().take(out.ncols()) {
+        for ((s, v), l) in xs.iter_mut().zip(xj).zip(&kernel.lengthscales) {
+            *s = v / l;
+        }
+        let Some(col) = out.as_mut().col_mut(j).try_as_col_major_mut() else {
+            continue;
+        };
         let col = col.as_slice_mut();
         for (c, zi) in col.iter_mut().zip(zs.chunks_exact(d)) {
-            let r: f64 = zi.iter().zip(xj).map(|(a, b)| (a - b) * (a - b)).sum();
-            // exp underflows past ~-708 and glibc's underflow path is ~50x slower than the
-            // normal one; such a value is 0 against any outputscale anyway.
-            *c = if r < UNDERFLOW {
-                s * (-0.5 * r).exp()
-            } else {
-                0.0
-            };
+            *c = zi.iter().zip(&xs).map(|(a, b)| (a - b) * (a - b)).sum();
+        }
+        kernel_sum::scaled_gaussians(col, kernel.outputscale);
+    }
+}
+
+/// The sums over rows of `W = dL/dKmn .* Kmn` that the kernel's gradient takes from `Kmn`:
+/// `rowsum(W)` (`m`), `W X` (`m x d`) and `sum_j colsum(W)_j x_jk^2` (`d`). Like
+/// [`super::bound::RowSums`], one block's sums add to another's, so the rows can be taken in
+/// blocks on several threads.
+#[derive(Debug, Clone)]
+pub struct KmnSums {
+    row_sum: Vec<f64>,
+    wx: Mat<f64>,
+    cx2: Vec<f64>,
+}
+
+impl KmnSums {
+    /// One block's sums: `x` is its rows (`n_block x d`, any layout), `kmn` its columns of
+    /// `Kmn`; `w` holds the block's `dL/dKmn` on entry and `W` on return.
+    pub fn of_block(x: MatRef<'_, f64>, kmn: MatRef<'_, f64>, mut w: MatMut<'_, f64>) -> Self {
+        let (m, n) = kmn.shape();
+        let d = x.ncols();
+        let mut row_sum = vec![0.0; m];
+        let mut col_sum = vec![0.0; n];
+        // One pass down the columns (contiguous in faer's column-major layout).
+        for (j, cs) in col_sum.iter_mut().enumerate() {
+            let kc = kmn.col(j);
+            let mut acc = 0.0;
+            let mut wc = w.as_mut().col_mut(j);
+            for (i, rs) in row_sum.iter_mut().enumerate() {
+                let v = wc[i] * kc[i];
+                wc[i] = v;
+                *rs += v;
+                acc += v;
+            }
+            *cs = acc;
+        }
+        let mut wx = Mat::<f64>::zeros(m, d);
+        matmul(wx.as_mut(), Accum::Replace, w.as_ref(), x, 1.0, Par::Seq);
+        let cx2 = (0..d)
+            .map(|k| {
+                let xk = x.col(k);
+                (0..n).map(|j| col_sum[j] * xk[j] * xk[j]).sum::<f64>()
+            })
+            .collect();
+        Self { row_sum, wx, cx2 }
+    }
+
+    /// Adds another block's sums.
+    pub fn add(&mut self, other: &Self) {
+        for (a, b) in self.row_sum.iter_mut().zip(&other.row_sum) {
+            *a += b;
+        }
+        self.wx += &other.wx;
+        for (a, b) in self.cx2.iter_mut().zip(&other.cx2) {
+            *a += b;
         }
     }
-    k
 }
 
 /// Maps `dL/dKmm`, `dL/dKmn` and the (uniform) `dL/dKnn[i,i]` to the kernel parameters.
@@ -95,37 +154,38 @@ pub fn se_ard_grads(
     d_kmn: &Mat<f64>,
     d_knn_diag: f64,
 ) -> KernelGrads {
+    let mut w = d_kmn.clone();
+    let sums = KmnSums::of_block(x, kmn_matrix.as_ref(), w.as_mut());
+    se_ard_grads_from_sums(
+        kernel,
+        z,
+        kmn_matrix.ncols(),
+        &sums,
+        kmm_matrix,
+        d_kmm,
+        d_knn_diag,
+    )
+}
+
+/// The same map from all `n` rows' [`KmnSums`] and `Kmm`'s part.
+pub fn se_ard_grads_from_sums(
+    kernel: &SeArd,
+    z: &[f64],
+    n: usize,
+    sums: &KmnSums,
+    kmm_matrix: MatRef<'_, f64>,
+    d_kmm: MatRef<'_, f64>,
+    d_knn_diag: f64,
+) -> KernelGrads {
     let d = kernel.dim();
-    let (m, n) = kmn_matrix.shape();
+    let m = sums.row_sum.len();
     let inv_l2: Vec<f64> = kernel.lengthscales.iter().map(|l| 1.0 / (l * l)).collect();
     let mut d_ls = vec![0.0; d];
     let mut d_z = vec![0.0; m * d];
     let mut d_s = d_knn_diag * n as f64 * kernel.outputscale;
 
-    // Kmn: W = dL/dKmn .* Kmn; sums over j via rowsum(W) and W X.
-    // One pass down the columns (contiguous in faer's column-major layout).
-    let mut w = Mat::<f64>::zeros(m, n);
-    let mut row_sum = vec![0.0; m];
-    let mut col_sum = vec![0.0; n];
-    for (j, cs) in col_sum.iter_mut().enumerate() {
-        let (gc, kc) = (d_kmn.col_as_slice(j), kmn_matrix.col_as_slice(j));
-        let mut acc = 0.0;
-        for (((wi, rs), g), k) in w
-            .col_as_slice_mut(j)
-            .iter_mut()
-            .zip(row_sum.iter_mut())
-            .zip(gc)
-            .zip(kc)
-        {
-            let v = g * k;
-            *wi = v;
-            *rs += v;
-            acc += v;
-        }
-        *cs = acc;
-    }
-    let mut wx = Mat::<f64>::zeros(m, d);
-    matmul(wx.as_mut(), Accum::Replace, w.as_ref(), x, 1.0, Par::Seq);
+    // Kmn: the sums over j via rowsum(W) and W X.
+    let (row_sum, wx) = (&sums.row_sum, &sums.wx);
     d_s += row_sum.iter().sum::<f64>();
     for k in 0..d {
         let mut acc = 0.0;
@@ -134,8 +194,7 @@ pub fn se_ard_grads(
             acc += zik * zik * row_sum[i] - 2.0 * zik * wx[(i, k)];
             d_z[i * d + k] -= (zik * row_sum[i] - wx[(i, k)]) * inv_l2[k];
         }
-        let xk = x.col(k);
-        acc += (0..n).map(|j| col_sum[j] * xk[j] * xk[j]).sum::<f64>();
+        acc += sums.cx2[k];
         d_ls[k] += acc * inv_l2[k];
     }
 

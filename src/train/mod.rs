@@ -14,6 +14,7 @@
 //!
 //! See `docs/training.md`.
 
+pub mod blocks;
 pub mod bound;
 pub mod dataset;
 pub mod fit;
