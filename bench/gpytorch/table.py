@@ -49,6 +49,12 @@ def first_epoch_at_or_below(curve, target):
 
 
 def main():
+    if len(sys.argv) > 1 and sys.argv[1] == "--pair":
+        # python table.py --pair BEFORE AFTER SPEED RESULTS: two envdrift builds side by side
+        # (compare.py --only envdrift with each), against GPyTorch's full budget.
+        pair_table(load_dir(sys.argv[2]), load_dir(sys.argv[3]), load_dir(sys.argv[4]),
+                   load_dir(sys.argv[5]))
+        return
     results = load_dir(sys.argv[1] if len(sys.argv) > 1 else "results")
     speed = load_dir(sys.argv[2]) if len(sys.argv) > 2 else {}
     sweep = load_dir(sys.argv[3]) if len(sys.argv) > 3 else {}
@@ -142,6 +148,28 @@ def converged_table(results, speed, converged):
         print(f"| {name(r)} | {r['monitor']} | {its} | {fmt(se)} / {fmt(sb)} / {fmt(sg)} "
               f"| {se / sb:.3g} | {e['wall_s']:.1f} ({e['cpu_s']:.0f}) / {bw} | {sp} | {cp} "
               f"| {drift_auc(e):.3f} / {drift_auc(b or {}):.3f} / {drift_auc(g or {}):.3f} |")
+
+
+def pair_table(before, after, speed, results):
+    print("| data | monitor | iterations per output: after / before | held-out MSE, sum: after "
+          "/ before / GPyTorch final | wall s (CPU s): after / before | the paper's 3000 GPyTorch "
+          "epochs with 2 threads / after's wall | the same in CPU s | drift AUC: after / before |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for key, r in after.items():
+        a = r["envdrift"]
+        b = before.get(key, {}).get("envdrift")
+        g = results.get(key, {}).get("gpytorch")
+        s2 = speed.get(key, {}).get("gpytorch")
+        its = f"{'+'.join(map(str, a['iterations']))} / {'+'.join(map(str, b['iterations'])) if b else ''}"
+        sa = sum(a["heldout_mse"])
+        sb = sum(b["heldout_mse"]) if b else float("nan")
+        sg = sum(g["heldout_mse"]) if g else float("nan")
+        sp = f"{s2['train_s_per_epoch'] * PAPER_EPOCHS / a['wall_s']:.0f}x" if s2 else ""
+        cp = f"{s2['cpu_s_per_epoch'] * PAPER_EPOCHS / a['cpu_s']:.0f}x" if s2 else ""
+        bw = f"{b['wall_s']:.1f} ({b['cpu_s']:.0f})" if b else ""
+        print(f"| {name(r)} | {r['monitor']} | {its} | {fmt(sa)} / {fmt(sb)} / {fmt(sg)} "
+              f"| {a['wall_s']:.1f} ({a['cpu_s']:.0f}) / {bw} | {sp} | {cp} "
+              f"| {drift_auc(a):.3f} / {drift_auc(b or {}):.3f} |")
 
 
 if __name__ == "__main__":
