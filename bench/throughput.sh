@@ -171,12 +171,14 @@ for MODE in $MODES; do
     --argjson w99 "$(hist_q_ms envdrift_ingest_wait_seconds 0.99)" \
     --argjson c99 "$(hist_q_ms envdrift_alarm_log_commit_seconds 0.99)" \
     --argjson pub99 "$(hist_q_ms envdrift_alarm_publish_seconds 0.99)" \
+    --argjson d50 "$(hist_q_ms envdrift_alarm_delay_seconds 0.5)" \
+    --argjson d99 "$(hist_q_ms envdrift_alarm_delay_seconds 0.99)" \
     --argjson commits "$(metric_val envdrift_alarm_log_commits_total)" \
     --argjson full "$(metric_val envdrift_alarm_queue_full_total)" \
     --argjson logged "$(metric_sum envdrift_alarms_total)" \
     '{ingest_wait_p50_ms_le: $w50, ingest_wait_p99_ms_le: $w99, alarms: $logged,
       log_commits: $commits, commit_p99_ms_le: $c99, publish_p99_ms_le: $pub99,
-      alarm_queue_full: $full}')
+      delay_p50_ms_le: $d50, delay_p99_ms_le: $d99, alarm_queue_full: $full}')
   if [[ $UNPACED == 1 ]]; then
     drive "pendulum-u" 0 none "${mode_args[@]}"
   else
@@ -196,13 +198,14 @@ for MODE in $MODES; do
               rejected: ($rej|tonumber), sent_per_s: $p.steps_per_second,
               processed_per_s: ($prate|tonumber), per_cpu_s: ($pcpu|tonumber),
               alarms: $p.alarms, latency: $p.latency,
+              to_raise: $p.to_raise, after_raise: $p.after_raise,
               daemon: $daemon},
       unpaced: {sent: $u.steps, processed: ($uproc|tonumber), dropped_messages: ($udrop|tonumber),
                 sent_per_s: $u.steps_per_second, processed_per_s: ($urate|tonumber),
                 per_cpu_s: ($ucpu|tonumber)},
       rss_kib: {before: ($rss0|tonumber), after_paced: ($rss1|tonumber),
                 hwm_paced: ($hwm1|tonumber), hwm_unpaced: ($hwm2|tonumber)}}' | tee -a "$OUT" |
-  jq -r '"\(.agents) agents \(.mode): paced sent \(.paced.sent) processed \(.paced.processed) dropped \(.paced.dropped) rejected \(.paced.rejected), daemon \(.paced.processed_per_s|floor)/s (\(.paced.per_cpu_s|floor) per daemon CPU-s); alarms \(.paced.alarms) latency p50 \(.paced.latency.p50_ms) p99 \(.paced.latency.p99_ms) ms (ingest wait p50 <= \(.paced.daemon.ingest_wait_p50_ms_le) p99 <= \(.paced.daemon.ingest_wait_p99_ms_le) ms, \(.paced.daemon.alarms) alarms in \(.paced.daemon.log_commits) commits, commit p99 <= \(.paced.daemon.commit_p99_ms_le) ms, publishing a group p99 <= \(.paced.daemon.publish_p99_ms_le) ms, writer queue full \(.paced.daemon.alarm_queue_full) times); unpaced sent \(.unpaced.sent_per_s|floor)/s daemon \(.unpaced.processed_per_s|floor)/s (\(.unpaced.per_cpu_s|floor) per daemon CPU-s) dropped msgs \(.unpaced.dropped_messages); RSS \(.rss_kib.before) -> \(.rss_kib.after_paced) KiB (hwm \(.rss_kib.hwm_paced), unpaced hwm \(.rss_kib.hwm_unpaced))"'
+  jq -r '"\(.agents) agents \(.mode): paced sent \(.paced.sent) processed \(.paced.processed) dropped \(.paced.dropped) rejected \(.paced.rejected), daemon \(.paced.processed_per_s|floor)/s (\(.paced.per_cpu_s|floor) per daemon CPU-s); alarms \(.paced.alarms) latency p50 \(.paced.latency.p50_ms) p99 \(.paced.latency.p99_ms) ms [put to raised p50 \(.paced.to_raise.p50_ms) p99 \(.paced.to_raise.p99_ms), raised to received p50 \(.paced.after_raise.p50_ms) p99 \(.paced.after_raise.p99_ms)] (ingest wait p50 <= \(.paced.daemon.ingest_wait_p50_ms_le) p99 <= \(.paced.daemon.ingest_wait_p99_ms_le) ms, \(.paced.daemon.alarms) alarms in \(.paced.daemon.log_commits) commits, commit p99 <= \(.paced.daemon.commit_p99_ms_le) ms, publishing a group p99 <= \(.paced.daemon.publish_p99_ms_le) ms, raised to published p50 <= \(.paced.daemon.delay_p50_ms_le) p99 <= \(.paced.daemon.delay_p99_ms_le) ms, writer queue full \(.paced.daemon.alarm_queue_full) times); unpaced sent \(.unpaced.sent_per_s|floor)/s daemon \(.unpaced.processed_per_s|floor)/s (\(.unpaced.per_cpu_s|floor) per daemon CPU-s) dropped msgs \(.unpaced.dropped_messages); RSS \(.rss_kib.before) -> \(.rss_kib.after_paced) KiB (hwm \(.rss_kib.hwm_paced), unpaced hwm \(.rss_kib.hwm_unpaced))"'
 done
 done
 done

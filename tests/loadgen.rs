@@ -84,10 +84,11 @@ async fn every_step_arrives_in_every_mode_and_a_drift_raises_alarms() {
         // A batch size that does not divide the steps sent: the last batch is partial.
         ("bin", PublishMode::Binary { batch: 7 }),
         ("step", PublishMode::StepJson),
+        ("arr", PublishMode::StepJsonArray { batch: 9 }),
         ("sa", PublishMode::StateAction),
     ];
     for (name, mode) in modes {
-        let report = loadgen::run(&session, &load(mode, name, None))
+        let report = loadgen::run(&session, &session, &load(mode, name, None))
             .await
             .unwrap();
         assert!(report.steps > 100, "{report:?}");
@@ -112,8 +113,9 @@ async fn every_step_arrives_in_every_mode_and_a_drift_raises_alarms() {
         assert_eq!(sum(&m, "envdrift_rejected_messages_total", ""), 0.0, "{m}");
         match mode {
             PublishMode::StepJson => assert_eq!(report.messages, report.steps),
-            PublishMode::Binary { batch } => {
-                assert!(report.messages >= report.steps / batch as u64, "{report:?}")
+            PublishMode::Binary { batch } | PublishMode::StepJsonArray { batch } => {
+                assert!(report.messages >= report.steps / batch as u64, "{report:?}");
+                assert!(report.messages < report.steps, "{report:?}");
             }
             // Two per step and one more per episode start.
             PublishMode::StateAction => assert!(report.messages > 2 * report.steps),
@@ -122,6 +124,7 @@ async fn every_step_arrives_in_every_mode_and_a_drift_raises_alarms() {
 
     // Drift: every agent switches to a pendulum it cannot swing up.
     let report = loadgen::run(
+        &session,
         &session,
         &load(PublishMode::Binary { batch: 10 }, "drift", Some(500)),
     )

@@ -31,11 +31,12 @@ pub struct Args {
     /// The environment: pendulum or mountain-car.
     #[arg(long, default_value = "pendulum")]
     pub env: String,
-    /// How steps go on the wire: binary (batches), step (one JSON message per step) or
-    /// state-action (separate state and action messages, as a gymnasium loop publishes).
+    /// How steps go on the wire: binary (batches), step (one JSON message per step),
+    /// step-array (JSON messages of `--batch` steps each) or state-action (separate state and
+    /// action messages, as a gymnasium loop publishes).
     #[arg(long, default_value = "binary")]
     pub mode: String,
-    /// Steps per binary batch.
+    /// Steps per binary batch or JSON array.
     #[arg(long, default_value_t = 100)]
     pub batch: usize,
     /// The daemon's key prefix (`[bus] prefix`).
@@ -67,8 +68,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mode = match args.mode.as_str() {
         "binary" => PublishMode::Binary { batch: args.batch },
         "step" => PublishMode::StepJson,
+        "step-array" => PublishMode::StepJsonArray { batch: args.batch },
         "state-action" => PublishMode::StateAction,
-        m => bail!("--mode {m}: expected binary, step or state-action"),
+        m => bail!("--mode {m}: expected binary, step, step-array or state-action"),
     };
     if !args.rate.is_finite() || args.rate < 0.0 {
         bail!("--rate {}: expected a number >= 0", args.rate);
@@ -101,10 +103,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .build()
         .context("cannot start the async runtime")?;
     let report = runtime.block_on(async {
-        let session = zenoh::open(zcfg)
+        let session = zenoh::open(zcfg.clone())
             .await
             .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
-        let report = loadgen::run(&session, &cfg).await;
+        // Alarms come in on a session of their own (see `loadgen::run`).
+        let watch = zenoh::open(zcfg)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))?;
+        let report = loadgen::run(&session, &watch, &cfg).await;
+        let _ = watch.close().await;
         let _ = session.close().await;
         anyhow::Ok(report?)
     })?;
@@ -147,5 +154,13 @@ fn print_report(r: &LoadgenReport) {
         ms(l.p90_ms),
         ms(l.p99_ms),
         ms(l.max_ms)
+    );
+    let (a, b) = (&r.to_raise, &r.after_raise);
+    println!(
+        "  put to raised p50 {}, p99 {}; raised to received p50 {}, p99 {} (the daemon's stamp, whole ms)",
+        ms(a.p50_ms),
+        ms(a.p99_ms),
+        ms(b.p50_ms),
+        ms(b.p99_ms)
     );
 }

@@ -18,6 +18,16 @@ use super::metrics::Metrics;
 /// commit holds at most twice the queue in memory however fast records keep coming.
 pub const QUEUE: usize = 1024;
 
+/// A record on its way to the writer, with when it was raised: its wait until publication is
+/// `envdrift_alarm_delay_seconds`.
+pub struct Queued {
+    pub record: Record,
+    pub raised: Instant,
+}
+
+/// The processing thread's end of the writer's queue.
+pub type Tx = SyncSender<Queued>;
+
 /// The writer thread has ended (the daemon is stopping, or it panicked): the record is lost.
 #[derive(Debug, thiserror::Error)]
 #[error("the alarm writer has stopped")]
@@ -26,7 +36,11 @@ pub struct WriterGone;
 /// Hands a record to the writer, waiting while its queue is full (records are never dropped).
 /// Each wait is counted in `waits` (`envdrift_alarm_queue_full_total`): the writer, that is
 /// the disk's sync, holding the processing thread and every message behind it back.
-pub fn send(tx: &SyncSender<Record>, r: Record, waits: &Counter) -> Result<(), WriterGone> {
+pub fn send(tx: &Tx, record: Record, waits: &Counter) -> Result<(), WriterGone> {
+    let r = Queued {
+        record,
+        raised: Instant::now(),
+    };
     match tx.try_send(r) {
         Ok(()) => Ok(()),
         Err(TrySendError::Full(r)) => {
@@ -39,30 +53,40 @@ pub fn send(tx: &SyncSender<Record>, r: Record, waits: &Counter) -> Result<(), W
 
 /// Runs until every sender is gone and the queue is drained; `deliver` publishes a record.
 pub fn run(
-    rx: Receiver<Record>,
+    rx: Receiver<Queued>,
     mut log: AlarmLog,
     mut deliver: impl FnMut(&Record),
     metrics: &Metrics,
 ) {
     let mut group = Vec::new();
+    let mut raised = Vec::new();
     while let Ok(first) = rx.recv() {
-        group.push(first);
+        group.push(first.record);
+        raised.push(first.raised);
         while group.len() < QUEUE {
             match rx.try_recv() {
-                Ok(r) => group.push(r),
+                Ok(r) => {
+                    group.push(r.record);
+                    raised.push(r.raised);
+                }
                 Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
             }
         }
         commit(&mut log, &mut group, metrics);
         let start = Instant::now();
-        for r in &group {
+        for (r, at) in group.iter().zip(&raised) {
             deliver(r);
+            metrics
+                .alarm_delay_seconds
+                .0
+                .observe(at.elapsed().as_secs_f64());
         }
         metrics
             .alarm_publish_seconds
             .0
             .observe(start.elapsed().as_secs_f64());
         group.clear();
+        raised.clear();
     }
     tracing::info!(next_seq = log.next_seq(), "alarm log closed");
 }
@@ -121,7 +145,7 @@ mod tests {
     /// A full queue makes the sender wait, and the wait is counted; nothing is dropped.
     #[test]
     fn a_full_queue_waits_and_is_counted() {
-        let (tx, rx) = mpsc::sync_channel::<Record>(1);
+        let (tx, rx) = mpsc::sync_channel::<Queued>(1);
         let waits = Counter::default();
         send(&tx, alarm("a", 1), &waits).unwrap();
         assert_eq!(waits.get(), 0);
@@ -136,7 +160,7 @@ mod tests {
         assert_eq!(waits.get(), 1);
         let steps: Vec<u64> = (0..2)
             .map(
-                |_| match rx.recv_timeout(Duration::from_secs(30)).unwrap() {
+                |_| match rx.recv_timeout(Duration::from_secs(30)).unwrap().record {
                     Record::Alarm(a) => a.step,
                     Record::Incident(i) => i.seq,
                 },
@@ -158,10 +182,14 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("alarms.jsonl");
         let (log, _) = AlarmLog::open(&path, 10).unwrap();
-        let metrics = Metrics::default();
-        let (tx, rx) = mpsc::sync_channel::<Record>(QUEUE);
+        let (metrics, registry) = Metrics::new();
+        let (tx, rx) = mpsc::sync_channel::<Queued>(QUEUE);
+        let queued = |record| Queued {
+            record,
+            raised: Instant::now(),
+        };
         for i in 0..QUEUE as u64 {
-            tx.send(alarm("a", i)).unwrap();
+            tx.send(queued(alarm("a", i))).unwrap();
         }
         // (seq delivered, the log file's length when it was delivered)
         let (seen_tx, seen_rx) = mpsc::channel::<(u64, u64)>();
@@ -195,7 +223,7 @@ mod tests {
         assert_eq!(read_log(&path).unwrap().len(), QUEUE);
         assert_eq!(metrics.alarm_log_commits.get(), 1);
         // One more, the sender still open: committed and delivered without anything after it.
-        tx.send(alarm("b", 7)).unwrap();
+        tx.send(queued(alarm("b", 7))).unwrap();
         let (s, on_disk) = seen_rx.recv_timeout(deadline).unwrap();
         assert_eq!(s, QUEUE as u64);
         assert!(on_disk > first);
@@ -207,5 +235,11 @@ mod tests {
         let all = read_log(&path).unwrap();
         assert_eq!(all.len(), QUEUE + 1);
         assert!(all.iter().enumerate().all(|(i, a)| a.seq == i as u64));
+        // Every record's wait from raised to published is observed once.
+        let text = metrics.encode(&registry);
+        assert!(
+            text.contains(&format!("envdrift_alarm_delay_seconds_count {}", QUEUE + 1)),
+            "{text}"
+        );
     }
 }

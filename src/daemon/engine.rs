@@ -15,7 +15,6 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::SyncSender;
 use std::time::{Duration, Instant};
 
 use super::alarms::{Alarm, Record};
@@ -147,7 +146,7 @@ pub struct Engine {
     limits: EngineLimits,
     metrics: Metrics,
     view: Arc<AgentsView>,
-    alarms: SyncSender<Record>,
+    alarms: super::alarm_writer::Tx,
     log: RateLog,
     /// The binary decoder's floats.
     scratch: Vec<f64>,
@@ -198,7 +197,7 @@ impl Engine {
         limits: EngineLimits,
         metrics: Metrics,
         view: Arc<AgentsView>,
-        alarms: SyncSender<Record>,
+        alarms: super::alarm_writer::Tx,
     ) -> Self {
         Self {
             prefix,
@@ -896,7 +895,7 @@ struct AgentSink<'a> {
     /// Set on the `step` topic, where `t` must increase.
     order: Option<&'a mut StepOrder>,
     metrics: &'a Metrics,
-    alarms: &'a SyncSender<Record>,
+    alarms: &'a super::alarm_writer::Tx,
     next_incident: &'a mut u64,
     log: &'a mut RateLog,
     runs: &'a mut RunScratch,
@@ -1166,7 +1165,7 @@ detector = {{ kind = "page-hinkley", threshold = 5.0 }}
         let (tx, rx) = std::sync::mpsc::sync_channel(16);
         let collect = std::thread::spawn(move || {
             rx.iter()
-                .filter_map(|r| match r {
+                .filter_map(|r: super::super::alarm_writer::Queued| match r.record {
                     Record::Alarm(a) => Some((a.monitor, a.step, a.score)),
                     Record::Incident(_) => None,
                 })
@@ -1418,7 +1417,7 @@ options = { alarm_holdoff = 0 }
             );
             e.handle_at("envdrift/y-1/step", false, s.as_bytes(), t0);
         }
-        let records: Vec<Record> = rx.try_iter().collect();
+        let records: Vec<Record> = rx.try_iter().map(|q| q.record).collect();
         let alarms: Vec<&Alarm> = records
             .iter()
             .filter_map(|r| match r {
@@ -1453,7 +1452,7 @@ options = { alarm_holdoff = 0 }
         assert_eq!(resolve(&mut e, 4), None);
         assert!(rx.try_recv().is_err());
         assert_eq!(e.evict_idle(t0 + Duration::from_secs(60)), 1);
-        let Ok(Record::Incident(gone)) = rx.try_recv() else {
+        let Ok(Record::Incident(gone)) = rx.try_recv().map(|q| q.record) else {
             panic!("no record on eviction");
         };
         assert_eq!(
@@ -1503,14 +1502,15 @@ options = { alarm_holdoff = 0 }
             });
         }
         e.restore_incidents(ledger.open(), ledger.next_id(), Instant::now());
-        let gone = |rx: &std::sync::mpsc::Receiver<Record>| -> Vec<u64> {
-            rx.try_iter()
-                .filter_map(|r| match r {
-                    Record::Incident(i) if i.how == Some(How::Gone) => Some(i.id),
-                    _ => None,
-                })
-                .collect()
-        };
+        let gone =
+            |rx: &std::sync::mpsc::Receiver<super::super::alarm_writer::Queued>| -> Vec<u64> {
+                rx.try_iter()
+                    .filter_map(|r| match r.record {
+                        Record::Incident(i) if i.how == Some(How::Gone) => Some(i.id),
+                        _ => None,
+                    })
+                    .collect()
+            };
         assert_eq!(gone(&rx), vec![5], "monitor `old` is not configured");
         // x-1 comes back: both its incidents go on in its slots, and its next alarm on `a`
         // would be counted into 3 (no new incident is numbered below 7).

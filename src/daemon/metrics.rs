@@ -155,6 +155,10 @@ const HELP: &[(&str, &str)] = &[
         "Time the alarm writer took to publish one committed group (Zenoh, the /alarms and /incidents stores, the live stream)",
     ),
     (
+        "envdrift_alarm_delay_seconds",
+        "Time from an alarm or incident record being raised to its publication, after the alarm log's sync: the daemon's share of publish-to-alarm latency after scoring",
+    ),
+    (
         "envdrift_ingest_wait_seconds",
         "Time a message waited in the ingest queue, from Zenoh's callback to the processing thread",
     ),
@@ -255,6 +259,7 @@ pub struct Metrics {
     pub alarm_queue_full: Counter,
     pub alarm_log_commit_seconds: Seconds,
     pub alarm_publish_seconds: Seconds,
+    pub alarm_delay_seconds: Seconds,
     pub ingest_wait_seconds: Seconds,
     pub evicted_agents: Counter,
     pub publisher_restarts: Counter,
@@ -364,6 +369,7 @@ impl Metrics {
                 &m.alarm_log_commit_seconds,
             ),
             ("envdrift_alarm_publish_seconds", &m.alarm_publish_seconds),
+            ("envdrift_alarm_delay_seconds", &m.alarm_delay_seconds),
             ("envdrift_ingest_wait_seconds", &m.ingest_wait_seconds),
         ] {
             r.register(name, help(name), h.0.clone());
@@ -697,6 +703,7 @@ mod tests {
             "envdrift_alarm_log_commit_seconds_count 0",
             "envdrift_ingest_wait_seconds_count 0",
             "envdrift_alarm_publish_seconds_count 0",
+            "envdrift_alarm_delay_seconds_count 0",
         ] {
             assert!(text.contains(name), "{name} missing in\n{text}");
         }

@@ -50,7 +50,7 @@ pub use config::{Config, ConfigError};
 pub use control::{Control, ReloadError};
 pub use reload::ReloadReport;
 
-use alarms::{AlarmLog, AlarmStore, Record};
+use alarms::{AlarmLog, AlarmStore};
 use bus::Inbound;
 use checkpoint::Checkpointer;
 use control::set_model_info;
@@ -157,7 +157,7 @@ impl Daemon {
             }
         };
         let fleet = membership.as_ref().map(|m| Arc::clone(&m.fleet));
-        let (alarm_tx, alarm_rx) = mpsc::sync_channel::<Record>(alarm_writer::QUEUE);
+        let (alarm_tx, alarm_rx) = mpsc::sync_channel::<alarm_writer::Queued>(alarm_writer::QUEUE);
         let writer = {
             let outlets = outlet::Outlets {
                 session: session.clone(),

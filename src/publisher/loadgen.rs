@@ -8,7 +8,7 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use serde::Serialize;
 
@@ -76,12 +76,19 @@ pub struct LoadgenReport {
     pub agents_detected: usize,
     /// Alarms whose step was matched to its publication: publish-to-alarm latency.
     pub latency: Latency,
+    /// The same alarms' latency split at the moment the daemon raised them (its
+    /// `time_unix_ms`, whole milliseconds, on this machine's clock): from the put to the
+    /// alarm being raised (transport to the daemon, its queue and scoring) ...
+    pub to_raise: Latency,
+    /// ... and from being raised to its arrival here (the alarm log's sync, publishing, the
+    /// transport back). Both are rounded to the millisecond of the daemon's stamp.
+    pub after_raise: Latency,
 }
 
 struct Sim {
     rollout: Rollout,
     publisher: AgentPublisher,
-    /// In binary mode, the size of the agent's first batch when it is cut short (see
+    /// In the batching modes, the size of the agent's first batch when it is cut short (see
     /// [`first_batch`]).
     first_batch: Option<usize>,
     /// (last t in the message, when it was put), oldest first.
@@ -93,6 +100,35 @@ struct Received {
     agent: String,
     t: Option<u64>,
     at: Instant,
+    /// The daemon's `time_unix_ms`: when it raised the alarm.
+    raised_unix_ms: Option<u64>,
+}
+
+/// Converts this process's [`Instant`]s to Unix milliseconds through one pair of readings, so
+/// that a put and an arrival can be set against the daemon's wall-clock stamp.
+#[derive(Clone, Copy)]
+struct WallClock {
+    instant: Instant,
+    unix_ms: f64,
+}
+
+impl WallClock {
+    fn now() -> Self {
+        let unix_ms = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64() * 1e3);
+        Self {
+            instant: Instant::now(),
+            unix_ms,
+        }
+    }
+
+    fn unix_ms(&self, at: Instant) -> f64 {
+        match at.checked_duration_since(self.instant) {
+            Some(d) => self.unix_ms + d.as_secs_f64() * 1e3,
+            None => self.unix_ms - self.instant.duration_since(at).as_secs_f64() * 1e3,
+        }
+    }
 }
 
 /// The first batch of agent `i` of `agents`: from `batch` steps down to 1 as `i` goes up, so
@@ -129,6 +165,7 @@ fn mode_name(m: PublishMode) -> String {
     match m {
         PublishMode::StateAction => "state-action".into(),
         PublishMode::StepJson => "step".into(),
+        PublishMode::StepJsonArray { batch } => format!("step arrays (batch {batch})"),
         PublishMode::Binary { batch } => format!("binary (batch {batch})"),
     }
 }
@@ -139,6 +176,9 @@ struct Tally<'a> {
     alarms: u64,
     false_alarms: u64,
     latencies: Vec<f64>,
+    clock: WallClock,
+    to_raise: Vec<f64>,
+    after_raise: Vec<f64>,
 }
 
 impl Tally<'_> {
@@ -156,14 +196,24 @@ impl Tally<'_> {
             if let Some(&(_, put)) = sim.puts.iter().find(|(last, _)| *last >= t) {
                 let d = r.at.saturating_duration_since(put);
                 self.latencies.push(d.as_secs_f64() * 1e3);
+                if let Some(raised) = r.raised_unix_ms {
+                    let raised = raised as f64;
+                    self.to_raise.push(raised - self.clock.unix_ms(put));
+                    self.after_raise.push(self.clock.unix_ms(r.at) - raised);
+                }
             }
         }
     }
 }
 
-/// Runs the load against the daemon reachable through `session`.
+/// Runs the load against the daemon reachable through `session`, watching alarms (when
+/// `cfg.watch_alarms`) through `watch`. Give the watcher a session of its own, as an operator's
+/// consumer of alarms would have: on the publishing session the alarms arrived 90 ms (p50)
+/// after the daemon raised them at 60,000 JSON messages/s from 1,000 agents, while a separate
+/// subscriber process got the same alarms after 8.5 ms (docs/performance.md).
 pub async fn run(
     session: &zenoh::Session,
+    watch: &zenoh::Session,
     cfg: &LoadgenConfig,
 ) -> Result<LoadgenReport, AgentError> {
     if cfg.agents == 0 || !cfg.rate.is_finite() || cfg.rate < 0.0 {
@@ -179,7 +229,7 @@ pub async fn run(
     let _alarm_sub = if cfg.watch_alarms {
         let key = wire::key(&cfg.prefix, "*", Topic::Alarm);
         Some(
-            session
+            watch
                 .declare_subscriber(&key)
                 .callback(move |sample| {
                     let at = Instant::now();
@@ -195,6 +245,7 @@ pub async fn run(
                         agent: agent.to_string(),
                         t: v.get("t").and_then(|t| t.as_u64()),
                         at,
+                        raised_unix_ms: v.get("time_unix_ms").and_then(|t| t.as_u64()),
                     });
                 })
                 .await
@@ -215,7 +266,7 @@ pub async fn run(
         let publisher = AgentPublisher::new(session, &cfg.prefix, &name, cfg.mode).await?;
         index.insert(name, i);
         let first_batch = match cfg.mode {
-            PublishMode::Binary { batch } => {
+            PublishMode::Binary { batch } | PublishMode::StepJsonArray { batch } => {
                 Some(first_batch(i, cfg.agents, batch)).filter(|&n| n < batch)
             }
             _ => None,
@@ -237,6 +288,9 @@ pub async fn run(
         alarms: 0,
         false_alarms: 0,
         latencies: Vec::new(),
+        clock: WallClock::now(),
+        to_raise: Vec::new(),
+        after_raise: Vec::new(),
     };
 
     let start = Instant::now();
@@ -321,6 +375,8 @@ pub async fn run(
         false_alarms: tally.false_alarms,
         agents_detected: sims.iter().filter(|s| s.detected).count(),
         latency: latency(tally.latencies),
+        to_raise: latency(tally.to_raise),
+        after_raise: latency(tally.after_raise),
     })
 }
 

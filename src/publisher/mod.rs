@@ -85,6 +85,10 @@ pub enum PublishMode {
     StateAction,
     /// One JSON `step` message per transition.
     StepJson,
+    /// JSON `step` messages holding an array of `batch` transitions: what a client in a
+    /// language without the binary encoder does at high rates (the Python client's
+    /// `steps(..., binary=False)`).
+    StepJsonArray { batch: usize },
     /// Binary `envdrift-steps-v1` batches of `batch` transitions on `step`.
     Binary { batch: usize },
 }
@@ -122,6 +126,13 @@ enum Wire {
     },
     Step {
         step: Publisher<'static>,
+    },
+    StepArray {
+        step: Publisher<'static>,
+        batch: usize,
+        /// `[` and the steps so far, comma-separated; `]` is added when it goes out.
+        buf: Vec<u8>,
+        count: usize,
     },
     Binary {
         step: Publisher<'static>,
@@ -186,6 +197,20 @@ impl AgentPublisher {
             PublishMode::StepJson => Wire::Step {
                 step: publisher(session, key(Topic::Step), json).await?,
             },
+            PublishMode::StepJsonArray { batch } => {
+                if !(1..=PublishMode::MAX_BATCH).contains(&batch) {
+                    return Err(AgentError::Batch {
+                        got: batch,
+                        max: PublishMode::MAX_BATCH,
+                    });
+                }
+                Wire::StepArray {
+                    step: publisher(session, key(Topic::Step), json).await?,
+                    batch,
+                    buf: Vec::new(),
+                    count: 0,
+                }
+            }
             PublishMode::Binary { batch } => {
                 if !(1..=PublishMode::MAX_BATCH).contains(&batch) {
                     return Err(AgentError::Batch {
@@ -226,10 +251,10 @@ impl AgentPublisher {
         self.last_put
     }
 
-    /// Steps buffered in a binary batch and not yet put.
+    /// Steps buffered in a batch (binary or JSON array) and not yet put.
     pub fn buffered(&self) -> usize {
         match &self.wire {
-            Wire::Binary { count, .. } => *count,
+            Wire::Binary { count, .. } | Wire::StepArray { count, .. } => *count,
             _ => 0,
         }
     }
@@ -239,7 +264,9 @@ impl AgentPublisher {
     pub async fn wait_matched(&self, timeout: Duration) -> Result<(), AgentError> {
         let pubs: Vec<&Publisher<'static>> = match &self.wire {
             Wire::StateAction { state, action, .. } => vec![state, action],
-            Wire::Step { step } | Wire::Binary { step, .. } => vec![step],
+            Wire::Step { step } | Wire::Binary { step, .. } | Wire::StepArray { step, .. } => {
+                vec![step]
+            }
         };
         let deadline = Instant::now() + timeout;
         for p in pubs {
@@ -269,6 +296,7 @@ impl AgentPublisher {
     ///   `t`, then state `t + 1` with the reward and end flags, exactly as a gymnasium loop
     ///   publishes. `t` is required here.
     /// - `StepJson`: one step message.
+    /// - `StepJsonArray`: appended to the array, which is put when `batch` steps are in it.
     /// - `Binary`: appended to the batch, which is put when `batch` steps are in it.
     pub async fn send_ref(
         &mut self,
@@ -320,6 +348,24 @@ impl AgentPublisher {
                 out.bytes += put_json(step, &msg).await?;
                 out.messages += 1;
             }
+            Wire::StepArray {
+                batch, buf, count, ..
+            } => {
+                buf.push(if *count == 0 { b'[' } else { b',' });
+                let msg = StepMsg::new(t, tr).starting(self.episode_start);
+                if let Err(e) = serde_json::to_writer(&mut *buf, &msg) {
+                    return Err(AgentError::Step {
+                        t,
+                        what: format!("cannot encode the step: {e}"),
+                    });
+                }
+                self.episode_start = tr.terminated || tr.truncated;
+                *count += 1;
+                if *count < *batch {
+                    return Ok(());
+                }
+                return self.flush().await;
+            }
             Wire::Binary {
                 batch,
                 buf,
@@ -364,8 +410,29 @@ impl AgentPublisher {
         Ok(())
     }
 
-    /// Puts a partly filled binary batch (a no-op in the other modes, which buffer nothing).
+    /// Puts a partly filled batch, binary or JSON array (a no-op in the other modes, which
+    /// buffer nothing).
     pub async fn flush(&mut self) -> Result<(), AgentError> {
+        if let Wire::StepArray {
+            step, buf, count, ..
+        } = &mut self.wire
+        {
+            if *count == 0 {
+                return Ok(());
+            }
+            buf.push(b']');
+            let payload = std::mem::replace(buf, Vec::with_capacity(buf.capacity()));
+            let bytes = payload.len() as u64;
+            step.put(payload).await.map_err(zerr)?;
+            self.stats += SendStats {
+                steps: *count as u64,
+                messages: 1,
+                bytes,
+            };
+            *count = 0;
+            self.last_put = Some(Instant::now());
+            return Ok(());
+        }
         let Wire::Binary {
             step,
             batch,
