@@ -18,8 +18,11 @@
 # Prints one line per run and a JSON line per run to $OUT (default bench/throughput.jsonl).
 #
 # Environment: BIN (envdrift binary), EXAMPLE (synthetic_model example binary), RATE
-# (default 100000), DURATION (20), BATCH (100), AGENTS, MODES (binary step), REPEAT (1),
-# UNPACED (1; 0 skips the unpaced runs, e.g. for latency alone).
+# (default 100000), DURATION (20), BATCH (100: steps per binary message or JSON array),
+# AGENTS, MODES (binary step step-array; default binary step), REPEAT (1),
+# UNPACED (1; 0 skips the unpaced runs, e.g. for latency alone), SAMPLE (1; 0 skips the two
+# mid-run samples of /metrics and the CPU time, so nothing but loadgen touches the daemon
+# while it runs: the processing rates then read 0).
 set -euo pipefail
 
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
@@ -33,6 +36,7 @@ AGENTS=${AGENTS:-1 100 1000}
 MODES=${MODES:-binary step}
 REPEAT=${REPEAT:-1}
 UNPACED=${UNPACED:-1}
+SAMPLE=${SAMPLE:-1}
 OUT=${OUT:-$ROOT/bench/throughput.jsonl}
 
 for f in "$BIN" "$EXAMPLE"; do
@@ -130,14 +134,20 @@ drive() { # name rate drift_at mode_args...
   local lg=$!
   sleep 1 # matching
   local t1 t2 s1 s2 c1 c2
-  sleep "$(echo "$DURATION * 0.25" | bc -l)"
-  t1=$(date +%s.%N); s1=$(metric_sum envdrift_steps_total "agent=\"$name-"); c1=$(cpu_s)
-  sleep "$(echo "$DURATION * 0.65" | bc -l)"
-  t2=$(date +%s.%N); s2=$(metric_sum envdrift_steps_total "agent=\"$name-"); c2=$(cpu_s)
+  if [[ $SAMPLE == 1 ]]; then
+    sleep "$(echo "$DURATION * 0.25" | bc -l)"
+    t1=$(date +%s.%N); s1=$(metric_sum envdrift_steps_total "agent=\"$name-"); c1=$(cpu_s)
+    sleep "$(echo "$DURATION * 0.65" | bc -l)"
+    t2=$(date +%s.%N); s2=$(metric_sum envdrift_steps_total "agent=\"$name-"); c2=$(cpu_s)
+  fi
   wait "$lg" || { cat "$WORK/loadgen.log" >&2; exit 1; }
   REPORT=$(cat "$WORK/report.json")
-  PROC_RATE=$(echo "($s2 - $s1) / ($t2 - $t1)" | bc -l)
-  PER_CPU=$(echo "($s2 - $s1) / ($c2 - $c1 + 0.0005)" | bc -l)
+  if [[ $SAMPLE == 1 ]]; then
+    PROC_RATE=$(echo "($s2 - $s1) / ($t2 - $t1)" | bc -l)
+    PER_CPU=$(echo "($s2 - $s1) / ($c2 - $c1 + 0.0005)" | bc -l)
+  else
+    PROC_RATE=0; PER_CPU=0
+  fi
   # Wait until the daemon has drained its queue (counter stable for 1 s, at most 120 s).
   local prev=-1 cur
   for _ in $(seq 1 120); do
@@ -154,7 +164,7 @@ for rep in $(seq 1 "$REPEAT"); do
 for N in $AGENTS; do
 for MODE in $MODES; do
   mode_args=(--mode "$MODE")
-  [[ $MODE == binary ]] && mode_args+=(--batch "$BATCH")
+  [[ $MODE == binary || $MODE == step-array ]] && mode_args+=(--batch "$BATCH")
   start_daemon
   sleep 1
   RSS0=$(rss_kib)

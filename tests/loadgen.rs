@@ -81,7 +81,7 @@ async fn every_step_arrives_in_every_mode_and_a_drift_raises_alarms() {
         .unwrap();
 
     let modes = [
-        // A batch size that does not divide the steps sent: the last batch is partial.
+        // Batch sizes that do not divide the agents' first batches evenly.
         ("bin", PublishMode::Binary { batch: 7 }),
         ("step", PublishMode::StepJson),
         ("arr", PublishMode::StepJsonArray { batch: 9 }),
@@ -113,9 +113,13 @@ async fn every_step_arrives_in_every_mode_and_a_drift_raises_alarms() {
         assert_eq!(sum(&m, "envdrift_rejected_messages_total", ""), 0.0, "{m}");
         match mode {
             PublishMode::StepJson => assert_eq!(report.messages, report.steps),
+            // Every message is a full batch but the short first ones that spread the agents
+            // (3 agents: batch, batch - batch/3, batch - 2*batch/3 steps): the run's tail fills
+            // the part-full batches at the same pace instead of flushing them all at once.
             PublishMode::Binary { batch } | PublishMode::StepJsonArray { batch } => {
-                assert!(report.messages >= report.steps / batch as u64, "{report:?}");
-                assert!(report.messages < report.steps, "{report:?}");
+                let b = batch as u64;
+                let short = (b / 3) + (2 * b / 3);
+                assert_eq!(report.steps, report.messages * b - short, "{report:?}");
             }
             // Two per step and one more per episode start.
             PublishMode::StateAction => assert!(report.messages > 2 * report.steps),

@@ -1,6 +1,6 @@
 //! Load for a daemon: N simulated agents (each a [`Rollout`] with its own seed, optionally
 //! drifting at step K), paced to an aggregate rate or as fast as the sender goes, for a fixed
-//! time. Reports what it put, and, when asked, the alarms that came back and the time from
+//! time (then, in the batching modes, until each agent's last batch is full). Reports what it put, and, when asked, the alarms that came back and the time from
 //! the publication of the step an alarm names to the alarm's arrival.
 //!
 //! One task publishes for all agents, round-robin, so the offered load is what one sender
@@ -206,6 +206,43 @@ impl Tally<'_> {
     }
 }
 
+/// The aggregate pace, and one agent's step under it.
+struct Pace {
+    start: Instant,
+    /// Steps per second over all agents; 0 = as fast as the sender goes.
+    rate: f64,
+    generated: u64,
+}
+
+impl Pace {
+    /// Waits until the next step is due, then steps `sim` and hands the step to its
+    /// publisher (which puts a message when its batch is full), noting the put time.
+    async fn step(&mut self, sim: &mut Sim, watch: bool) -> Result<(), AgentError> {
+        if self.rate > 0.0 {
+            let due = self.start + Duration::from_secs_f64(self.generated as f64 / self.rate);
+            if due > Instant::now() + Duration::from_millis(1) {
+                tokio::time::sleep_until(due.into()).await;
+            }
+        }
+        let step = sim.rollout.step()?;
+        let (t, tr) = (step.t, step.transition);
+        let before = sim.publisher.stats().messages;
+        sim.publisher.send_ref(Some(t), &tr).await?;
+        if sim.first_batch == Some(sim.publisher.buffered()) {
+            sim.publisher.flush().await?;
+            sim.first_batch = None;
+        }
+        self.generated += 1;
+        if watch && sim.publisher.stats().messages != before {
+            if sim.puts.len() >= PUT_HISTORY {
+                sim.puts.pop_front();
+            }
+            sim.puts.push_back((t, Instant::now()));
+        }
+        Ok(())
+    }
+}
+
 /// Runs the load against the daemon reachable through `session`, watching alarms (when
 /// `cfg.watch_alarms`) through `watch`. Give the watcher a session of its own, as an operator's
 /// consumer of alarms would have: on the publishing session the alarms arrived 90 ms (p50)
@@ -295,45 +332,39 @@ pub async fn run(
 
     let start = Instant::now();
     let end = start + cfg.duration;
-    let mut generated: u64 = 0;
+    let mut pace = Pace {
+        start,
+        rate: cfg.rate,
+        generated: 0,
+    };
     'run: loop {
         for sim in sims.iter_mut() {
-            let now = Instant::now();
-            if now >= end {
+            if Instant::now() >= end {
                 break 'run;
             }
-            if cfg.rate > 0.0 {
-                let due = start + Duration::from_secs_f64(generated as f64 / cfg.rate);
-                if due > now + Duration::from_millis(1) {
-                    tokio::time::sleep_until(due.into()).await;
-                }
-            }
-            let step = sim.rollout.step()?;
-            let (t, tr) = (step.t, step.transition);
-            let before = sim.publisher.stats().messages;
-            sim.publisher.send_ref(Some(t), &tr).await?;
-            if sim.first_batch == Some(sim.publisher.buffered()) {
-                sim.publisher.flush().await?;
-                sim.first_batch = None;
-            }
-            generated += 1;
-            if cfg.watch_alarms && sim.publisher.stats().messages != before {
-                if sim.puts.len() >= PUT_HISTORY {
-                    sim.puts.pop_front();
-                }
-                sim.puts.push_back((t, Instant::now()));
-            }
+            pace.step(sim, cfg.watch_alarms).await?;
         }
         if cfg.watch_alarms {
             tally.take(&rx, &mut sims);
         }
     }
-    for sim in sims.iter_mut() {
-        let t = sim.rollout.t().saturating_sub(1);
-        let buffered = sim.publisher.buffered();
-        sim.publisher.flush().await?;
-        if cfg.watch_alarms && buffered > 0 {
-            sim.puts.push_back((t, Instant::now()));
+    // The tail: the agents whose batch is part full go on at the same pace until it fills and
+    // leaves, rather than all flushing in the same instant. With 1,000 agents that instant
+    // was a burst of up to 100,000 steps, about a tenth of a second of the daemon's scoring,
+    // and every alarm behind it waited for it: loadgen's end, not the daemon's load, made the
+    // 1% of alarms above 16 ms at 350,000 binary steps/s (docs/performance.md). At most one
+    // batch per agent more, so the run ends within one batch period of `duration`.
+    loop {
+        let mut open = false;
+        for sim in sims.iter_mut().filter(|s| s.publisher.buffered() > 0) {
+            open = true;
+            pace.step(sim, cfg.watch_alarms).await?;
+        }
+        if cfg.watch_alarms {
+            tally.take(&rx, &mut sims);
+        }
+        if !open {
+            break;
         }
     }
     let seconds = start.elapsed().as_secs_f64();
