@@ -1,6 +1,6 @@
 //! The per-step cost of GPAction: GP mean prediction, then the whole pipeline step (predict,
 //! score, normalise, detector update), with 100 inducing points at GP input dims 6 (obs 3,
-//! Pendulum-like) and 22 (obs 11, Reacher-like).
+//! Pendulum-like), 12, 16 (obs 8, LunarLander-like) and 22 (obs 11, Reacher-like).
 //!
 //! `cargo bench --bench gp_step`; `bash bench/gp_floor.sh` runs the mean benches beside the C
 //! floor kernel (../shared/bench/gp_floor.c) in one go and prints the ratios.
@@ -16,7 +16,7 @@ use envdrift::model::{MonitorKind, synthetic_snapshot};
 use envdrift::monitor::{LoadedModel, Pipeline, PipelineOptions};
 
 fn bench(c: &mut Criterion) {
-    for (obs_dim, action_dim) in [(3usize, 1usize), (6, 1), (11, 2)] {
+    for (obs_dim, action_dim) in [(3usize, 1usize), (6, 1), (8, 2), (11, 2)] {
         let d = 2 * obs_dim;
         let snap =
             synthetic_snapshot(MonitorKind::GpAction, obs_dim, action_dim, 100, 1).expect("model");

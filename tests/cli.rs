@@ -290,17 +290,24 @@ fn replay_and_serve_give_avg_reward_the_same_model_id() {
 fn replay_in_blocks_and_interleaved_agree() {
     let dir = tempfile::tempdir().unwrap();
     let model = dir.path().join("m.envdrift");
-    synthetic_snapshot(MonitorKind::GpAction, 3, 1, 30, 9)
+    // Ten observations: twenty GP features, wide enough for the batched prediction
+    // (`BATCH_MIN_FEATURES`).
+    synthetic_snapshot(MonitorKind::GpAction, 10, 1, 30, 9)
         .unwrap()
         .save(&model)
         .unwrap();
     let row = |agent: &str, i: usize| {
         let x = (i as f64 * 0.13).sin();
+        let obs = |shift: f64| {
+            (0..10)
+                .map(|k| (x + shift + 0.1 * k as f64).sin())
+                .collect()
+        };
         Transition {
-            obs: vec![x, 0.5 * x, 1.0],
+            obs: obs(0.0),
             action: vec![if i < 200 { 0.1 * x } else { 2.0 + x }],
             reward: 0.0,
-            next_obs: vec![x + 0.1, 0.4 * x, 1.0],
+            next_obs: obs(0.1),
             terminated: i % 50 == 49,
             truncated: false,
             agent: Some(agent.into()),

@@ -1200,8 +1200,8 @@ detector = {{ kind = "page-hinkley", threshold = 5.0 }}
         use crate::data::Transition;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("gp.envdrift");
-        // Five observations: ten GP features, so the runs take the batched prediction.
-        crate::model::synthetic_snapshot(crate::model::MonitorKind::GpAction, 5, 1, 20, 3)
+        // Ten observations: twenty GP features, so the runs take the batched prediction.
+        crate::model::synthetic_snapshot(crate::model::MonitorKind::GpAction, 10, 1, 20, 3)
             .unwrap()
             .save(&path)
             .unwrap();
@@ -1215,7 +1215,7 @@ detector = {{ kind = "page-hinkley", threshold = 5.0 }}
         };
         let mut steps = Vec::new();
         for i in 0..400u64 {
-            let obs: Vec<f64> = (0..5).map(|_| next()).collect();
+            let obs: Vec<f64> = (0..10).map(|_| next()).collect();
             let next_obs: Vec<f64> = obs.iter().map(|o| o + 0.1 * next()).collect();
             let drift = if i >= 200 { 2.0 } else { 0.0 };
             let mut action = vec![next() + drift];

@@ -30,12 +30,16 @@ pub const BATCH_INPUTS: usize = 64;
 pub const BATCH_MIN_INPUTS: usize = 16;
 
 /// Below this many GP features a batch is predicted one input at a time. What the product
-/// saves is the distance loop, and since the one-input kernel runs dimension-major
-/// (`kernel_sum.rs`) a narrow model has too little of it left: measured per input
-/// (`benches/gp_step.rs`, `gp_mean_batch`, m = 100, quiet machine), at d = 6 one at a time was
-/// 3-11% faster than the batch at 16, 64 and 256 inputs, at d = 12 the batch 6-38% faster,
-/// at d = 22 1.4-1.9 times. The threshold sits between the two measured widths.
-pub const BATCH_MIN_FEATURES: usize = 8;
+/// saves is the distance loop, and the one-input kernel runs it dimension-major in registers
+/// (`kernel_sum.rs`), so only a wide model has enough of it left: measured per input
+/// (`benches/gp_step.rs`, `gp_mean_batch`, m = 100, quiet machine, 2026-12-18 14:00 UTC, after
+/// the kernel's blocks of eight): at d = 6, 12 and 16 one at a time was faster in 16 of 18
+/// comparisons (16, 64 and 256 inputs; d = 6 once, 12 three times, 16 twice), at the 64 of a
+/// chunk ([`BATCH_INPUTS`]) in all six, by 6-38%; at d = 22 and 64 inputs the batch was faster
+/// in two runs of three (by 9% and 13%; 14% slower in the third). So Pendulum's GPAction
+/// (6 features) and LunarLander's (16) go one at a time, Reacher's (20, after its two
+/// constant inputs) in batches.
+pub const BATCH_MIN_FEATURES: usize = 20;
 
 /// Scratch for [`GpModel::predict_mean_batch`], sized once for a model and a largest batch:
 /// a batch of up to `capacity` inputs allocates nothing.

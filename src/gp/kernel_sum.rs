@@ -1,6 +1,6 @@
 //! The predictive mean's inner sum, `sum_j alpha_j exp(-r_j / 2)` with
 //! `r_j = sum_k (x_k - z_kj)^2`, over inducing points laid out dimension-major and padded to a
-//! multiple of [`LANES`]: the distances accumulate dimension by dimension over blocks of 64
+//! multiple of [`LANES`]: the distances accumulate dimension by dimension over blocks of 32
 //! points, four to a SIMD register, and the exponential is evaluated four at a time.
 //!
 //! Runtime CPU dispatch through `pulp` (faer's SIMD layer): AVX2 + FMA when the CPU has them
@@ -118,40 +118,68 @@ mod v3 {
         1.0 / 6_227_020_800.0,
     ];
 
-    /// Inducing points per block of the dimension-major loop: 16 vectors of partial
-    /// distances, which stay in the core's first-level cache between the dimensions.
-    const BLOCK: usize = 16;
+    /// Vectors (of four inducing points) per block of the dimension-major loop: eight
+    /// partial-distance accumulators, which with the broadcast input and a temporary fit in
+    /// AVX2's sixteen registers. Blocks of sixteen (eighteen live vectors) were 12-17% slower
+    /// at d = 6 and 17-27% at d = 22, side by side (docs/performance.md).
+    const BLOCK: usize = 8;
 
     #[inline(always)]
     pub fn sum(simd: V3, z: &[f64], x: &[f64], il: &[f64], alpha: &[f64]) -> f64 {
-        let mp = alpha.len();
-        let zero = simd.splat_f64x4(0.0);
-        let mut acc = zero;
-        let mut j0 = 0;
-        while j0 + super::LANES <= mp {
-            let nb = ((mp - j0) / super::LANES).min(BLOCK);
-            // Dimension-major, as the floor kernel: for each dimension one broadcast of the
-            // scaled input, then the block's points in independent lanes, each partial
-            // distance its own chain of multiply-adds (the scalar path rounds by
-            // multiply-then-add, a few ulp of the distance apart).
-            let mut r = [zero; BLOCK];
-            for (k, (&xk, &ilk)) in x.iter().zip(il).enumerate() {
-                let xs = simd.splat_f64x4(xk * ilk);
-                let row = &z[k * mp + j0..k * mp + j0 + nb * super::LANES];
-                for (rb, zb) in r.iter_mut().zip(row.chunks_exact(super::LANES)) {
-                    let t = simd.sub_f64x4(xs, load(zb));
-                    *rb = simd.mul_add_f64x4(t, t, *rb);
-                }
-            }
-            let weights = &alpha[j0..j0 + nb * super::LANES];
-            for (rb, ab) in r.iter().zip(weights.chunks_exact(super::LANES)) {
-                let e = exp(simd, simd.mul_f64x4(simd.splat_f64x4(-0.5), *rb));
-                acc = simd.mul_add_f64x4(load(ab), e, acc);
-            }
-            j0 += nb * super::LANES;
+        let vectors = alpha.len() / super::LANES;
+        let mut acc = simd.splat_f64x4(0.0);
+        let mut v = 0;
+        while v + BLOCK <= vectors {
+            acc = block::<BLOCK>(simd, z, x, il, alpha, v, acc);
+            v += BLOCK;
+        }
+        // The rest in blocks of 4, 2 and 1, each with its trip count known at compile time.
+        if v + 4 <= vectors {
+            acc = block::<4>(simd, z, x, il, alpha, v, acc);
+            v += 4;
+        }
+        if v + 2 <= vectors {
+            acc = block::<2>(simd, z, x, il, alpha, v, acc);
+            v += 2;
+        }
+        if v < vectors {
+            acc = block::<1>(simd, z, x, il, alpha, v, acc);
         }
         let a: [f64; 4] = pulp::cast(acc);
         (a[0] + a[1]) + (a[2] + a[3])
+    }
+
+    /// `acc` plus the weighted exponentials of the `N` vectors from vector `v` on.
+    /// Dimension-major, as the floor kernel: for each dimension one broadcast of the scaled
+    /// input, then each vector's partial distance in its own chain of multiply-adds, in a
+    /// register (the scalar path rounds by multiply-then-add, a few ulp of the distance
+    /// apart). Vectors and dimensions are summed in index order whatever the blocking.
+    #[inline(always)]
+    fn block<const N: usize>(
+        simd: V3,
+        z: &[f64],
+        x: &[f64],
+        il: &[f64],
+        alpha: &[f64],
+        v: usize,
+        mut acc: f64x4,
+    ) -> f64x4 {
+        let (mp, j0) = (alpha.len(), v * super::LANES);
+        let mut r = [simd.splat_f64x4(0.0); N];
+        for (k, (&xk, &ilk)) in x.iter().zip(il).enumerate() {
+            let xs = simd.splat_f64x4(xk * ilk);
+            let row = &z[k * mp + j0..k * mp + j0 + N * super::LANES];
+            for (b, rb) in r.iter_mut().enumerate() {
+                let t = simd.sub_f64x4(xs, load(&row[b * super::LANES..]));
+                *rb = simd.mul_add_f64x4(t, t, *rb);
+            }
+        }
+        let weights = &alpha[j0..j0 + N * super::LANES];
+        for (b, rb) in r.iter().enumerate() {
+            let e = exp(simd, simd.mul_f64x4(simd.splat_f64x4(-0.5), *rb));
+            acc = simd.mul_add_f64x4(load(&weights[b * super::LANES..]), e, acc);
+        }
+        acc
     }
 
     #[inline(always)]
@@ -267,6 +295,7 @@ mod tests {
             (4, 6),
             (22, 3),
             (100, 6),
+            (60, 5),
             (101, 22),
             (257, 14),
         ] {

@@ -435,9 +435,9 @@ mod tests {
         assert!(mon.score(&transition(&o, &a, &o, false)).unwrap().is_none());
     }
 
-    /// Observations per transition of [`run`]: ten GP features for GPAction, enough for the
-    /// batched path ([`BATCH_MIN_FEATURES`]).
-    const OBS: usize = 5;
+    /// Observations per transition of [`run`]: twenty GP features for GPAction, enough for
+    /// the batched path ([`BATCH_MIN_FEATURES`]).
+    const OBS: usize = 10;
 
     /// Transitions of an [`OBS`]-observation, 1-action agent: episodes of 7, some of them
     /// rejects (a short observation, a NaN).
