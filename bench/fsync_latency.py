@@ -16,6 +16,11 @@ import time
 
 
 def main() -> None:
+    if any(a in ("-h", "--help") for a in sys.argv[1:]):
+        print(__doc__)
+        return
+    if any(a.startswith("-") for a in sys.argv[1:]):
+        sys.exit(f"no options but -h: {' '.join(sys.argv[1:])}\n{__doc__}")
     where = sys.argv[1] if len(sys.argv) > 1 else tempfile.gettempdir()
     n = int(sys.argv[2]) if len(sys.argv) > 2 else 300
     os.makedirs(where, exist_ok=True)
