@@ -413,55 +413,43 @@ impl AgentPublisher {
     /// Puts a partly filled batch, binary or JSON array (a no-op in the other modes, which
     /// buffer nothing).
     pub async fn flush(&mut self) -> Result<(), AgentError> {
-        if let Wire::StepArray {
-            step, buf, count, ..
-        } = &mut self.wire
-        {
-            if *count == 0 {
-                return Ok(());
+        // The batch leaves the buffer whether or not the put succeeds: an error is reported
+        // once and the next step starts a new batch.
+        let (step, payload, steps) = match &mut self.wire {
+            Wire::StepArray {
+                step, buf, count, ..
+            } if *count > 0 => {
+                buf.push(b']');
+                let payload = std::mem::replace(buf, Vec::with_capacity(buf.capacity()));
+                (&*step, payload, std::mem::take(count))
             }
-            buf.push(b']');
-            let payload = std::mem::replace(buf, Vec::with_capacity(buf.capacity()));
-            let bytes = payload.len() as u64;
-            step.put(payload).await.map_err(zerr)?;
-            self.stats += SendStats {
-                steps: *count as u64,
-                messages: 1,
-                bytes,
-            };
-            *count = 0;
-            self.last_put = Some(Instant::now());
-            return Ok(());
-        }
-        let Wire::Binary {
-            step,
-            batch,
-            buf,
-            count,
-            dims,
-        } = &mut self.wire
-        else {
-            return Ok(());
+            Wire::Binary {
+                step,
+                batch,
+                buf,
+                count,
+                dims,
+            } if *count > 0 => {
+                let (od, ad) = dims.unwrap_or((0, 0));
+                // Checked against u16 when the first step was buffered; the batch is at most
+                // MAX_BATCH.
+                let header = binary::header(*count as u32, od as u16, ad as u16);
+                if let Some(h) = buf.get_mut(..HEADER_LEN) {
+                    h.copy_from_slice(&header);
+                }
+                let cap = HEADER_LEN + *batch * binary::record_len(od, ad);
+                let payload = std::mem::replace(buf, Vec::with_capacity(cap));
+                (&*step, payload, std::mem::take(count))
+            }
+            _ => return Ok(()),
         };
-        if *count == 0 {
-            return Ok(());
-        }
-        let (od, ad) = dims.unwrap_or((0, 0));
-        // Checked against u16 when the first step was buffered; the batch is at most MAX_BATCH.
-        let header = binary::header(*count as u32, od as u16, ad as u16);
-        if let Some(h) = buf.get_mut(..HEADER_LEN) {
-            h.copy_from_slice(&header);
-        }
-        let cap = HEADER_LEN + *batch * binary::record_len(od, ad);
-        let payload = std::mem::replace(buf, Vec::with_capacity(cap));
         let bytes = payload.len() as u64;
         step.put(payload).await.map_err(zerr)?;
         self.stats += SendStats {
-            steps: *count as u64,
+            steps: steps as u64,
             messages: 1,
             bytes,
         };
-        *count = 0;
         self.last_put = Some(Instant::now());
         Ok(())
     }

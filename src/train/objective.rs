@@ -238,6 +238,28 @@ impl OutputProblem<'_> {
 mod tests {
     use super::*;
 
+    /// One output's problem over row-major `x_rows` (and the same rows as `x_mat`): noise
+    /// and jitter floors of 1e-4, Z free, one thread.
+    fn problem<'a>(
+        x_rows: &'a [f64],
+        x_mat: &'a Mat<f64>,
+        y: &'a [f64],
+        d: usize,
+        m: usize,
+    ) -> OutputProblem<'a> {
+        OutputProblem {
+            x_rows,
+            x_mat,
+            y,
+            d,
+            m,
+            noise_floor: 1e-4,
+            rel_jitter: 1e-4,
+            fixed_inducing: None,
+            threads: 1,
+        }
+    }
+
     #[test]
     fn end_to_end_gradient_matches_central_differences() {
         let (n, d, m) = (9, 2, 4);
@@ -248,17 +270,7 @@ mod tests {
         let y: Vec<f64> = (0..n)
             .map(|i| (x_rows[i * d] * 2.0).sin() + 0.2 * x_rows[i * d + 1])
             .collect();
-        let prob = OutputProblem {
-            x_rows: &x_rows,
-            x_mat: &x_mat,
-            y: &y,
-            d,
-            m,
-            noise_floor: 1e-4,
-            rel_jitter: 1e-4,
-            fixed_inducing: None,
-            threads: 1,
-        };
+        let prob = problem(&x_rows, &x_mat, &y, d, m);
         let p = Params {
             kernel: SeArd::new(0.9, vec![0.7, 1.6]).unwrap(),
             mean: 0.1,
@@ -297,17 +309,7 @@ mod tests {
         let y: Vec<f64> = (0..n)
             .map(|i| (x_rows[i * d] * 1.7).sin() - 0.4 * x_rows[i * d + 1])
             .collect();
-        let base = OutputProblem {
-            x_rows: &x_rows,
-            x_mat: &x_mat,
-            y: &y,
-            d,
-            m,
-            noise_floor: 1e-4,
-            rel_jitter: 1e-4,
-            fixed_inducing: None,
-            threads: 1,
-        };
+        let base = problem(&x_rows, &x_mat, &y, d, m);
         let p = Params {
             kernel: SeArd::new(1.1, vec![0.6, 1.3]).unwrap(),
             mean: -0.1,
