@@ -1,7 +1,8 @@
 //! Load for a daemon: N simulated agents (each a [`Rollout`] with its own seed, optionally
 //! drifting at step K), paced to an aggregate rate or as fast as the sender goes, for a fixed
-//! time (then, in the batching modes, until each agent's last batch is full). Reports what it put, and, when asked, the alarms that came back and the time from
-//! the publication of the step an alarm names to the alarm's arrival.
+//! time (then, in the batching modes, until each agent's last batch is full). Reports what it
+//! put, and, when asked, the alarms that came back and the time from the publication of the
+//! step an alarm names to the alarm's arrival.
 //!
 //! One task publishes for all agents, round-robin, so the offered load is what one sender
 //! process produces; the daemon's own counters (`envdrift_steps_total`) say what it processed.
