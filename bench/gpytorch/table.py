@@ -142,12 +142,21 @@ def converged_table(results, speed, converged):
         sb = sum(b["heldout_mse"]) if b else float("nan")
         sg = sum(g["heldout_mse"]) if g else float("nan")
         s2 = speed.get(key, {}).get("gpytorch")
-        sp = f"{s2['train_s_per_epoch'] * PAPER_EPOCHS / e['wall_s']:.0f}x" if s2 else ""
-        cp = f"{s2['cpu_s_per_epoch'] * PAPER_EPOCHS / e['cpu_s']:.0f}x" if s2 else ""
+        sp, cp = speedups(s2, e)
         bw = f"{b['wall_s']:.0f} ({b['cpu_s']:.0f})" if b else ""
         print(f"| {name(r)} | {r['monitor']} | {its} | {fmt(se)} / {fmt(sb)} / {fmt(sg)} "
               f"| {se / sb:.3g} | {e['wall_s']:.1f} ({e['cpu_s']:.0f}) / {bw} | {sp} | {cp} "
               f"| {drift_auc(e):.3f} / {drift_auc(b or {}):.3f} / {drift_auc(g or {}):.3f} |")
+
+
+def speedups(gpytorch_speed, run):
+    """GPyTorch's cost of the paper's 3000 epochs over a run's, in wall and in CPU time
+    ("" without a speed measurement)."""
+    if not gpytorch_speed:
+        return "", ""
+    wall = gpytorch_speed["train_s_per_epoch"] * PAPER_EPOCHS / run["wall_s"]
+    cpu = gpytorch_speed["cpu_s_per_epoch"] * PAPER_EPOCHS / run["cpu_s"]
+    return f"{wall:.0f}x", f"{cpu:.0f}x"
 
 
 def pair_table(before, after, speed, results):
@@ -164,8 +173,7 @@ def pair_table(before, after, speed, results):
         sa = sum(a["heldout_mse"])
         sb = sum(b["heldout_mse"]) if b else float("nan")
         sg = sum(g["heldout_mse"]) if g else float("nan")
-        sp = f"{s2['train_s_per_epoch'] * PAPER_EPOCHS / a['wall_s']:.0f}x" if s2 else ""
-        cp = f"{s2['cpu_s_per_epoch'] * PAPER_EPOCHS / a['cpu_s']:.0f}x" if s2 else ""
+        sp, cp = speedups(s2, a)
         bw = f"{b['wall_s']:.1f} ({b['cpu_s']:.0f})" if b else ""
         print(f"| {name(r)} | {r['monitor']} | {its} | {fmt(sa)} / {fmt(sb)} / {fmt(sg)} "
               f"| {a['wall_s']:.1f} ({a['cpu_s']:.0f}) / {bw} | {sp} | {cp} "
