@@ -3,7 +3,7 @@
 daemons, and how long a failover takes after a SIGKILL.
 
     python3 bench/fleet/failover.py [--bin target/release/envdrift] [--agents 2000]
-        [--rate 6000] [--kills 3] [--out bench/fleet/failover.json]
+        [--rate 6000] [--kills 3] [--out bench/results/<UTC date>-<machine>/fleet/failover.json]
 
 1. `envdrift router` on 127.0.0.1, two `envdrift serve` in client mode in one fleet (members
    d-1, d-2; one AveStepRew-100 monitor for every agent), multicast scouting off everywhere.
@@ -141,8 +141,14 @@ def main() -> None:
     ap.add_argument("--agents", type=int, default=2000)
     ap.add_argument("--rate", type=int, default=6000)
     ap.add_argument("--kills", type=int, default=3)
-    ap.add_argument("--out", default=str(ROOT / "bench" / "fleet" / "failover.json"))
+    ap.add_argument("--out", default=None,
+                    help="default bench/results/<UTC date>-<machine>/fleet/failover.json")
     a = ap.parse_args()
+    if a.out is None:
+        machine = subprocess.run(["bash", str(ROOT / "bench" / "machine.sh")], capture_output=True,
+                                 text=True, check=True).stdout.strip()
+        day = time.strftime("%Y-%m-%d", time.gmtime())
+        a.out = str(ROOT / "bench" / "results" / f"{day}-{machine}" / "fleet" / "failover.json")
     dir = Path(tempfile.mkdtemp(prefix="envdrift-fleet-"))
     f = Fleet(a.bin, a.agents, dir)
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
@@ -214,6 +220,7 @@ def main() -> None:
         result["load_average_at_end"] = os.getloadavg()
     finally:
         f.stop()
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {a.out}")
 

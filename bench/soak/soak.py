@@ -10,10 +10,10 @@ What it does, all on 127.0.0.1 (Zenoh multicast scouting off, explicit endpoints
 
 1. `cargo build --release --bin envdrift --example synthetic_model` (skip with --no-build).
 2. Capacity, unless --rate is given: a fresh `envdrift serve` with one GPAction monitor (a
-   synthetic 100-inducing-point model of Pendulum size, ADWIN, as bench/throughput.sh) and
+   synthetic 100-inducing-point model of Pendulum size, ADWIN, as bench/throughput/throughput.sh) and
    `envdrift loadgen` unpaced (as fast as it sends) with the same agent count and mode for
    --capacity-seconds; capacity is the daemon's own `envdrift_steps_total` rate between 25% and
-   90% of that run (bench/throughput.sh's rule). The soak rate is half of it.
+   90% of that run (bench/throughput/throughput.sh's rule). The soak rate is half of it.
 3. The soak, on another fresh daemon: one loadgen process paced at the soak rate for
    --duration minutes (no drift). Every --sample-every seconds (60) the daemon's VmRSS and
    VmHWM (/proc/PID/status) and its /metrics counters are recorded.
@@ -26,7 +26,8 @@ first message (its slot, pipeline and metric series) and the fill of bounded buf
 detectors' windows, the in-memory alarm ring).
 
 Writes OUT.json (settings, capacity, samples, totals, verdict) and OUT.csv (one row per
-sample); OUT defaults to bench/soak/soak-<UTC time>. Exit status 0 when RSS held and every
+sample); OUT defaults to bench/results/<UTC date>-<machine>/soak/soak-<UTC time> (the machine
+from bench/machine.sh). Exit status 0 when RSS held and every
 step sent was processed, 1 otherwise, 2 on a setup failure. Python standard library only.
 """
 
@@ -271,7 +272,9 @@ def main() -> int:
                   file=sys.stderr)
             return 2
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H%MZ")
-    out = args.out or ROOT / f"bench/soak/soak-{stamp}"
+    machine = subprocess.run(["bash", str(ROOT / "bench" / "machine.sh")], capture_output=True,
+                             text=True, check=True).stdout.strip()
+    out = args.out or ROOT / f"bench/results/{stamp[:10]}-{machine}/soak/soak-{stamp}"
     out.parent.mkdir(parents=True, exist_ok=True)
 
     with tempfile.TemporaryDirectory() as tmp:

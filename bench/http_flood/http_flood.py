@@ -11,7 +11,7 @@ again, and the daemon's envdrift_http_* samples afterwards. With --pid, also the
 resident memory before the flood and once it is held; --head-bytes pads each half-sent head.
 
     ulimit -n 512; envdrift serve --config CONFIG &      # the daemon with few descriptors
-    python3 bench/http_flood.py --addr 127.0.0.1:9464 --connections 3000
+    python3 bench/http_flood/http_flood.py --addr 127.0.0.1:9464 --connections 3000
 
 Standard library only. This process needs more descriptors than --connections.
 """

@@ -3,8 +3,9 @@
 (docs/performance.md, "Publish-to-alarm latency"): an alarm is synced before it is published,
 so this is the floor under its latency on the disk that holds the alarm log.
 
-    bench/fsync_latency.py [DIR] [N]     # default: the temporary directory (where
-                                         # bench/throughput.sh keeps its alarm log), 300 syncs
+    bench/fsync/fsync_latency.py [DIR] [N]   # default: the temporary directory (where
+                                             # bench/throughput/throughput.sh keeps its
+                                             # alarm log), 300 syncs
 
 Writes 251 bytes and fdatasyncs N times, 5 ms apart, and prints the percentiles in ms.
 """

@@ -4,9 +4,10 @@
 # at m = 100 and d = 6 and 22, then criterion's estimates of envdrift's vector path and of the
 # format-3 scalar path it replaced, and the ratios. Timings are noisy on a shared machine: read
 # the ratios, and rerun.
-#   bash bench/gp_floor.sh [path/to/gp_floor.c]
+#   bash bench/gp_floor/gp_floor.sh [path/to/gp_floor.c]   # default ../shared/bench/gp_floor.c,
+#                                                          # relative to the repository's root
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 src="${1:-../shared/bench/gp_floor.c}"
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT

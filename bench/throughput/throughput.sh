@@ -4,8 +4,8 @@
 # synthetic 100-inducing-point model of Pendulum size, ADWIN) and drives it with
 # `envdrift loadgen`, all on 127.0.0.1 (Zenoh multicast scouting off).
 #
-#   bench/throughput.sh                       # 1, 100, 1000 agents; binary and JSON steps
-#   AGENTS="1000" MODES="binary" bench/throughput.sh
+#   bench/throughput/throughput.sh            # 1, 100, 1000 agents; binary and JSON steps
+#   AGENTS="1000" MODES="binary" bench/throughput/throughput.sh
 #
 # For each agent count and mode, on a fresh daemon:
 #   1. paced run at RATE steps/s for DURATION s, every agent drifting half way: what the
@@ -15,7 +15,9 @@
 #      the daemon's VmRSS before any agent and after the run (and VmHWM);
 #   2. unpaced run (loadgen as fast as it goes) for DURATION s with other agent names: the
 #      processing rate the daemon sustains when saturated, and what it dropped.
-# Prints one line per run and a JSON line per run to $OUT (default bench/throughput.jsonl).
+# Prints one line per run and a JSON line per run to $OUT (default
+# bench/results/<date>-<machine>/throughput/throughput.jsonl, the machine from bench/machine.sh;
+# an existing file is overwritten).
 #
 # Environment: BIN (envdrift binary), EXAMPLE (synthetic_model example binary), RATE
 # (default 100000), DURATION (20), BATCH (100: steps per binary message or JSON array),
@@ -25,7 +27,7 @@
 # while it runs: the processing rates then read 0).
 set -euo pipefail
 
-ROOT=$(cd "$(dirname "$0")/.." && pwd)
+ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 TARGET=${CARGO_TARGET_DIR:-$ROOT/target}
 BIN=${BIN:-$TARGET/release/envdrift}
 EXAMPLE=${EXAMPLE:-$TARGET/release/examples/synthetic_model}
@@ -37,7 +39,7 @@ MODES=${MODES:-binary step}
 REPEAT=${REPEAT:-1}
 UNPACED=${UNPACED:-1}
 SAMPLE=${SAMPLE:-1}
-OUT=${OUT:-$ROOT/bench/throughput.jsonl}
+OUT=${OUT:-$ROOT/bench/results/$(date -u +%F)-$("$ROOT/bench/machine.sh")/throughput/throughput.jsonl}
 
 for f in "$BIN" "$EXAMPLE"; do
   [[ -x $f ]] || { echo "missing $f: cargo build --release --bin envdrift --example synthetic_model" >&2; exit 1; }
@@ -158,6 +160,7 @@ drive() { # name rate drift_at mode_args...
   PROCESSED=$cur
 }
 
+mkdir -p "$(dirname "$OUT")"
 : >"$OUT"
 echo "# $(date -u +%FT%TZ) $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg); rate $RATE, ${DURATION}s, batch $BATCH"
 for rep in $(seq 1 "$REPEAT"); do

@@ -13,7 +13,7 @@ CI does not run this script: the committed files are the truth. To regenerate (b
 
     python3 -m venv bench/.venv
     bench/.venv/bin/pip install gymnasium
-    bench/.venv/bin/python bench/gym_reference.py
+    bench/.venv/bin/python bench/gym_reference/gym_reference.py
 
 and run `cargo test --test sim`. The files record the gymnasium and numpy versions they came
 from; numpy 2's scalar promotion rules (NEP 50) decide MountainCar's float32 arithmetic, and
@@ -27,7 +27,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-OUT = Path(__file__).resolve().parent.parent / "tests" / "data" / "gym"
+OUT = Path(__file__).resolve().parents[2] / "tests" / "data" / "gym"
 
 
 def r6(x):

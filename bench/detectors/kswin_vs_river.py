@@ -8,7 +8,7 @@ river's KSWIN update rate.
 
     python -m venv .venv && .venv/bin/pip install river==0.26.1 numpy
     cargo build --release
-    .venv/bin/python bench/kswin_vs_river.py target/release/envdrift
+    .venv/bin/python bench/detectors/kswin_vs_river.py target/release/envdrift
 """
 import statistics
 import subprocess

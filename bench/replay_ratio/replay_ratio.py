@@ -3,7 +3,7 @@
 (100 inducing points) against the same replay with a model-free monitor (AveStepRew), side by
 side in one run.
 
-    python3 bench/replay_ratio.py [--bin target/release/envdrift] [--baseline OTHER_BINARY]
+    python3 bench/replay_ratio/replay_ratio.py [--bin target/release/envdrift] [--baseline OTHER_BINARY]
         [--repeat 15] [--steps 60000]
 
 Simulates the steps once (`envdrift sim --env pendulum`), writes a synthetic 100-inducing-point
@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def run(cmd: list[str]) -> tuple[float, float]:

@@ -3,7 +3,7 @@ the same 10,000 N(0, 1) values and river's defaults as `benches/detectors.rs`
 (`detector_update`), timed from Python, best of --repeat runs of each.
 
     python -m venv .venv && .venv/bin/pip install river==0.26.1 numpy
-    .venv/bin/python bench/river_rates.py [--repeat 5]
+    .venv/bin/python bench/detectors/river_rates.py [--repeat 5]
 
 Prints one line per detector and a JSON line at the end. Prob CUSUM has no river
 counterpart.

@@ -5,7 +5,7 @@
 # trains (seed 0) and replayed with its detector (Prob CUSUM); then the incident `replay` makes
 # of the drifted run followed by an undrifted one (the drift ends at step 6000).
 #
-#   bash bench/incident_spans.sh [ENVDRIFT_BINARY] [SPAN...]  # defaults: target/release, 500 250
+#   bash bench/incident_spans/incident_spans.sh [ENVDRIFT_BINARY] [SPAN...]  # defaults: target/release, 500 250
 set -euo pipefail
 bin=${1:-target/release/envdrift}
 shift || true
@@ -21,6 +21,8 @@ for run in drift ref11 ref12 ref13; do
     "$bin" replay --model "$dir/gp-action.envdrift" --data "$dir/$run.jsonl" \
         --detector prob-cusum --scores "$dir/$run.csv" 2>/dev/null >/dev/null
 done
+# The default is one word, "500 250": split on purpose.
+# shellcheck disable=SC2048,SC2086
 python3 - "$dir" ${spans[*]} <<'PY'
 import csv, sys
 d = sys.argv[1]
