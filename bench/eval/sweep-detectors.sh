@@ -3,12 +3,14 @@
 # "Detector parameters"), on the four tune recordings (seed base 0), never on the held-out
 # ones. Each variant is envdrift's scoring and rules with river's detectors (the defaults
 # before this sweep) and one or more detector parameters changed. Writes three gzipped
-# `envdrift eval --json` files to OUT (default bench/eval/strict); about 2 minutes each here.
-#   bash bench/eval/sweep-detectors.sh [RECORDINGS=/work/recordings] [OUT=bench/eval/strict]
-#   python3 bench/eval/summarize.py --per-detector bench/eval/strict/sweep3-tune.json.gz
+# `envdrift eval --json` files to OUT (default bench/results/<UTC date>-<machine>/eval/strict,
+# the machine from bench/machine.sh); about 2 minutes each here.
+#   bash bench/eval/sweep-detectors.sh [RECORDINGS=/work/recordings] [OUT]
+#   python3 bench/eval/summarize.py --per-detector \
+#     bench/results/2026-12-18-epyc-2core/eval/strict/sweep3-tune.json.gz
 set -euo pipefail
 rec="${1:-/work/recordings}"
-out="${2:-bench/eval/strict}"
+out="${2:-bench/results/$(date -u +%F)-$(bash "$(dirname "$0")/../machine.sh")/eval/strict}"
 bin="${ENVDRIFT_BIN:-target/release/envdrift}"
 data=()
 for env in pendulum mountain-car lunar-lander reacher; do

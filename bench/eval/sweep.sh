@@ -3,12 +3,15 @@
 # "Choosing the defaults"): every variant below on the *tune* recordings of one environment,
 # the same fitted GPs for all of them. Usage:
 #   bash bench/eval/sweep.sh ENV [RECORDINGS=/work/recordings] [extra eval args...]
-# writes bench/eval/sweep-ENV.json; summarise with python3 bench/eval/summarize.py.
+# writes OUT/sweep-ENV.json (OUT defaults to bench/results/<UTC date>-<machine>/eval, the
+# machine from bench/machine.sh); summarise with python3 bench/eval/summarize.py.
 set -euo pipefail
 env="$1"; shift
 rec="${1:-/work/recordings}"; shift || true
 bin="${ENVDRIFT_BIN:-target/release/envdrift}"
-out="$(dirname "$0")/sweep-$env.json"
+dir="${OUT:-$(dirname "$0")/../results/$(date -u +%F)-$(bash "$(dirname "$0")/../machine.sh")/eval}"
+mkdir -p "$dir"
+out="$dir/sweep-$env.json"
 variants=(
   paper
   "wm:sign=window-mean"
