@@ -3,13 +3,20 @@
 
     python bench/agents/check_recordings.py /work/recordings/tune/pendulum [...]
     python bench/agents/check_recordings.py /work/recordings/*/*
+    python bench/agents/check_recordings.py --calibration-steps 100000 --undrifted-steps 100000 DIR
 
 For each folder: manifest.json keys; every file named in it exists with the expected number of
-lines (from the manifest's drift_at and the standard sizes, or --train-steps etc.); obs/next_obs
-and action lengths match the env (Pendulum 3/1, MountainCar 2/1, LunarLander 8/2, Reacher 10/2);
-only the six fields; all numbers finite; obs of a line equals next_obs of the line before unless
-that one ended an episode; in production files the line DRIFT_AT-1 ends an episode. Needs only
-the standard library. Prints one summary line per folder; exits 1 on any error.
+lines (from the manifest's drift_at and the standard sizes, or --train-steps etc.; calibration
+and undrifted files, where a model has them, --calibration-steps and --undrifted-steps, default
+100000); obs/next_obs and action lengths match the env (Pendulum 3/1, MountainCar 2/1,
+LunarLander 8/2, Reacher 10/2); only the six fields; all numbers finite; obs of a line equals
+next_obs of the line before unless that one ended an episode; in production files the line
+DRIFT_AT-1 ends an episode. The optional kinds: a model's "calibration" is one path, its
+"undrifted" a list named model-M/undrifted-K.jsonl, and "returns" has an entry for a kind
+exactly when some model has it. In train, reference, calibration and undrifted files the number
+of lines that end an episode equals the number of returns the manifest lists for the kind. No
+two files of a folder start from the same obs (two runs with one seed would). Needs only the
+standard library. Prints one summary line per folder; exits 1 on any error.
 """
 
 import argparse
@@ -22,12 +29,16 @@ DIMS = {"pendulum": (3, 1), "mountain-car": (2, 1), "lunar-lander": (8, 2), "rea
 KEYS = {"format", "env", "gym_id", "policy", "policy_file", "drift", "drift_at", "seed_base",
         "label_transform", "models", "returns"}
 FIELDS = {"obs", "action", "reward", "next_obs", "terminated", "truncated"}
+MODEL_KEYS = {"seed", "train", "reference", "production"}
+EXTRA_KINDS = ("calibration", "undrifted")
+RETURN_KEYS = {"train", "reference", "production_undrifted", "production_drifted"}
 
 
 def check_file(path, n_expected, dims, drift_at=None):
     errors = []
     n = 0
     prev = None
+    first = None
     episodes = 0
     do, da = dims
     with open(path) as f:
@@ -55,10 +66,12 @@ def check_file(path, n_expected, dims, drift_at=None):
                 break
             if rec["terminated"] or rec["truncated"]:
                 episodes += 1
+            if first is None:
+                first = tuple(rec["obs"])
             prev = rec
     if n != n_expected:
         errors.append(f"{path}: {n} lines, expected {n_expected}")
-    return n, episodes, errors
+    return n, episodes, errors, first
 
 
 def check_dir(d, args):
@@ -73,19 +86,54 @@ def check_dir(d, args):
     drift_at = man["drift_at"]
     total = 0
     files = 0
-    for m in man["models"]:
-        jobs = [(m["train"], args.train_steps, None), (m["reference"], args.reference_steps, None)]
-        jobs += [(p, args.production_steps, drift_at) for p in m["production"]]
-        for rel, n_exp, da in jobs:
-            n, _, errs = check_file(d / rel, n_exp, dims, da)
+    ended = {}  # kind -> lines that end an episode
+    firsts = {}  # first obs -> file
+    has = {k: 0 for k in EXTRA_KINDS}
+    for mi, m in enumerate(man["models"]):
+        extra = set(m) - MODEL_KEYS - set(EXTRA_KINDS)
+        if not MODEL_KEYS <= set(m) or extra:
+            errors.append(f"{d}/manifest.json: model {mi} keys {sorted(m)}")
+            continue
+        jobs = [("train", m["train"], args.train_steps, None),
+                ("reference", m["reference"], args.reference_steps, None)]
+        jobs += [("production", p, args.production_steps, drift_at) for p in m["production"]]
+        if "calibration" in m:
+            has["calibration"] += 1
+            if m["calibration"] != f"model-{mi}/calibration.jsonl":
+                errors.append(f"{d}/manifest.json: model {mi} calibration {m['calibration']!r}")
+            jobs.append(("calibration", m["calibration"], args.calibration_steps, None))
+        if "undrifted" in m:
+            has["undrifted"] += 1
+            want = [f"model-{mi}/undrifted-{k}.jsonl" for k in range(len(m["undrifted"]))]
+            if m["undrifted"] != want or not want:
+                errors.append(f"{d}/manifest.json: model {mi} undrifted {m['undrifted']!r}")
+            jobs += [("undrifted", p, args.undrifted_steps, None) for p in m["undrifted"]]
+        for kind, rel, n_exp, da in jobs:
+            n, eps, errs, first = check_file(d / rel, n_exp, dims, da)
             total += n
             files += 1
             errors += errs
+            ended[kind] = ended.get(kind, 0) + eps
+            if first is not None and first in firsts:
+                errors.append(f"{d}: {rel} starts from the same obs as {firsts[first]} (one seed twice?)")
+            firsts.setdefault(first, rel)
     r = man["returns"]
+    want = RETURN_KEYS | {k for k in EXTRA_KINDS if has[k]}
+    if set(r) != want:
+        errors.append(f"{d}/manifest.json: returns keys {sorted(r)}, expected {sorted(want)}")
+    for kind in ("train", "reference") + EXTRA_KINDS:
+        if kind in r and kind in ended and len(r[kind]) != ended[kind]:
+            errors.append(f"{d}: {kind} files end {ended[kind]} episodes, the manifest lists "
+                          f"{len(r[kind])} returns")
     status = "ok" if not errors else f"{len(errors)} error(s)"
-    print(f"{d}: {status}; env {man['env']} obs {dims[0]} action {dims[1]}; {len(man['models'])} models, "
-          f"{files} files, {total} lines; episodes train {len(r['train'])}, reference {len(r['reference'])}, "
-          f"production {len(r['production_undrifted'])} undrifted / {len(r['production_drifted'])} drifted")
+    line = (f"{d}: {status}; env {man['env']} obs {dims[0]} action {dims[1]}; {len(man['models'])} models, "
+            f"{files} files, {total} lines; episodes train {len(r.get('train', []))}, "
+            f"reference {len(r.get('reference', []))}, production {len(r.get('production_undrifted', []))} "
+            f"undrifted / {len(r.get('production_drifted', []))} drifted")
+    for k in EXTRA_KINDS:
+        if k in r:
+            line += f", {k} {len(r[k])} ({has[k]} models)"
+    print(line)
     for e in errors[:20]:
         print("  " + e)
     return not errors
@@ -97,6 +145,8 @@ def main():
     ap.add_argument("--train-steps", type=int, default=20000)
     ap.add_argument("--reference-steps", type=int, default=4000)
     ap.add_argument("--production-steps", type=int, default=6000)
+    ap.add_argument("--calibration-steps", type=int, default=100000)
+    ap.add_argument("--undrifted-steps", type=int, default=100000)
     args = ap.parse_args()
     ok = all([check_dir(d, args) for d in args.dirs])
     sys.exit(0 if ok else 1)

@@ -1,0 +1,102 @@
+"""record.py's layout, seeds and --only merge, with a stand-in policy (gymnasium and numpy only,
+no torch).
+
+    /work/venvs/rl/bin/python -m pytest bench/agents/test_record.py
+
+Not run by CI (it needs gymnasium). Records tiny Pendulum sets into a temporary folder.
+"""
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+import check_recordings
+import record
+from envs import make_env
+
+SIZES = dict(models=2, runs=2, train_steps=300, reference_steps=100, production_steps=500,
+             drift_at=250, jobs=1)
+EXTRA = dict(calibration_steps=450, undrifted_runs=2, undrifted_steps=350)
+
+
+def _stub(obs):
+    return np.clip(np.array([2.0 * np.tanh(obs[1] - 0.5 * obs[2])], dtype=np.float32), -2.0, 2.0)
+
+
+@pytest.fixture(autouse=True)
+def no_torch(monkeypatch):
+    monkeypatch.setitem(record._ACT, "pendulum", _stub)
+    monkeypatch.setattr(record, "_init_worker", lambda: None)
+
+
+def _files(d):
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def _check(d, **steps):
+    args = argparse.Namespace(train_steps=300, reference_steps=100, production_steps=500,
+                              calibration_steps=steps.get("calibration_steps", 450),
+                              undrifted_steps=steps.get("undrifted_steps", 350))
+    return check_recordings.check_dir(d, args)
+
+
+def test_standard_set_has_no_new_keys(tmp_path):
+    record.record_env("pendulum", "tune", tmp_path, **SIZES)
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    assert [list(m) for m in man["models"]] == [["seed", "train", "reference", "production"]] * 2
+    assert list(man["returns"]) == ["train", "reference", "production_undrifted", "production_drifted"]
+    assert not list(tmp_path.rglob("calibration.jsonl")) and not list(tmp_path.rglob("undrifted-*"))
+    assert _check(tmp_path)
+
+
+def test_extra_kinds_layout_and_seeds(tmp_path):
+    record.record_env("pendulum", "holdout", tmp_path, **SIZES, **EXTRA)
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    for m, entry in enumerate(man["models"]):
+        s = 1000 + 100 * m
+        assert entry["seed"] == s
+        assert list(entry) == ["seed", "train", "reference", "production", "calibration", "undrifted"]
+        assert entry["calibration"] == f"model-{m}/calibration.jsonl"
+        assert entry["undrifted"] == [f"model-{m}/undrifted-{k}.jsonl" for k in range(2)]
+        runs = [(entry["calibration"], s + 2, 450)] + [
+            (p, s + 50 + k, 350) for k, p in enumerate(entry["undrifted"])]
+        for rel, seed, n in runs:
+            lines = (tmp_path / rel).read_text().splitlines()
+            assert len(lines) == n
+            obs, _ = make_env("pendulum").reset(seed=seed)
+            assert json.loads(lines[0])["obs"] == [float(v) for v in obs]
+    assert list(man["returns"])[-2:] == ["calibration", "undrifted"]
+    # Pendulum's episodes are all 200 steps: 450 steps end 2, each 350-step run ends 1.
+    assert len(man["returns"]["calibration"]) == 2 * 2
+    assert len(man["returns"]["undrifted"]) == 2 * 2 * 1
+    assert _check(tmp_path)
+
+
+def test_only_merges_into_existing_set(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    record.record_env("pendulum", "tune", one, **SIZES, **EXTRA)
+    record.record_env("pendulum", "tune", two, **SIZES)
+    before = _files(two)
+    record.record_only("pendulum", "tune", two, ["undrifted"], 1, 0, 2, 350)
+    record.record_only("pendulum", "tune", two, ["calibration"], 1, 450, 0, 350)
+    after = _files(two)
+    # The standard files are untouched; the merged set is the one recorded in one go.
+    assert {k: v for k, v in after.items() if k in before and k != "manifest.json"} == \
+        {k: v for k, v in before.items() if k != "manifest.json"}
+    assert after == _files(one)
+
+
+def test_only_refuses_another_set(tmp_path):
+    record.record_env("pendulum", "tune", tmp_path, **SIZES)
+    with pytest.raises(SystemExit):
+        record.record_only("pendulum", "holdout", tmp_path, ["calibration"], 1, 450, 0, 350)
+    with pytest.raises(SystemExit):
+        record.record_only("pendulum", "tune", tmp_path / "missing", ["calibration"], 1, 450, 0, 350)
+
+
+def test_check_catches_a_short_calibration_file(tmp_path, capsys):
+    record.record_env("pendulum", "tune", tmp_path, **SIZES, **EXTRA)
+    assert not _check(tmp_path, calibration_steps=451)
+    assert "450 lines, expected 451" in capsys.readouterr().out
