@@ -1,4 +1,5 @@
-"""Prints the Markdown tables of docs/performance.md ("Training") from compare.py results.
+"""Prints the Markdown tables of docs/performance.md and docs/performance-history.md ("Training")
+from compare.py results (bench/gpytorch/README.md has the commands).
 
     python table.py RESULTS [SPEED [SWEEP [CONVERGED]]]
 
