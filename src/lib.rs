@@ -16,6 +16,9 @@
 //! - [`model`]: the model snapshot: what a trained monitor is, and its versioned file format.
 //! - [`monitor`]: monitors turn a transition into a score (GPAction, GPState, AveStepRew); the
 //!   normaliser and the per-agent [`monitor::Pipeline`] that joins monitor and detector.
+//! - [`calibrate`]: false alarms at the rate the operator chooses: each detector's threshold
+//!   set by an episode bootstrap of undrifted reference data through the real pipeline, and
+//!   the rule that picks a monitor's detector parameters (explicit, calibrated or default).
 //! - [`train`]: the offline fit of the sparse GP (collapsed variational bound, analytic
 //!   gradients, L-BFGS).
 //! - [`sim`]: simulated environments and fixed controllers, for demos, tests and load.
@@ -39,6 +42,7 @@
 //! transition file (JSONL) -> the same Pipeline (replay)     model file <- train <- JSONL
 //! ```
 
+pub mod calibrate;
 pub mod data;
 pub mod detect;
 pub mod eval;

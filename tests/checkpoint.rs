@@ -309,6 +309,7 @@ async fn a_periodic_checkpoint_is_written_while_the_daemon_runs() {
 
 fn reward_model() -> ModelSnapshot {
     ModelSnapshot {
+        calibration: None,
         kind: MonitorKind::AvgReward { window: 10 },
         obs_dim: 2,
         action_dim: 1,

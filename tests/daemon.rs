@@ -423,6 +423,7 @@ async fn run_applies_signals_and_stops_on_stop() {
 /// `(S_t, S_{t+1} - S_t)` (4-D), 3 inducing points.
 fn reward_model(mu: f64) -> ModelSnapshot {
     ModelSnapshot {
+        calibration: None,
         kind: MonitorKind::AvgReward { window: 5 },
         obs_dim: 2,
         action_dim: 1,

@@ -10,6 +10,7 @@ pub mod ks;
 mod kswin;
 mod page_hinkley;
 mod prob_cusum;
+mod sensitivity;
 mod spec;
 mod state;
 
@@ -17,7 +18,8 @@ pub use adwin::{Adwin, AdwinParams, AdwinRow, AdwinState};
 pub use kswin::{Kswin, KswinParams, KswinState};
 pub use page_hinkley::{PageHinkley, PageHinkleyMode, PageHinkleyParams, PageHinkleyState};
 pub use prob_cusum::{Alternative, ProbCusum, ProbCusumParams, ProbCusumState};
-pub use spec::DetectorSpec;
+pub use sensitivity::{Quieter, Sensitivity};
+pub use spec::{DetectorSpec, param_value};
 pub(crate) use state::finite as finite_values;
 pub use state::{DetectorState, StateError};
 

@@ -67,6 +67,21 @@ impl DetectorSpec {
     /// This detector with `NAME=VALUE` overrides over its parameters (as [`DetectorSpec::parse`]
     /// reads them); the parameters not named keep their values.
     pub fn with_params(&self, params: &[(String, String)]) -> Result<Self, DetectorError> {
+        let values: Vec<(String, serde_json::Value)> = params
+            .iter()
+            .map(|(k, v)| (k.clone(), text_value(v)))
+            .collect();
+        self.with_values(&values)
+    }
+
+    /// This detector with parameters set to values as a configuration table holds them
+    /// (`null`: unset, so the detector follows the monitor); the parameters not named keep
+    /// their values. An error names the parameter at fault and, for an unknown one, the
+    /// known ones.
+    pub fn with_values(
+        &self,
+        params: &[(String, serde_json::Value)],
+    ) -> Result<Self, DetectorError> {
         let detector = self.name();
         let mut table = match serde_json::to_value(self) {
             Ok(serde_json::Value::Object(m)) => m,
@@ -76,14 +91,17 @@ impl DetectorSpec {
         // One pair at a time, so an error names the pair at fault.
         for (key, value) in params {
             let mut one = table.clone();
-            one.insert(key.clone(), text_value(value));
+            one.insert(key.clone(), value.clone());
             if let Err(e) = serde_json::from_value::<Self>(one.clone().into()) {
                 let known = param_names(self);
                 return Err(if known.iter().any(|k| k == key) {
                     DetectorError::BadValue {
                         detector,
                         name: key.clone(),
-                        value: value.clone(),
+                        value: match value {
+                            serde_json::Value::String(s) => s.clone(),
+                            other => other.to_string(),
+                        },
                         reason: e.to_string(),
                     }
                 } else {
@@ -145,6 +163,10 @@ fn param_names(spec: &DetectorSpec) -> Vec<String> {
 
 /// A `--param` value as the JSON a configuration table would hold: a number when it reads as
 /// one, null for `auto` or nothing (unset), text otherwise.
+pub fn param_value(text: &str) -> serde_json::Value {
+    text_value(text)
+}
+
 fn text_value(text: &str) -> serde_json::Value {
     let t = text.trim();
     if t.is_empty() || t == "auto" {

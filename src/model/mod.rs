@@ -5,13 +5,19 @@
 //! inducing inputs, `q(u)`, prediction cache), the reference statistics of the monitoring score
 //! and how the model was made. See `docs/model-format.md` for the byte layout.
 
+mod calibration;
 mod reference;
 mod score;
 mod snapshot;
 mod synthetic;
 mod v1;
 mod v2;
+mod v4;
 
+pub use calibration::{
+    BootstrapCount, CALIBRATION_METHOD, CalibratedDetector, Calibration, CalibrationReference,
+    CalibrationValues,
+};
 pub use reference::{GivenStatsError, ReferenceStats};
 pub use score::{ScoreKind, ScoreSettings};
 pub use snapshot::{FORMAT_VERSION, MAGIC, SnapshotError};
@@ -209,6 +215,11 @@ pub struct ModelSnapshot {
     pub score: ScoreSettings,
     pub reference: ReferenceStats,
     pub meta: TrainingMeta,
+    /// The detectors' false-alarm calibration, when one was made (`train
+    /// --false-alarm-every`, `calibrate`). Not part of the model's id: it sets how the
+    /// detectors read the score, not the score, so a recalibrated model keeps its id (and its
+    /// agents' checkpoints, whose detectors restart if their parameters changed).
+    pub calibration: Option<Calibration>,
 }
 
 impl ModelSnapshot {
@@ -274,6 +285,9 @@ impl ModelSnapshot {
             )));
         }
         self.score.validate().map_err(SnapshotError::Invalid)?;
+        if let Some(c) = &self.calibration {
+            c.validate().map_err(SnapshotError::Invalid)?;
+        }
         self.reference.validate().map_err(SnapshotError::Invalid)
     }
 

@@ -3,7 +3,7 @@
 //! ```text
 //! offset  size  field
 //! 0       8     magic  b"ENVDRIFT"
-//! 8       4     format version, u32 little-endian (this build writes 4, reads 1 to 4)
+//! 8       4     format version, u32 little-endian (this build writes 5, reads 1 to 5)
 //! 12      8     payload length in bytes, u64 little-endian
 //! 20      32    SHA-256 of the payload
 //! 52      ...   payload: the ModelSnapshot, bincode 2 (standard config) via serde
@@ -17,14 +17,15 @@ use std::path::Path;
 
 use sha2::{Digest, Sha256};
 
-use super::ModelSnapshot;
+use super::{ModelSnapshot, TrainingMeta};
 use crate::gp::GpError;
 
 pub const MAGIC: &[u8; 8] = b"ENVDRIFT";
-pub const FORMAT_VERSION: u32 = 4;
-/// Older versions this build still reads, converting them on load (`v1.rs`, `v2.rs`; up to
-/// 3 the GP prediction cache is re-laid out, `SparseGp::upgrade_cache`).
-pub const READS_VERSIONS: [u32; 4] = [1, 2, 3, 4];
+pub const FORMAT_VERSION: u32 = 5;
+/// Older versions this build still reads, converting them on load (`v1.rs`, `v2.rs`, `v4.rs`;
+/// up to 3 the GP prediction cache is re-laid out, `SparseGp::upgrade_cache`; 5 added the
+/// calibration).
+pub const READS_VERSIONS: [u32; 5] = [1, 2, 3, 4, 5];
 const HEADER_LEN: usize = 8 + 4 + 8 + 32;
 /// The largest payload this build reads (1 GiB; a GP of 1,000 inducing points at input
 /// dimension 22 with 11 outputs is under 200 MB), and the top of bincode's decoding limit
@@ -125,6 +126,10 @@ pub(super) fn decode(bytes: &[u8]) -> Result<ModelSnapshot, SnapshotError> {
             let (old, used): (super::v2::SnapshotV2, usize) = decode_payload(body)?;
             (old.upgrade(), used)
         }
+        3 | 4 => {
+            let (old, used): (super::v4::SnapshotV4, usize) = decode_payload(body)?;
+            (old.upgrade(), used)
+        }
         _ => decode_payload(body)?,
     };
     if used != body.len() {
@@ -171,12 +176,18 @@ fn decode_payload<T: serde::de::DeserializeOwned>(
 /// The id names the model's content: what it computes and what it was fitted from. When and by
 /// which build it was written (`meta.created_unix`, `meta.created_by`) are left out, so a refit
 /// of the same data with the same seed, or the same AveStepRew monitor built by `replay` and by
-/// the daemon, has one id.
+/// the daemon, has one id. The calibration is left out too (`v4.rs` says why), so the id is
+/// the hash of the model's format-4 payload, as it was before calibrations existed.
 pub(super) fn model_id(snapshot: &ModelSnapshot) -> Result<String, SnapshotError> {
-    let mut content = snapshot.clone();
-    content.meta.created_unix = 0;
-    content.meta.created_by.clear();
-    let digest = Sha256::digest(payload(&content)?);
+    let meta = TrainingMeta {
+        created_unix: 0,
+        created_by: String::new(),
+        ..snapshot.meta.clone()
+    };
+    let content = super::v4::IdContent::of(snapshot, &meta);
+    let bytes = bincode::serde::encode_to_vec(&content, bincode::config::standard())
+        .map_err(|e| SnapshotError::Encode(e.to_string()))?;
+    let digest = Sha256::digest(bytes);
     Ok(digest.iter().take(6).map(|b| format!("{b:02x}")).collect())
 }
 
@@ -227,6 +238,7 @@ mod tests {
         )
         .unwrap();
         ModelSnapshot {
+            calibration: None,
             kind: MonitorKind::GpAction,
             obs_dim: 1,
             action_dim: 1,
@@ -406,7 +418,7 @@ mod tests {
     fn reads_format_version_3_and_lays_its_cache_out_for_the_vector_path() {
         let s = sample_snapshot();
         let old = point_major(&s);
-        let body = bincode::serde::encode_to_vec(&old, bincode::config::standard()).unwrap();
+        let body = crate::model::v4::encode_v4_payload(&old);
         let back = ModelSnapshot::from_bytes(&file_of_version(3, &body)).unwrap();
         assert_eq!(back, s, "a v3 file upgrades to the same snapshot");
         // Read as if it were v4, the old layout is refused rather than misread (unless the

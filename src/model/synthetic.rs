@@ -41,6 +41,7 @@ pub fn synthetic_snapshot(
     reference.mu = 1.0;
     reference.sigma = 0.5;
     Ok(ModelSnapshot {
+        calibration: None,
         kind,
         obs_dim,
         action_dim,

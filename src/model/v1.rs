@@ -50,6 +50,7 @@ impl SnapshotV1 {
             None => None,
         };
         Ok(ModelSnapshot {
+            calibration: None,
             kind: self.kind,
             obs_dim: self.obs_dim,
             action_dim: self.action_dim,

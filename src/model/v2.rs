@@ -30,6 +30,7 @@ struct ScoreSettingsV2 {
 impl SnapshotV2 {
     pub(super) fn upgrade(self) -> ModelSnapshot {
         ModelSnapshot {
+            calibration: None,
             kind: self.kind,
             obs_dim: self.obs_dim,
             action_dim: self.action_dim,

@@ -35,6 +35,7 @@ impl LoadedModel {
         reference: ReferenceStats,
     ) -> Result<Arc<Self>, SnapshotError> {
         Self::new(ModelSnapshot {
+            calibration: None,
             kind: MonitorKind::AvgReward { window },
             obs_dim: 0,
             action_dim: 0,

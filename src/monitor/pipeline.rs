@@ -503,6 +503,7 @@ mod tests {
 
     fn reward_model(window: usize) -> Arc<LoadedModel> {
         LoadedModel::new(ModelSnapshot {
+            calibration: None,
             kind: MonitorKind::AvgReward { window },
             obs_dim: 1,
             action_dim: 1,

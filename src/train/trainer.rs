@@ -261,6 +261,7 @@ pub fn train(
     };
     notes.push(("reference".into(), reference_source.name().into()));
     let snapshot = ModelSnapshot {
+        calibration: None,
         kind: cfg.kind,
         obs_dim: all.obs_dim,
         action_dim: all.action_dim,

@@ -175,6 +175,7 @@ pub fn gp_action_model() -> ModelSnapshot {
     )
     .unwrap();
     ModelSnapshot {
+        calibration: None,
         kind: MonitorKind::GpAction,
         obs_dim: 2,
         action_dim: 1,

@@ -254,6 +254,7 @@ mod tests {
             .map(|i| ((i * 37) % 11) as f64 / 5.0 - 1.0)
             .collect();
         LoadedModel::new(ModelSnapshot {
+            calibration: None,
             kind: MonitorKind::AvgReward { window },
             obs_dim: 1,
             action_dim: 1,
