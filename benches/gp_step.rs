@@ -2,7 +2,7 @@
 //! score, normalise, detector update), with 100 inducing points at GP input dims 6 (obs 3,
 //! Pendulum-like), 12, 16 (obs 8, LunarLander-like) and 22 (obs 11, Reacher-like).
 //!
-//! `cargo bench --bench gp_step`; `bash bench/gp_floor.sh` runs the mean benches beside the C
+//! `cargo bench --bench gp_step`; `bash bench/gp_floor/gp_floor.sh` runs the mean benches beside the C
 //! floor kernel (../shared/bench/gp_floor.c) in one go and prints the ratios.
 
 use std::hint::black_box;

@@ -1,6 +1,6 @@
 //! The simulated environments against gymnasium, and `envdrift sim` end to end.
 //!
-//! `tests/data/gym/*.json` were recorded from gymnasium by `bench/gym_reference.py` (see
+//! `tests/data/gym/*.json` were recorded from gymnasium by `bench/gym_reference/gym_reference.py` (see
 //! `docs/simulation.md`): fixed initial states, recorded action sequences, and what gymnasium
 //! returned. Here the Rust ports replay the actions and must agree to 1e-9.
 

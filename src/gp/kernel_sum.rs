@@ -121,7 +121,7 @@ mod v3 {
     /// Vectors (of four inducing points) per block of the dimension-major loop: eight
     /// partial-distance accumulators, which with the broadcast input and a temporary fit in
     /// AVX2's sixteen registers. Blocks of sixteen (eighteen live vectors) were 12-17% slower
-    /// at d = 6 and 17-27% at d = 22, side by side (docs/performance.md).
+    /// at d = 6 and 17-27% at d = 22, side by side (docs/performance-history.md).
     const BLOCK: usize = 8;
 
     #[inline(always)]

@@ -68,7 +68,7 @@ impl IncidentPolicy {
     /// 500 steps within half a reference standard deviation. With the demo's Pendulum
     /// GPAction model, 500-step means of undrifted runs lay between -0.016 and +0.31 and those
     /// of the drifted run between 0.61 and 3.6; 250-step means of the drifted run fell as low
-    /// as 0.03, inside any useful band (`bench/incident_spans.sh`; `docs/operations.md`,
+    /// as 0.03, inside any useful band (`bench/incident_spans/incident_spans.sh`; `docs/operations.md`,
     /// "Incidents").
     pub const DEFAULT: IncidentPolicy = IncidentPolicy {
         resolve_after: 500,

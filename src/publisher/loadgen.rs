@@ -248,7 +248,7 @@ impl Pace {
 /// `cfg.watch_alarms`) through `watch`. Give the watcher a session of its own, as an operator's
 /// consumer of alarms would have: on the publishing session the alarms arrived 90 ms (p50)
 /// after the daemon raised them at 60,000 JSON messages/s from 1,000 agents, while a separate
-/// subscriber process got the same alarms after 8.5 ms (docs/performance.md).
+/// subscriber process got the same alarms after 8.5 ms (docs/performance-history.md).
 pub async fn run(
     session: &zenoh::Session,
     watch: &zenoh::Session,
