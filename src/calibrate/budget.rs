@@ -77,6 +77,29 @@ impl std::str::FromStr for Budget {
     }
 }
 
+/// `false_alarm_every = 100000`, `= 1e5` or `= "100_000"` in a configuration.
+impl<'de> serde::Deserialize<'de> for Budget {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(serde::Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Number(f64),
+            Text(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Number(v) => Budget::new(v),
+            Raw::Text(t) => t.parse(),
+        }
+        .map_err(serde::de::Error::custom)
+    }
+}
+
+impl serde::Serialize for Budget {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_f64(self.0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -99,5 +122,15 @@ mod tests {
         }
         let err = "often".parse::<Budget>().unwrap_err();
         assert!(err.to_string().contains("`often`"), "{err}");
+    }
+
+    #[test]
+    fn reads_a_configuration_value() {
+        for text in ["100000", "1e5", "\"100_000\""] {
+            let b: Budget = serde_json::from_str(text).unwrap();
+            assert_eq!(b.steps(), 1e5, "{text}");
+        }
+        let err = serde_json::from_str::<Budget>("-1").unwrap_err();
+        assert!(err.to_string().contains("got -1"), "{err}");
     }
 }

@@ -2,6 +2,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use envdrift::calibrate::describe_count;
 use envdrift::model::{FORMAT_VERSION, ModelSnapshot};
 use serde::Serialize;
 
@@ -36,6 +37,25 @@ struct Summary<'a> {
     score_compress: f64,
     reference: ReferenceSummary,
     meta: &'a envdrift::model::TrainingMeta,
+    /// The detectors' false-alarm calibration (null: none; they run at their defaults).
+    calibration: Option<CalibrationSummary<'a>>,
+}
+
+#[derive(Serialize)]
+struct CalibrationSummary<'a> {
+    /// Undrifted steps between false alarms.
+    false_alarm_every: f64,
+    method: &'a str,
+    seed: u64,
+    /// The detection rules alarms were counted under.
+    rules: serde_json::Value,
+    reference_sources: &'a [(String, String)],
+    reference_episodes: u64,
+    reference_steps: u64,
+    reference_scored: u64,
+    detectors: &'a [envdrift::model::CalibratedDetector],
+    warnings: &'a [String],
+    created_unix: u64,
 }
 
 #[derive(Serialize)]
@@ -106,6 +126,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             sample: snap.reference.sample.len(),
         },
         meta: &snap.meta,
+        calibration: snap.calibration.as_ref().map(|c| CalibrationSummary {
+            false_alarm_every: c.budget,
+            method: &c.method,
+            seed: c.seed,
+            rules: serde_json::from_str(&c.rules).unwrap_or(serde_json::Value::Null),
+            reference_sources: &c.reference.sources,
+            reference_episodes: c.reference.episodes,
+            reference_steps: c.reference.steps,
+            reference_scored: c.reference.scored,
+            detectors: &c.detectors,
+            warnings: &c.warnings,
+            created_unix: c.created_unix,
+        }),
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
@@ -195,5 +228,37 @@ fn print_text(s: &Summary<'_>) {
     }
     for (k, v) in &m.notes {
         println!("  {k}: {v}");
+    }
+    match &s.calibration {
+        None => println!(
+            "calibration none: detectors run at their defaults (`envdrift calibrate` sets them to a false-alarm budget)"
+        ),
+        Some(c) => {
+            println!(
+                "calibration one false alarm per {} undrifted steps ({}, seed {}); reference {} steps in {} episodes ({} scored)",
+                c.false_alarm_every,
+                c.method,
+                c.seed,
+                c.reference_steps,
+                c.reference_episodes,
+                c.reference_scored
+            );
+            for (name, sha) in c.reference_sources {
+                println!("            from {name} (sha256 {sha})");
+            }
+            for d in c.detectors {
+                println!(
+                    "  {:<13}{} = {:<12e} search: {}; check: {}",
+                    d.detector,
+                    d.param,
+                    d.value,
+                    describe_count(&d.search),
+                    describe_count(&d.check)
+                );
+            }
+            for w in c.warnings {
+                println!("  warning: {w}");
+            }
+        }
     }
 }

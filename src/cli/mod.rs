@@ -2,11 +2,14 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod calibrate;
+mod calibration;
 mod choices;
 mod detect;
 mod eval;
 mod inspect;
 mod replay;
+mod rules;
 mod sim;
 mod train;
 mod train_report;
@@ -37,6 +40,8 @@ pub enum Command {
     Inspect(inspect::Args),
     /// Run a monitor and detector over a transition file and report the alarms.
     Replay(replay::Args),
+    /// Set a model's detectors to a false-alarm budget from undrifted recordings.
+    Calibrate(calibrate::Args),
     /// Run the paper's experiment on a simulated environment and compare with its results.
     Eval(eval::Args),
     /// Fit a GPAction or GPState model from a transition file.
@@ -62,6 +67,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Detect(args) => detect::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Train(args) => train::run(args),
         Command::Sim(args) => sim::run(args),

@@ -6,16 +6,17 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use anyhow::{Context, bail};
+use envdrift::calibrate::{DetectorRequest, ParamOrigin, choose_detector};
 use envdrift::data::{Transition, TransitionReader};
-use envdrift::detect::DetectorSpec;
 use envdrift::gp::BATCH_INPUTS;
 use envdrift::monitor::{
     IncidentChange, IncidentPolicy, IncidentTracker, LoadedModel, ModelSource, Pipeline,
-    PipelineOptions, RewardReference, SignRule, StepScratch,
+    RewardReference, StepScratch,
 };
 use serde::Serialize;
 
 use super::choices::ModelFreeMonitor;
+use super::rules::RulesArgs;
 
 /// Run a monitor and a detector over a transition file, as the daemon would, and report the
 /// alarms and the incidents they make. Agents in a file with an `agent` field each get their
@@ -52,24 +53,8 @@ pub struct Args {
     /// Seed for randomised detectors.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Raise an alarm on every detection, whatever the sign of the score.
-    #[arg(long)]
-    pub no_sign_filter: bool,
-    /// What the sign filter reads: `current` (the paper: the current score) or `window-mean`
-    /// (the mean of the last --sign-window scores). Default: envdrift's.
-    #[arg(long)]
-    pub sign_rule: Option<String>,
-    /// Scores in the window mean.
-    #[arg(long)]
-    pub sign_window: Option<usize>,
-    /// Whether a detection the sign filter drops resets the detector (`true`: the paper's,
-    /// river's). Default: envdrift's.
-    #[arg(long)]
-    pub reset_on_suppressed: Option<bool>,
-    /// Steps after an alarm during which further detections are held back (counted, not
-    /// raised); 0 raises every one (the paper). Default: envdrift's.
-    #[arg(long)]
-    pub alarm_holdoff: Option<u64>,
+    #[command(flatten)]
+    pub rules: RulesArgs,
     /// The paper's detection rules exactly (current-value sign filter, every detection
     /// resets, no holdoff) and its detectors (river's defaults under the given `--param`s);
     /// the flags above then refine them.
@@ -96,6 +81,12 @@ struct Report {
     model_id: String,
     monitor: String,
     detector: String,
+    /// The detector's parameters as run.
+    detector_spec: envdrift::detect::DetectorSpec,
+    /// Where its sensitivity parameter came from: `calibrated`, `explicit` or `default`.
+    detector_origin: &'static str,
+    /// The budget the model's calibration set it to, when it did.
+    false_alarm_every: Option<f64>,
     steps: u64,
     alarms: Vec<AlarmRow>,
     suppressed: u64,
@@ -156,32 +147,19 @@ fn load_model(args: &Args) -> anyhow::Result<Arc<LoadedModel>> {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let model = load_model(&args)?;
+    let options = args.rules.options(args.paper_rules, args.seed)?;
     // The paper's rules include its detectors: river's defaults under the given parameters.
-    let spec = if args.paper_rules {
-        DetectorSpec::river_for(&args.detector)?.with_params(&args.params)?
-    } else {
-        DetectorSpec::parse(&args.detector, &args.params)?
+    // Otherwise the model's calibration sets the detector's sensitivity unless a --param
+    // names it (`envdrift::calibrate::choose_detector`, the rule serve and eval apply too).
+    let request = DetectorRequest {
+        river: args.paper_rules,
+        ..DetectorRequest::from_params(&args.detector, &args.params)
     };
-    let mut options = if args.paper_rules {
-        PipelineOptions::PAPER
-    } else {
-        PipelineOptions::DEFAULT
-    };
-    options.seed = args.seed;
-    options.sign_filter &= !args.no_sign_filter;
-    if let Some(r) = &args.sign_rule {
-        options.sign_rule = r.parse::<SignRule>().map_err(anyhow::Error::msg)?;
+    let choice = choose_detector(&request, model.snapshot.calibration.as_ref(), &options)?;
+    for note in &choice.notes {
+        eprintln!("note: {note}");
     }
-    if let Some(w) = args.sign_window {
-        options.sign_window = w;
-    }
-    if let Some(r) = args.reset_on_suppressed {
-        options.reset_on_suppressed = r;
-    }
-    if let Some(h) = args.alarm_holdoff {
-        options.alarm_holdoff = h;
-    }
-    options.validate()?;
+    let spec = choice.spec.clone();
     let mut policy = IncidentPolicy::DEFAULT;
     if let Some(n) = args.resolve_after {
         policy.resolve_after = n;
@@ -303,6 +281,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         model_id: model.id.clone(),
         monitor: model.kind().name(),
         detector: spec.name().to_string(),
+        detector_spec: spec.clone(),
+        detector_origin: choice.origin.name(),
+        false_alarm_every: match choice.origin {
+            ParamOrigin::Calibrated { budget } => Some(budget),
+            _ => None,
+        },
         steps: pipelines.values().map(|(p, _)| p.steps()).sum(),
         suppressed: pipelines.values().map(|(p, _)| p.suppressed()).sum(),
         held: pipelines.values().map(|(p, _)| p.held()).sum(),
@@ -342,7 +326,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             report.held,
             report.incidents.len(),
             report.monitor,
-            report.detector,
+            choice.describe(),
             report.model_id
         );
     }

@@ -4,8 +4,10 @@ use std::process::ExitCode;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
+use envdrift::calibrate::Budget;
 use envdrift::data::{Transition, read_transitions};
 use envdrift::model::{LabelTransform, MonitorKind, ScoreKind};
+use envdrift::monitor::{LoadedModel, PipelineOptions};
 use envdrift::train::dataset::sha256_hex;
 use envdrift::train::optimize;
 use envdrift::train::{
@@ -96,6 +98,12 @@ pub struct Args {
     /// flags then refine it.
     #[arg(long)]
     pub paper_score: bool,
+    /// Calibrate the detectors to a false-alarm budget: undrifted steps between false alarms
+    /// (ARL0), e.g. 100000 or 1e5; the flag alone takes envdrift's default (100000). The
+    /// calibration resamples the --reference run's episodes (or the held-out 20%'s) and is
+    /// stored in the model; `envdrift calibrate` can redo it later on longer recordings.
+    #[arg(long, num_args = 0..=1, default_missing_value = "100000")]
+    pub false_alarm_every: Option<Budget>,
     /// Print a JSON summary instead of text.
     #[arg(long)]
     pub json: bool,
@@ -183,7 +191,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         scoring.floor = f;
     }
     let reference = match &args.reference {
-        Some(p) => Some(read_file(p)?.0),
+        Some(p) => Some(read_file(p)?),
         None => None,
     };
     let threads = args.threads.unwrap_or_else(|| {
@@ -231,10 +239,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         max_iters: args.max_iters as u64,
     };
     let started = Instant::now();
+    let data_sha256 = sha256_hex(&bytes);
     let mut outcome = train(
         &rows,
-        &sha256_hex(&bytes),
-        reference.as_deref(),
+        &data_sha256,
+        reference.as_ref().map(|(r, _)| r.as_slice()),
         &cfg,
         &progress,
     )
@@ -249,6 +258,50 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     outcome.snapshot.meta.created_unix = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
+    let calibrated = match args.false_alarm_every {
+        Some(budget) => {
+            // The reference run the statistics came from: the file, or the held-out rows.
+            let (runs, source) = match &reference {
+                Some((r, b)) => (
+                    r.as_slice(),
+                    (
+                        args.reference
+                            .as_deref()
+                            .unwrap_or(Path::new(""))
+                            .display()
+                            .to_string(),
+                        sha256_hex(b),
+                    ),
+                ),
+                None => (
+                    &rows[envdrift::train::dataset::train_rows(rows.len())..],
+                    (
+                        format!("{} (held-out 20%)", args.data.display()),
+                        data_sha256.clone(),
+                    ),
+                ),
+            };
+            let model = LoadedModel::new(outcome.snapshot.clone())?;
+            let out = super::calibration::run(
+                &model,
+                &[runs],
+                vec![source],
+                budget,
+                envdrift::calibrate::all_detectors(),
+                PipelineOptions {
+                    seed: args.seed,
+                    ..PipelineOptions::DEFAULT
+                },
+                args.seed,
+                threads.max(1),
+                args.quiet || args.json,
+            )
+            .context("calibrating the detectors (--false-alarm-every)")?;
+            outcome.snapshot.calibration = Some(out.calibration.clone());
+            Some(out)
+        }
+        None => None,
+    };
     outcome
         .snapshot
         .save(&args.out)
@@ -267,7 +320,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 seconds,
             },
         );
-        println!("{}", serde_json::to_string(&summary)?);
+        let mut v = serde_json::to_value(&summary)?;
+        if let (Some(c), Some(m)) = (&calibrated, v.as_object_mut()) {
+            for w in &c.warnings {
+                eprintln!("warning: {w}");
+            }
+            let mut cal = serde_json::to_value(&c.calibration)?;
+            if let Some(r) = cal
+                .pointer_mut("/reference")
+                .and_then(|r| r.as_object_mut())
+            {
+                r.remove("values");
+            }
+            m.insert("calibration".into(), cal);
+        }
+        println!("{}", serde_json::to_string(&v)?);
     } else {
         println!(
             "trained {} on {} rows ({} fitted, {} held out), {} inducing points, seed {}, in {:.1} s",
@@ -306,6 +373,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             reference.sigma,
             reference.sigma_floor
         );
+        match &calibrated {
+            Some(c) => super::calibration::print(c),
+            None => println!(
+                "  detectors not calibrated: they run at fixed defaults, whose false-alarm rate depends on the environment (--false-alarm-every, or `envdrift calibrate`, sets it)"
+            ),
+        }
         println!("wrote {} (model {id})", args.out.display());
     }
     Ok(ExitCode::SUCCESS)

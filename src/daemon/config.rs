@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
+use crate::calibrate::{Budget, DetectorRequest};
 use crate::detect::DetectorSpec;
 use crate::monitor::{IncidentPolicy, ModelSource, PipelineOptions, RewardReference, SourceError};
 use crate::wire::{is_name, is_name_char};
@@ -248,7 +249,17 @@ pub struct MonitorConfig {
     pub name: String,
     pub agents: Vec<String>,
     pub source: ModelSource,
+    /// The detector at its defaults under the parameters written, before any calibration:
+    /// what the configuration alone says.
     pub detector: DetectorSpec,
+    /// The detector as written (its kind and the parameters named), from which the monitor's
+    /// detector is chosen against the model's calibration at load
+    /// (`crate::calibrate::choose_detector`: explicit, else calibrated, else default).
+    pub detector_request: DetectorRequest,
+    /// The monitor's own false-alarm budget: when the model is calibrated to another (or
+    /// under other detection rules), the daemon recalibrates it at load from the reference
+    /// the snapshot holds.
+    pub false_alarm_every: Option<Budget>,
     pub options: PipelineOptions,
     /// When its incidents resolve by themselves (`crate::monitor::incident`).
     pub incidents: IncidentPolicy,
@@ -263,7 +274,8 @@ struct RawMonitorConfig {
     agents: Vec<String>,
     model: Option<PathBuf>,
     avg_reward: Option<AvgRewardConfig>,
-    detector: DetectorSpec,
+    detector: DetectorRequest,
+    false_alarm_every: Option<Budget>,
     #[serde(default)]
     options: PipelineOptions,
     #[serde(default)]
@@ -300,11 +312,17 @@ impl TryFrom<RawMonitorConfig> for MonitorConfig {
                 },
             },
         };
+        let detector = r
+            .detector
+            .uncalibrated()
+            .map_err(|e| format!("monitor `{name}`: detector: {e}"))?;
         Ok(Self {
             name: r.name,
             agents: r.agents,
             source,
-            detector: r.detector,
+            detector,
+            detector_request: r.detector,
+            false_alarm_every: r.false_alarm_every,
             options: r.options,
             incidents: r.incidents,
         })

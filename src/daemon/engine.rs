@@ -531,6 +531,12 @@ impl Engine {
             monitor: monitor.name.clone(),
             kind: monitor.kind_name(),
             detector,
+            detector_params: monitor.choice.describe(),
+            detector_origin: monitor.choice.origin.name(),
+            false_alarm_every: match monitor.choice.origin {
+                crate::calibrate::ParamOrigin::Calibrated { budget } => Some(budget),
+                _ => None,
+            },
             model_id: monitor.model.id.clone(),
             steps: self.metrics.steps.get_or_create_owned(&am),
             alarms: self.metrics.alarms.get_or_create_owned(&amd),

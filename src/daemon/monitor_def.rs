@@ -4,8 +4,14 @@
 use std::sync::Arc;
 
 use super::config::{MonitorConfig, pattern_matches, source_key};
+use crate::calibrate::{
+    Budget, CalibrationRequest, DetectorChoice, ReferenceEpisodes, SearchSettings, all_detectors,
+    calibrate, calibration_rules, choose_detector,
+};
 use crate::detect::{DetectorError, DetectorSpec};
-use crate::monitor::{LoadedModel, OptionsError, Pipeline, PipelineOptions, SourceError};
+use crate::monitor::{
+    LoadedModel, ModelSource, OptionsError, Pipeline, PipelineOptions, SourceError,
+};
 
 /// A monitor ready to make pipelines for new agents. Shared (`Arc`) by every agent's slot.
 #[derive(Debug)]
@@ -14,6 +20,9 @@ pub struct MonitorDef {
     pub patterns: Vec<String>,
     pub model: Arc<LoadedModel>,
     pub detector: DetectorSpec,
+    /// Why the detector runs with these parameters (calibrated, explicit or default), and
+    /// what was noted in choosing them.
+    pub choice: DetectorChoice,
     pub options: PipelineOptions,
     /// Where the model came from, for `/agents` and logs.
     pub source: String,
@@ -42,6 +51,15 @@ pub enum LoadCause {
     Options(#[from] OptionsError),
     #[error(transparent)]
     Detector(#[from] DetectorError),
+    /// `false_alarm_every` could not be met.
+    #[error(transparent)]
+    Calibrate(#[from] crate::calibrate::CalibrateError),
+    #[error(
+        "the model holds no calibration reference to calibrate from: calibrate the model file once with `envdrift calibrate --model FILE --reference UNDRIFTED.jsonl --false-alarm-every {0}` (or train it with --false-alarm-every); an avg_reward monitor needs `reference = FILE` rather than given mu and sigma"
+    )]
+    NoCalibrationReference(f64),
+    #[error("the calibration reference: {0}")]
+    Episodes(#[from] crate::calibrate::EpisodesError),
     /// On reload: the new model's sizes are not those of the agents the running one serves.
     #[error(
         "the new model takes observations of {} and actions of {}, the agents this monitor serves send {} and {}; the running model is kept (a restart, or a monitor under a new name, changes the dimensions)",
@@ -94,11 +112,27 @@ pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, LoadError> 
     cfg.options
         .validate()
         .map_err(|e| err("options", LoadCause::Options(e)))?;
+    let model = match cfg.false_alarm_every {
+        Some(budget) => recalibrated(&cfg.name, &cfg.source, model, budget, &cfg.options)
+            .map_err(|e| err("false_alarm_every", e))?,
+        None => model,
+    };
+    let choice = choose_detector(
+        &cfg.detector_request,
+        model.snapshot.calibration.as_ref(),
+        &cfg.options,
+    )
+    .map_err(|e| err("detector", LoadCause::Detector(e)))?;
+    for note in &choice.notes {
+        tracing::warn!(monitor = %cfg.name, "{note}");
+    }
+    tracing::info!(monitor = %cfg.name, "detector {}", choice.describe());
     let def = MonitorDef {
         name: cfg.name.clone(),
         patterns: cfg.agents.clone(),
         model,
-        detector: cfg.detector.clone(),
+        detector: choice.spec.clone(),
+        choice,
         options: cfg.options,
         source: cfg.source.describe(),
         config: cfg.clone(),
@@ -107,6 +141,106 @@ pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, LoadError> 
     def.pipeline("")
         .map_err(|e| err("detector", LoadCause::Detector(e)))?;
     Ok(def)
+}
+
+/// The model calibrated to `budget` under `rules`: as loaded when its calibration already is
+/// (same budget, same rules), else recalibrated from the reference values its snapshot holds,
+/// on one thread so the daemon's other work keeps its cores. The detectors the stored
+/// calibration had (all four when it has none) are calibrated again, with their stored
+/// parameters.
+fn recalibrated(
+    monitor: &str,
+    source: &ModelSource,
+    model: Arc<LoadedModel>,
+    budget: Budget,
+    rules: &PipelineOptions,
+) -> Result<Arc<LoadedModel>, LoadCause> {
+    let (episodes, detectors, seed, sources) = match model.snapshot.calibration.as_ref() {
+        Some(c) => {
+            let same_rules = calibration_rules(c).is_some_and(|mut r| {
+                let mut want = *rules;
+                r.seed = 0;
+                want.seed = 0;
+                r == want
+            });
+            if c.budget == budget.steps() && same_rules {
+                return Ok(model);
+            }
+            tracing::info!(
+                monitor,
+                "recalibrating the model to one false alarm per {} steps (it is calibrated to {}{}); each detector runs over resampled reference episodes, which can take a minute",
+                budget.steps(),
+                c.budget,
+                if same_rules {
+                    ""
+                } else {
+                    " under other detection rules"
+                }
+            );
+            let episodes = ReferenceEpisodes::from_values(
+                c.reference.values.clone(),
+                Some(c.reference.scored),
+            )?;
+            let detectors: Vec<DetectorSpec> = c
+                .detectors
+                .iter()
+                .filter_map(|d| c.detector(&d.detector).map(|(s, _)| s))
+                .collect();
+            (episodes, detectors, c.seed, c.reference.sources.clone())
+        }
+        // AveStepRew from a reference run: its episodes, read again.
+        None => match source.reference_run()? {
+            Some(rows) => {
+                tracing::info!(
+                    monitor,
+                    "calibrating to one false alarm per {} steps on the reference run's episodes",
+                    budget.steps()
+                );
+                let episodes = ReferenceEpisodes::from_runs(&model, &[&rows])?;
+                (
+                    episodes,
+                    all_detectors(),
+                    0,
+                    vec![(source.describe(), String::new())],
+                )
+            }
+            None => return Err(LoadCause::NoCalibrationReference(budget.steps())),
+        },
+    };
+    let detectors = if detectors.is_empty() {
+        all_detectors()
+    } else {
+        detectors
+    };
+    let started = std::time::Instant::now();
+    let request = CalibrationRequest {
+        budget,
+        detectors,
+        rules: *rules,
+        settings: SearchSettings {
+            seed,
+            ..Default::default()
+        },
+        threads: 1,
+        sources,
+        created_unix: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+        progress: &(),
+    };
+    let out = calibrate(&model, &episodes, &request)?;
+    for w in &out.warnings {
+        tracing::warn!(monitor, "calibration: {w}");
+    }
+    tracing::info!(
+        monitor,
+        seconds = started.elapsed().as_secs_f64(),
+        "recalibrated to one false alarm per {} steps",
+        budget.steps()
+    );
+    let mut snapshot = model.snapshot.clone();
+    snapshot.calibration = Some(out.calibration);
+    LoadedModel::new(snapshot).map_err(|e| LoadCause::Source(SourceError::from(e)))
 }
 
 /// Loads every configured monitor; stops at the first error.

@@ -20,6 +20,12 @@ pub struct SlotView {
     pub monitor: String,
     pub kind: String,
     pub detector: String,
+    /// The detector's sensitivity and where it came from (`DetectorChoice::describe`).
+    pub detector_params: String,
+    /// `calibrated`, `explicit` or `default`.
+    pub detector_origin: &'static str,
+    /// The false-alarm budget the detector is calibrated to, when it is.
+    pub false_alarm_every: Option<f64>,
     pub model_id: String,
     pub steps: Counter,
     pub alarms: Counter,
@@ -40,6 +46,9 @@ pub struct SlotJson {
     pub monitor: String,
     pub kind: String,
     pub detector: String,
+    pub detector_params: String,
+    pub detector_origin: &'static str,
+    pub false_alarm_every: Option<f64>,
     pub model_id: String,
     pub steps: u64,
     pub alarms: u64,
@@ -59,6 +68,9 @@ impl SlotView {
             monitor: self.monitor.clone(),
             kind: self.kind.clone(),
             detector: self.detector.clone(),
+            detector_params: self.detector_params.clone(),
+            detector_origin: self.detector_origin,
+            false_alarm_every: self.false_alarm_every,
             model_id: self.model_id.clone(),
             steps: self.steps.get(),
             alarms: self.alarms.get(),

@@ -90,6 +90,27 @@ impl ModelSource {
         }
     }
 
+    /// The reference run an AveStepRew source reads its statistics from, read again: the
+    /// undrifted episodes a calibration can resample. `None` for a model file (its snapshot
+    /// holds its calibration reference, if any) and for given statistics.
+    pub fn reference_run(&self) -> Result<Option<Vec<crate::data::Transition>>, SourceError> {
+        let ModelSource::AvgReward {
+            reference: RewardReference::Run(path),
+            ..
+        } = self
+        else {
+            return Ok(None);
+        };
+        let bad = |message: String| SourceError::Reference {
+            path: path.display().to_string(),
+            message,
+        };
+        let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+        read_transitions(std::io::BufReader::new(f))
+            .map(Some)
+            .map_err(|e| bad(e.to_string()))
+    }
+
     /// Where the model came from, for `/agents`, logs and `serve --check`.
     pub fn describe(&self) -> String {
         match self {
