@@ -260,6 +260,7 @@ mod tests {
         let count = BootstrapCount {
             alarms: 40,
             steps: 400_000,
+            dropped: 3,
         };
         Calibration {
             budget: 10_000.0,

@@ -95,6 +95,15 @@ pub enum CalibrationWarning {
     FewEpisodes { episodes: usize },
     /// A detector could not be calibrated to the budget; it keeps its parameters.
     NotCalibrated { detector: String, reason: String },
+    /// A detector raised fewer alarms than the budget allows even at its most sensitive
+    /// value, and is set there.
+    AtMostSensitive {
+        detector: String,
+        param: String,
+        value: f64,
+        count: BootstrapCount,
+        budget: f64,
+    },
     /// The independent check stream's steps per alarm differ from the search's by more than
     /// a factor of two: the detector's run lengths vary widely on this reference.
     Unstable {
@@ -125,6 +134,17 @@ impl std::fmt::Display for CalibrationWarning {
             CalibrationWarning::NotCalibrated { detector, reason } => {
                 write!(f, "{detector} not calibrated: {reason}")
             }
+            CalibrationWarning::AtMostSensitive {
+                detector,
+                param,
+                value,
+                count,
+                budget,
+            } => write!(
+                f,
+                "{detector}: even at its most sensitive ({param} = {value:e}) it raised fewer alarms than one per {budget} steps ({}): it is set there, the fastest it can be within the budget, and will raise fewer false alarms than the budget allows; the detection rules (the sign filter, the holdoff) bound how often it can alarm",
+                describe_count(count)
+            ),
             CalibrationWarning::Unstable {
                 detector,
                 search,
@@ -252,7 +272,15 @@ pub fn calibrate(
     for (i, r) in results {
         match r {
             Ok(o) => {
-                if !agree_within(&o.search, &o.check, 2.0) {
+                if o.at_most_sensitive {
+                    warnings.push(CalibrationWarning::AtMostSensitive {
+                        detector: o.spec.name().to_string(),
+                        param: o.param.to_string(),
+                        value: o.value,
+                        count: o.search,
+                        budget: request.budget.steps(),
+                    });
+                } else if !agree_within(&o.search, &o.check, 2.0) {
                     warnings.push(CalibrationWarning::Unstable {
                         detector: o.spec.name().to_string(),
                         search: o.search,
@@ -547,7 +575,7 @@ mod tests {
     }
 
     #[test]
-    fn a_budget_below_what_the_detector_can_fire_at_is_an_error_for_it() {
+    fn a_budget_below_what_the_detector_can_fire_at_sets_it_most_sensitive_and_warns() {
         let model = model();
         let eps = reference(&episodes_of(5, 200, 50));
         let mut req = request(
@@ -565,10 +593,12 @@ mod tests {
         );
         req.rules.alarm_holdoff = 0;
         // KSWIN fills its window of 100 before it can fire, and again after each alarm.
-        let err = calibrate(&model, &eps, &req).unwrap_err();
-        let msg = err.to_string();
-        assert!(matches!(err, CalibrateError::NoneCalibrated(_)), "{msg}");
-        assert!(msg.contains("most sensitive (alpha = 5e-1)"), "{msg}");
-        assert!(msg.contains("fewer than one per 20 steps"), "{msg}");
+        let out = calibrate(&model, &eps, &req).unwrap();
+        assert!(out.outcomes[0].at_most_sensitive);
+        assert_eq!(out.outcomes[0].value, 0.5);
+        let w = out.warnings[0].to_string();
+        assert!(w.contains("most sensitive (alpha = 5e-1)"), "{w}");
+        assert!(w.contains("fewer alarms than one per 20 steps"), "{w}");
+        assert_eq!(out.calibration.warnings, vec![w]);
     }
 }

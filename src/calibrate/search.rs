@@ -61,6 +61,10 @@ pub struct SearchOutcome {
     /// The same on an independent stream.
     pub check: BootstrapCount,
     pub evaluations: u32,
+    /// Even at its most sensitive value the detector raised fewer alarms than the budget
+    /// allows: it is set there (the shortest delay it has, within the budget) and the
+    /// calibration warns, naming the count.
+    pub at_most_sensitive: bool,
 }
 
 /// Why a detector could not be calibrated to the budget. Each names the numbers.
@@ -77,18 +81,6 @@ pub enum SearchError {
         alarms: u64,
         steps: u64,
         budget: f64,
-    },
-    #[error(
-        "{detector}: even at its most sensitive ({param} = {value:e}) it raised {alarms} alarms in {steps} resampled undrifted steps, fewer than one per {budget} steps; a budget this small is below what the detector (and an alarm holdoff of {holdoff} steps) can fire at on this reference: ask for a larger budget"
-    )]
-    BudgetTooSmall {
-        detector: &'static str,
-        param: &'static str,
-        value: f64,
-        alarms: u64,
-        steps: u64,
-        budget: f64,
-        holdoff: u64,
     },
     #[error(transparent)]
     Detector(#[from] DetectorError),
@@ -144,15 +136,19 @@ impl Search<'_> {
         rules.seed = seed ^ 0x9e37_79b9_7f4a_7c15;
         let mut pipeline = Pipeline::new(Arc::clone(self.model), spec, rules)?;
         let mut stream = self.episodes.bootstrap(self.model, seed);
-        let (mut alarms, mut steps) = (0u64, 0u64);
+        let (mut alarms, mut steps, mut dropped) = (0u64, 0u64, 0u64);
         while steps < max_steps && alarms < stop_after {
             let (raw, end) = stream.next_step();
-            if pipeline.step_scored(raw, end)?.alarm {
-                alarms += 1;
-            }
+            let out = pipeline.step_scored(raw, end)?;
+            alarms += u64::from(out.alarm);
+            dropped += u64::from(out.suppressed || out.held);
             steps += 1;
         }
-        Ok(BootstrapCount { alarms, steps })
+        Ok(BootstrapCount {
+            alarms,
+            steps,
+            dropped,
+        })
     }
 
     /// Runs the two stages and the check.
@@ -226,15 +222,8 @@ impl Search<'_> {
                             break (p, hi);
                         }
                         if p.position <= loudest {
-                            return Err(SearchError::BudgetTooSmall {
-                                detector: spec.name(),
-                                param: s.name,
-                                value: s.value_at(loudest),
-                                alarms: p.count.alarms,
-                                steps: p.count.steps,
-                                budget: target,
-                                holdoff: self.rules.alarm_holdoff,
-                            });
+                            // Quieter than the budget even at its loudest: set it there.
+                            return self.finish(spec, p, evaluations.get(), true);
                         }
                         hi = p;
                         step *= 2.0;
@@ -280,6 +269,19 @@ impl Search<'_> {
         let Some(best) = best else {
             return Err(SearchError::Pipeline("no stage ran".into()));
         };
+        self.finish(spec, best, evaluations.get(), false)
+    }
+
+    /// The outcome at `best`, with the independent check run.
+    fn finish(
+        &self,
+        spec: &DetectorSpec,
+        best: Point,
+        evaluations: u32,
+        at_most_sensitive: bool,
+    ) -> Result<SearchOutcome, SearchError> {
+        let s = spec.sensitivity();
+        let target = self.budget.steps();
         let value = s.value_at(best.position);
         let calibrated = spec.with_sensitivity(value)?;
         let check_steps =
@@ -296,7 +298,8 @@ impl Search<'_> {
             value,
             search: best.count,
             check,
-            evaluations: evaluations.get(),
+            evaluations,
+            at_most_sensitive,
         })
     }
 }

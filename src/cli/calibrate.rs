@@ -26,7 +26,7 @@ pub struct Args {
     #[arg(long = "reference", required = true)]
     pub references: Vec<PathBuf>,
     /// Undrifted steps between false alarms (ARL0), e.g. 100000 or 1e5.
-    #[arg(long, default_value_t = Budget::default())]
+    #[arg(long, default_value_t = Budget::default(), allow_negative_numbers = true)]
     pub false_alarm_every: Budget,
     /// Where to write the calibrated model (may be the same file as --model).
     #[arg(long)]

@@ -102,7 +102,7 @@ pub struct Args {
     /// (ARL0), e.g. 100000 or 1e5; the flag alone takes envdrift's default (100000). The
     /// calibration resamples the --reference run's episodes (or the held-out 20%'s) and is
     /// stored in the model; `envdrift calibrate` can redo it later on longer recordings.
-    #[arg(long, num_args = 0..=1, default_missing_value = "100000")]
+    #[arg(long, num_args = 0..=1, default_missing_value = "100000", allow_negative_numbers = true)]
     pub false_alarm_every: Option<Budget>,
     /// Print a JSON summary instead of text.
     #[arg(long)]

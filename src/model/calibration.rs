@@ -117,6 +117,9 @@ pub struct CalibratedDetector {
 pub struct BootstrapCount {
     pub alarms: u64,
     pub steps: u64,
+    /// Detections the detection rules did not raise as alarms (the sign filter's, the
+    /// holdoff's): why a detector that fires may still not reach a small budget.
+    pub dropped: u64,
 }
 
 impl BootstrapCount {
