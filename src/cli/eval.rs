@@ -65,7 +65,8 @@ pub struct Args {
     )]
     pub detectors: Vec<String>,
     /// Scoring and detection variants compared on the same fits: `paper`, `envdrift` (the
-    /// defaults), or `NAME:key=value,...` (keys: base, score, floor, compress, skip, sign,
+    /// defaults), or `NAME:key=value,...` (keys: base, detectors, budget (a false-alarm budget the detectors are calibrated to,
+    /// e.g. budget=1e4), score, floor, compress, skip, sign,
     /// window, reset, hold, and DETECTOR.PARAMETER such as kswin.alpha; see
     /// docs/evaluation.md). Repeatable.
     #[arg(long = "variant", default_values_t = ["paper".to_string(), "envdrift".to_string()])]

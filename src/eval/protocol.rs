@@ -45,6 +45,10 @@ pub struct Variant {
     /// detector's canonical name and river's spelling (`kswin.alpha=1e-4` in a spec), over
     /// those it starts from.
     pub detector_params: Vec<(String, String, String)>,
+    /// A false-alarm budget (undrifted steps between false alarms): each model's detectors
+    /// are calibrated to it (`crate::calibrate`) on the source's calibration run, or its
+    /// reference run, under this variant's scoring and rules, as `envdrift calibrate` would.
+    pub budget: Option<f64>,
 }
 
 impl Variant {
@@ -57,6 +61,7 @@ impl Variant {
             options: PipelineOptions::PAPER,
             river_detectors: true,
             detector_params: Vec::new(),
+            budget: None,
         }
     }
 
@@ -68,7 +73,14 @@ impl Variant {
             options: PipelineOptions::DEFAULT,
             river_detectors: false,
             detector_params: Vec::new(),
+            budget: None,
         }
+    }
+
+    #[cfg(test)]
+    fn description_mentions_budget(&self) -> bool {
+        self.describe()
+            .contains("calibrated to one false alarm per")
     }
 
     pub fn describe(&self) -> String {
@@ -84,6 +96,11 @@ impl Variant {
         });
         for (det, k, v) in &self.detector_params {
             d.push_str(&format!("; {det} {k} = {v}"));
+        }
+        if let Some(b) = self.budget {
+            d.push_str(&format!(
+                "; detectors calibrated to one false alarm per {b} undrifted steps"
+            ));
         }
         d
     }
@@ -111,8 +128,9 @@ impl Variant {
     /// (current, window-mean, off), `window` (the window mean's length), `reset` (true, false:
     /// whether a suppressed detection resets the detector), `compress` (the score's
     /// compression, a fraction of its scale; 0 for none), `hold` (the alarm holdoff, steps),
-    /// `detectors` (river, envdrift: whose defaults the detectors start from) and
-    /// `DETECTOR.PARAMETER` (one detector parameter, e.g. `kswin.alpha`).
+    /// `detectors` (river, envdrift: whose defaults the detectors start from), `budget` (a
+    /// false-alarm budget the detectors are calibrated to, in undrifted steps per false
+    /// alarm) and `DETECTOR.PARAMETER` (one detector parameter, e.g. `kswin.alpha`).
     pub fn parse(spec: &str) -> Result<Self, String> {
         match spec {
             "paper" => return Ok(Self::paper()),
@@ -196,6 +214,13 @@ impl Variant {
                         .parse()
                         .map_err(|_| bad(format!("`{val}` is not a step count")))?
                 }
+                "budget" => {
+                    v.budget = Some(
+                        val.parse::<crate::calibrate::Budget>()
+                            .map_err(|e| bad(e.to_string()))?
+                            .steps(),
+                    )
+                }
                 "reset" => {
                     v.options.reset_on_suppressed = val
                         .parse()
@@ -215,7 +240,7 @@ impl Variant {
                     }
                     None => {
                         return Err(format!(
-                            "variant `{name}`: unknown key `{k}` (known: base, detectors, score, floor, compress, skip, sign, window, reset, hold, or DETECTOR.PARAMETER)"
+                            "variant `{name}`: unknown key `{k}` (known: base, detectors, budget, score, floor, compress, skip, sign, window, reset, hold, or DETECTOR.PARAMETER)"
                         ));
                     }
                 },
@@ -279,6 +304,9 @@ pub struct EvalReport {
     pub label_transform: Option<String>,
     pub models: Vec<ModelFit>,
     pub variants: Vec<VariantReport>,
+    /// What the calibrations of variants with a `budget` warned of, by variant, method and
+    /// model.
+    pub calibration_notes: Vec<String>,
 }
 
 /// How one model's GPs fitted.
@@ -425,6 +453,8 @@ struct ModelResult {
     aucs: Vec<Vec<Vec<f64>>>,
     traces: Vec<Vec<TraceSums>>,
     label: Option<LabelTransform>,
+    /// What the calibrations of budgeted variants warned of.
+    calibration_notes: Vec<String>,
 }
 
 /// A production run's raw scores under one model (one monitor, in order) and where its
@@ -546,6 +576,7 @@ fn evaluate_model(
         );
     }
     let (nv, nd) = (cfg.variants.len(), cfg.detectors.len());
+    let mut calibration_notes = Vec::new();
     let mut outcomes = vec![vec![vec![Vec::new(); METHODS.len()]; nd]; nv];
     let mut aucs = vec![vec![Vec::new(); GP_METHODS]; nv];
     let mut traces = vec![vec![TraceSums::default(); GP_METHODS]; nv];
@@ -586,13 +617,33 @@ fn evaluate_model(
             .map(|d| variant.detector(d))
             .collect::<Result<Vec<_>, _>>()
             .map_err(ProtocolError::Other)?;
+        // Per method, the detectors as run: calibrated to the variant's budget, if it has one.
+        let mut method_specs = vec![specs.clone(); models.len()];
+        if let Some(budget) = variant.budget {
+            let calibration_run = data.calibration.as_ref().unwrap_or(&data.reference);
+            for (mi, model) in models.iter().enumerate() {
+                progress.stage(&format!(
+                    "model {}/{n_models}: calibrating {} to one false alarm per {budget} steps",
+                    m + 1,
+                    METHODS[mi]
+                ));
+                let (calibrated, notes) =
+                    calibrate_specs(model, &specs, calibration_run, budget, variant, data.seed)?;
+                method_specs[mi] = calibrated;
+                calibration_notes.extend(
+                    notes
+                        .into_iter()
+                        .map(|n| format!("{} {} model {}: {n}", variant.name, METHODS[mi], m)),
+                );
+            }
+        }
         for r in 0..data.production.len() {
             let options = PipelineOptions {
                 seed: data.seed + 10 + r as u64,
                 ..variant.options
             };
             for (mi, (model, model_runs)) in models.iter().zip(runs).enumerate() {
-                for (di, spec) in specs.iter().enumerate() {
+                for (di, spec) in method_specs[mi].iter().enumerate() {
                     let (alarms, scores) = detect_run(model, spec, options, &model_runs[r])?;
                     outcomes[vi][di][mi].push(run_outcome(&alarms, drift_at, MISSED_DELAY));
                     if di == 0 && mi < GP_METHODS {
@@ -621,7 +672,51 @@ fn evaluate_model(
         aucs,
         traces,
         label,
+        calibration_notes,
     })
+}
+
+/// `specs` calibrated to `budget` on `run` for one method's model, under the variant's rules;
+/// a detector that cannot be calibrated keeps its parameters, and the warning says so.
+fn calibrate_specs(
+    model: &Arc<LoadedModel>,
+    specs: &[DetectorSpec],
+    run: &[Transition],
+    budget: f64,
+    variant: &Variant,
+    seed: u64,
+) -> Result<(Vec<DetectorSpec>, Vec<String>), ProtocolError> {
+    use crate::calibrate::{Budget, CalibrationRequest, ReferenceEpisodes, SearchSettings};
+    let other = |e: String| ProtocolError::Other(format!("variant `{}`: {e}", variant.name));
+    let episodes = ReferenceEpisodes::from_runs(model, &[run]).map_err(|e| other(e.to_string()))?;
+    let request = CalibrationRequest {
+        budget: Budget::new(budget).map_err(|e| other(e.to_string()))?,
+        detectors: specs.to_vec(),
+        rules: variant.options,
+        settings: SearchSettings {
+            seed,
+            ..Default::default()
+        },
+        threads: 1,
+        sources: Vec::new(),
+        created_unix: 0,
+        progress: &(),
+    };
+    let out = crate::calibrate::calibrate(model, &episodes, &request)
+        .map_err(|e| other(e.to_string()))?;
+    let calibrated = specs
+        .iter()
+        .map(|s| {
+            out.outcomes
+                .iter()
+                .find(|o| o.spec.name() == s.name())
+                .map_or_else(|| s.clone(), |o| o.spec.clone())
+        })
+        .collect();
+    Ok((
+        calibrated,
+        out.warnings.iter().map(|w| w.to_string()).collect(),
+    ))
 }
 
 /// Runs the protocol on every model of `source`, `cfg.jobs` models at a time. The report does
@@ -782,6 +877,10 @@ pub fn run_protocol(
         .first()
         .and_then(|r| r.label)
         .map(|l| l.name().to_string());
+    let calibration_notes = per_model
+        .iter()
+        .flat_map(|r| r.calibration_notes.iter().cloned())
+        .collect();
     Ok(EvalReport {
         env: source.env().to_string(),
         source: source.describe(),
@@ -791,6 +890,7 @@ pub fn run_protocol(
         label_transform,
         models: per_model.into_iter().map(|r| r.fit).collect(),
         variants,
+        calibration_notes,
     })
 }
 
@@ -877,6 +977,46 @@ mod tests {
         assert_eq!(
             serde_json::to_string(&a).unwrap(),
             serde_json::to_string(&b).unwrap()
+        );
+    }
+
+    /// A variant with a budget calibrates every method's detectors on the reference run
+    /// (the simulator has no calibration run): the calibrated Page-Hinkley thresholds differ
+    /// by method and from the default, and a stricter budget raises no more false alarms.
+    #[test]
+    fn a_budgeted_variant_calibrates_each_methods_detectors() {
+        let (mut source, mut cfg) = small();
+        source.reference_steps = 2_000;
+        cfg.detectors = vec![DetectorSpec::default_for("page-hinkley").unwrap()];
+        cfg.variants = vec![
+            Variant::parse("loose:base=envdrift,budget=1000").unwrap(),
+            Variant::parse("strict:base=envdrift,budget=20000").unwrap(),
+        ];
+        assert_eq!(cfg.variants[0].budget, Some(1000.0));
+        assert!(cfg.variants[0].description_mentions_budget());
+        let r = run_protocol(&source, &cfg, &()).unwrap();
+        let fa = |v: usize| -> f64 {
+            r.variants[v].blocks[0]
+                .methods
+                .iter()
+                .map(|m| m.false_alarms_mean)
+                .sum()
+        };
+        assert!(fa(1) <= fa(0), "strict {} vs loose {}", fa(1), fa(0));
+        // The strict budget is 10x the 2,000-step reference: warned of, per method and model.
+        assert!(
+            r.calibration_notes
+                .iter()
+                .any(|n| n.starts_with("strict GPAction model 0:")
+                    && n.contains("10.0x the reference")),
+            "{:?}",
+            r.calibration_notes
+        );
+        assert!(Variant::parse("x:budget=0").is_err());
+        assert!(
+            Variant::parse("x:budget=often")
+                .unwrap_err()
+                .contains("often")
         );
     }
 

@@ -17,6 +17,9 @@ use crate::sim::{EnvParams, Rollout};
 pub struct ModelData {
     pub training: Vec<Transition>,
     pub reference: Vec<Transition>,
+    /// A longer undrifted run for false-alarm calibration (variants with a `budget`), when
+    /// the source has one; otherwise those calibrate on `reference`.
+    pub calibration: Option<Vec<Transition>>,
     pub production: Vec<Vec<Transition>>,
     /// The base seed of this model's runs; production run `r` seeds its detectors with
     /// `seed + 10 + r`.
@@ -92,6 +95,7 @@ impl DataSource for SimSource {
         Ok(ModelData {
             training,
             reference,
+            calibration: None,
             production,
             seed: base,
         })
@@ -140,6 +144,12 @@ pub struct ManifestModel {
     pub train: String,
     pub reference: String,
     pub production: Vec<String>,
+    /// A long undrifted run for calibration (`record.py --calibration-steps`).
+    #[serde(default)]
+    pub calibration: Option<String>,
+    /// Long undrifted runs no calibration sees (`record.py --undrifted-runs`).
+    #[serde(default)]
+    pub undrifted: Vec<String>,
 }
 
 /// A recorded set on disk: `DIR/manifest.json` and the transition files it names.
@@ -248,9 +258,14 @@ impl DataSource for RecordingSource {
                 )));
             }
         }
+        let calibration = match &spec.calibration {
+            Some(c) => Some(self.read(c)?),
+            None => None,
+        };
         Ok(ModelData {
             training,
             reference,
+            calibration,
             production,
             seed: spec.seed,
         })

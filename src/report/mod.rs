@@ -384,6 +384,7 @@ mod tests {
             runs,
             detectors: detectors.iter().map(|d| d.to_string()).collect(),
             label_transform: None,
+            calibration_notes: Vec::new(),
             models: vec![ModelFit {
                 seed: 1,
                 training_rows: 150,
