@@ -65,9 +65,9 @@ pub struct Args {
     )]
     pub detectors: Vec<String>,
     /// Scoring and detection variants compared on the same fits: `paper`, `envdrift` (the
-    /// defaults), or `NAME:key=value,...` (keys: base, detectors, budget (a false-alarm budget the detectors are calibrated to,
-    /// e.g. budget=1e4), score, floor, compress, skip, sign,
-    /// window, reset, hold, and DETECTOR.PARAMETER such as kswin.alpha; see
+    /// defaults), or `NAME:key=value,...` (keys: base, detectors, budget (a false-alarm
+    /// budget the detectors are calibrated to, e.g. budget=1e4), score, floor, compress, skip,
+    /// sign, window, reset, hold, and DETECTOR.PARAMETER such as kswin.alpha; see
     /// docs/evaluation.md). Repeatable.
     #[arg(long = "variant", default_values_t = ["paper".to_string(), "envdrift".to_string()])]
     pub variants: Vec<String>,
