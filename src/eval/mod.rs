@@ -16,8 +16,8 @@ mod source;
 pub use metrics::{RunOutcome, auc, normalised_scores, run_outcome};
 pub use protocol::{
     BlockReport, EvalReport, GP_METHODS, LabelChoice, METHODS, MISSED_DELAY, MethodReport,
-    ModelFit, ProtocolConfig, ProtocolError, ProtocolProgress, Trace, Variant, VariantReport,
-    run_protocol,
+    ModelFit, ProtocolConfig, ProtocolError, ProtocolProgress, RealizedRate, Trace, Variant,
+    VariantReport, run_protocol,
 };
 pub use ranking::{FriedmanResult, average_ranks, friedman};
 pub use source::{

@@ -343,6 +343,25 @@ pub struct VariantReport {
     /// Fig. 2). Steps without a score in a run do not count for that run.
     #[serde(skip)]
     pub traces: Vec<Trace>,
+    /// Variants with a budget, on sources with undrifted runs: alarms over those runs, per
+    /// detector and method (the realized false-alarm rate, on data the calibration never saw).
+    pub realized: Vec<RealizedRate>,
+}
+
+/// Alarms raised over undrifted steps: the realized false-alarm rate.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RealizedRate {
+    pub detector: String,
+    pub method: String,
+    pub alarms: u64,
+    pub steps: u64,
+}
+
+impl RealizedRate {
+    /// Undrifted steps per false alarm (`None` with none).
+    pub fn steps_per_alarm(&self) -> Option<f64> {
+        (self.alarms > 0).then(|| self.steps as f64 / self.alarms as f64)
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -455,6 +474,8 @@ struct ModelResult {
     label: Option<LabelTransform>,
     /// What the calibrations of budgeted variants warned of.
     calibration_notes: Vec<String>,
+    /// Per variant, detector and method: (alarms, steps) over the undrifted runs.
+    realized: Vec<Vec<Vec<(u64, u64)>>>,
 }
 
 /// A production run's raw scores under one model (one monitor, in order) and where its
@@ -577,6 +598,7 @@ fn evaluate_model(
     }
     let (nv, nd) = (cfg.variants.len(), cfg.detectors.len());
     let mut calibration_notes = Vec::new();
+    let mut realized = vec![vec![vec![(0u64, 0u64); METHODS.len()]; nd]; nv];
     let mut outcomes = vec![vec![vec![Vec::new(); METHODS.len()]; nd]; nv];
     let mut aucs = vec![vec![Vec::new(); GP_METHODS]; nv];
     let mut traces = vec![vec![TraceSums::default(); GP_METHODS]; nv];
@@ -629,6 +651,20 @@ fn evaluate_model(
                 ));
                 let (calibrated, notes) =
                     calibrate_specs(model, &specs, calibration_run, budget, variant, data.seed)?;
+                // The realized rate, on undrifted runs nothing was fitted or calibrated on.
+                for (ui, run) in data.undrifted.iter().enumerate() {
+                    let scored = score_run(model, run)?;
+                    let options = PipelineOptions {
+                        seed: data.seed + 50 + ui as u64,
+                        ..variant.options
+                    };
+                    for (di, spec) in calibrated.iter().enumerate() {
+                        let (alarms, _) = detect_run(model, spec, options, &scored)?;
+                        let cell = &mut realized[vi][di][mi];
+                        cell.0 += alarms.len() as u64;
+                        cell.1 += run.len() as u64;
+                    }
+                }
                 method_specs[mi] = calibrated;
                 calibration_notes.extend(
                     notes
@@ -673,6 +709,7 @@ fn evaluate_model(
         traces,
         label,
         calibration_notes,
+        realized,
     })
 }
 
@@ -871,6 +908,33 @@ pub fn run_protocol(
             score_rows: rank_rows,
             auc: auc_out,
             traces,
+            realized: if variant.budget.is_some()
+                && per_model
+                    .iter()
+                    .any(|r| r.realized[vi].iter().flatten().any(|&(_, steps)| steps > 0))
+            {
+                cfg.detectors
+                    .iter()
+                    .enumerate()
+                    .flat_map(|(di, spec)| {
+                        let per_model = &per_model;
+                        METHODS.iter().enumerate().map(move |(mi, method)| {
+                            let (alarms, steps) = per_model
+                                .iter()
+                                .map(|r| r.realized[vi][di][mi])
+                                .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+                            RealizedRate {
+                                detector: spec.name().to_string(),
+                                method: method.to_string(),
+                                alarms,
+                                steps,
+                            }
+                        })
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
         });
     }
     let label_transform = per_model

@@ -20,6 +20,9 @@ pub struct ModelData {
     /// A longer undrifted run for false-alarm calibration (variants with a `budget`), when
     /// the source has one; otherwise those calibrate on `reference`.
     pub calibration: Option<Vec<Transition>>,
+    /// Long undrifted runs that no fit or calibration sees, on which variants with a budget
+    /// measure their realized false-alarm rate (empty when the source has none).
+    pub undrifted: Vec<Vec<Transition>>,
     pub production: Vec<Vec<Transition>>,
     /// The base seed of this model's runs; production run `r` seeds its detectors with
     /// `seed + 10 + r`.
@@ -96,6 +99,7 @@ impl DataSource for SimSource {
             training,
             reference,
             calibration: None,
+            undrifted: Vec::new(),
             production,
             seed: base,
         })
@@ -262,10 +266,16 @@ impl DataSource for RecordingSource {
             Some(c) => Some(self.read(c)?),
             None => None,
         };
+        let undrifted = spec
+            .undrifted
+            .iter()
+            .map(|u| self.read(u))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(ModelData {
             training,
             reference,
             calibration,
+            undrifted,
             production,
             seed: spec.seed,
         })

@@ -16,6 +16,8 @@ pub(crate) struct Page<'a> {
     pub ranks: &'a [MetricRanks],
     pub cd_figures: &'a [Vec<Figure>],
     pub score_figures: &'a [Vec<Figure>],
+    /// Delay at matched false-alarm rates, when a variant was calibrated to a budget.
+    pub budgets: Option<&'a (Table, Vec<Figure>)>,
 }
 
 const STYLE: &str = r#"
@@ -176,6 +178,12 @@ pub(crate) fn index(p: &Page) -> String {
          <li><a href=\"#scores\">Score over the steps (Fig. 2)</a></li>\
          </ul></nav>\n",
     );
+    if p.budgets.is_some() {
+        out.push_str(
+            "<p class=\"note\"><a href=\"#budgets\">Delay at matched false-alarm rates</a>: \
+             the variants calibrated to a false-alarm budget, beside a periodic detector.</p>\n",
+        );
+    }
 
     out.push_str("<section id=\"setup\">\n<h2>What was run</h2>\n");
     if p.reports.is_empty() {
@@ -246,6 +254,17 @@ pub(crate) fn index(p: &Page) -> String {
         }
     }
     out.push_str("</section>\n");
+
+    if let Some((table, figs)) = p.budgets {
+        out.push_str("<section id=\"budgets\">\n<h2>Delay at matched false-alarm rates</h2>\n");
+        let mut t = table.clone();
+        t.title.clear();
+        out.push_str(&format!("<div class=\"scroll\">{}</div>\n", t.html(3)));
+        for f in figs {
+            out.push_str(&figure(f));
+        }
+        out.push_str("</section>\n");
+    }
 
     out.push_str(
         "<footer>The same tables as CSV: <a href=\"table3.csv\">table3.csv</a>, \

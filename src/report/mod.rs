@@ -23,6 +23,7 @@
 //! Numbers are formatted with fixed decimals throughout, so a report's files compare equal
 //! across machines when the results do.
 
+mod budgets;
 mod figures;
 mod fmt;
 mod html;
@@ -280,6 +281,45 @@ pub fn write_report(
         score_figures.push(figs);
     }
 
+    // The false-alarm budget part: delay at matched rates, beside the periodic floor.
+    let mut budget_part = None;
+    if budgets::any(reports) {
+        let after_drift: Vec<f64> = reports
+            .iter()
+            .map(|r| {
+                let len = r
+                    .variants
+                    .first()
+                    .and_then(|v| v.traces.first())
+                    .map_or(0, |t| t.mean.len());
+                len.saturating_sub(r.drift_at as usize) as f64
+            })
+            .collect();
+        let table = budgets::table(reports, &labels, &after_drift);
+        out.write(
+            "budgets.csv",
+            &budgets::table_csv(reports, &labels, &after_drift),
+        )?;
+        out.write("budgets.md", &table.markdown(1))?;
+        let mut figs = Vec::new();
+        for ((r, label), &after) in reports.iter().zip(&labels).zip(&after_drift) {
+            let file = format!("budgets-{}.svg", fmt::file_part(label));
+            let title = format!("{label}: GPAction's delay against the false-alarm budget");
+            let svg = budgets::figure(&title, r, after).map_err(|message| ReportError::Plot {
+                file: file.clone(),
+                message,
+            })?;
+            if let Some(svg) = svg {
+                out.write(&file, &svg)?;
+                figs.push(Figure {
+                    caption: title,
+                    file,
+                });
+            }
+        }
+        budget_part = Some((table, figs));
+    }
+
     let page = html::index(&html::Page {
         reports,
         labels: &labels,
@@ -288,6 +328,7 @@ pub fn write_report(
         ranks: &ranks,
         cd_figures: &cd_figures,
         score_figures: &score_figures,
+        budgets: budget_part.as_ref(),
     });
     out.write("index.html", &page)?;
     Ok(out.names.len())
@@ -374,6 +415,7 @@ mod tests {
                             sd: vec![2.0; 60],
                         })
                         .collect(),
+                    realized: Vec::new(),
                 }
             })
             .collect();
@@ -447,6 +489,41 @@ mod tests {
         for name in names.iter().filter(|n| n.ends_with(".svg")) {
             assert!(html.contains(&format!("src=\"{name}\"")), "{name}");
         }
+    }
+
+    #[test]
+    fn budgeted_variants_get_the_matched_rates_part() {
+        let mut r = report("pendulum", &["paper", "b1", "b2"]);
+        for (v, budget) in r.variants.iter_mut().skip(1).zip([1_000.0, 10_000.0]) {
+            v.variant.budget = Some(budget);
+            v.realized = vec![crate::eval::RealizedRate {
+                detector: "kswin".into(),
+                method: "GPAction".into(),
+                alarms: 4,
+                steps: 4 * budget as u64,
+            }];
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let plain = write_report(
+            &[report("pendulum", &["paper", "b1", "b2"])],
+            SUMMARY,
+            RUNS,
+            dir.path(),
+        )
+        .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let n = write_report(std::slice::from_ref(&r), SUMMARY, RUNS, dir.path()).unwrap();
+        // budgets.csv, budgets.md and the figure.
+        assert_eq!(n, plain + 3);
+        let md = std::fs::read_to_string(dir.path().join("budgets.md")).unwrap();
+        assert!(md.contains("| pendulum | b1 | kswin | 1000 |"), "{md}");
+        assert!(md.contains("1000 (1.00x)"), "{md}");
+        // The floor at 1000 after a 30-step run: 3% of phases alarm within it, the rest miss.
+        assert!(md.contains("| 3880 |"), "the floor at 1000: {md}");
+        let svg = std::fs::read_to_string(dir.path().join("budgets-pendulum.svg")).unwrap();
+        assert!(svg.contains("periodic (floor)"));
+        let html = std::fs::read_to_string(dir.path().join("index.html")).unwrap();
+        assert!(html.contains("id=\"budgets\""));
     }
 
     #[test]
