@@ -269,3 +269,129 @@ mod seed_tests {
         assert_eq!(fnv1a(b"foobar"), 0x8594_4171_f739_67e8);
     }
 }
+
+#[cfg(test)]
+mod calibration_tests {
+    use super::*;
+    use crate::calibrate::{
+        Budget, CalibrationRequest, DetectorRequest, ParamOrigin, SearchSettings,
+    };
+    use crate::daemon::config::Config;
+    use crate::model::{CalibrationValues, ModelSnapshot, MonitorKind, synthetic_snapshot};
+
+    /// A synthetic model calibrated (Page-Hinkley only) to 2,000 steps on 200 episodes of
+    /// varied scores, written to `dir`.
+    fn calibrated_model(dir: &std::path::Path) -> std::path::PathBuf {
+        let mut snapshot = synthetic_snapshot(MonitorKind::GpAction, 1, 1, 4, 0).unwrap();
+        let values: Vec<f64> = (0..10_000)
+            .map(|i| 1.0 + 0.5 * (((i * 7919) % 101) as f64 / 50.0 - 1.0))
+            .collect();
+        let episodes = ReferenceEpisodes::from_values(
+            CalibrationValues::Scores {
+                lengths: vec![50; 200],
+                values,
+            },
+            None,
+        )
+        .unwrap();
+        let model = LoadedModel::new(snapshot.clone()).unwrap();
+        let out = calibrate(
+            &model,
+            &episodes,
+            &CalibrationRequest {
+                budget: Budget::new(2_000.0).unwrap(),
+                detectors: vec![DetectorSpec::default_for("page-hinkley").unwrap()],
+                rules: PipelineOptions::DEFAULT,
+                settings: SearchSettings {
+                    expected_alarms: 20.0,
+                    coarse_alarms: 5.0,
+                    min_steps: 5_000,
+                    ..Default::default()
+                },
+                threads: 1,
+                sources: vec![],
+                created_unix: 0,
+                progress: &(),
+            },
+        )
+        .unwrap();
+        snapshot.calibration = Some(out.calibration);
+        let path = dir.join("m.envdrift");
+        snapshot.save(&path).unwrap();
+        path
+    }
+
+    fn config(model: &std::path::Path, extra: &str) -> MonitorConfig {
+        let text = format!(
+            "[[monitor]]\nname = \"m\"\nmodel = \"{}\"\ndetector = {{ kind = \"page-hinkley\" }}\n{extra}\n",
+            model.display()
+        );
+        Config::from_toml(&text, None, Vec::new())
+            .unwrap()
+            .monitors
+            .remove(0)
+    }
+
+    #[test]
+    fn a_monitor_runs_the_calibrated_detector_and_recalibrates_to_its_own_budget() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = calibrated_model(dir.path());
+        let stored = ModelSnapshot::load(&path).unwrap();
+        let calibrated = stored.calibration.as_ref().unwrap().detectors[0].value;
+
+        let def = load(0, &config(&path, "")).unwrap();
+        assert_eq!(
+            def.choice.origin,
+            ParamOrigin::Calibrated { budget: 2_000.0 }
+        );
+        assert_eq!(def.detector.sensitivity().value, calibrated);
+
+        // Its own budget: recalibrated at load from the stored reference, same model id, a
+        // quieter threshold.
+        let def4 = load(0, &config(&path, "false_alarm_every = 8000")).unwrap();
+        assert_eq!(
+            def4.choice.origin,
+            ParamOrigin::Calibrated { budget: 8_000.0 }
+        );
+        assert_eq!(def4.model.id, def.model.id);
+        assert!(def4.detector.sensitivity().value > calibrated);
+        // The same budget as stored: nothing to redo.
+        let same = load(0, &config(&path, "false_alarm_every = 2000")).unwrap();
+        assert_eq!(same.detector, def.detector);
+
+        // An explicit threshold wins.
+        let mut explicit = config(&path, "");
+        explicit.detector_request =
+            DetectorRequest::from_params("page-hinkley", &[("threshold".into(), "7".into())]);
+        let d = load(0, &explicit).unwrap();
+        assert_eq!(d.choice.origin, ParamOrigin::Explicit);
+        assert_eq!(d.detector.sensitivity().value, 7.0);
+    }
+
+    #[test]
+    fn a_budget_on_a_model_without_a_calibration_says_what_to_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("plain.envdrift");
+        synthetic_snapshot(MonitorKind::GpAction, 1, 1, 4, 0)
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let e = load(0, &config(&path, "false_alarm_every = 5000")).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.starts_with("monitor[0] (m).false_alarm_every:"),
+            "{msg}"
+        );
+        assert!(msg.contains("envdrift calibrate --model"), "{msg}");
+        let e = Config::from_toml(
+            &format!(
+                "[[monitor]]\nname = \"m\"\nmodel = \"{}\"\ndetector = {{ kind = \"adwin\" }}\nfalse_alarm_every = 0\n",
+                path.display()
+            ),
+            None,
+            Vec::new(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("false-alarm budget"), "{e}");
+    }
+}
