@@ -309,6 +309,40 @@ impl SparseGp {
         (self.mean + acc, (s - s * s * quad).max(0.0))
     }
 
+    /// Latent predictive mean at a standardised input and its gradient with respect to that
+    /// input, written into `grad` (length [`SparseGp::input_dim`]). From the cache: with
+    /// `w_j = alpha_j exp(-r_j / 2)` (`alpha` holds the outputscale) and `Z / l` stored, `d mu
+    /// / d x_k = -sum_j w_j (x_k / l_k - z_jk / l_k) / l_k`. Attribution calls it at an alarm
+    /// (`monitor::attribution`), never per step, so it runs point by point in scalar code.
+    pub fn predict_mean_grad(&self, x: &[f64], grad: &mut [f64]) -> f64 {
+        let c = &self.cache;
+        let (m, mp) = (self.num_inducing(), c.alpha.len());
+        grad.fill(0.0);
+        let mut acc = 0.0;
+        for (j, a) in c.alpha.iter().enumerate().take(m) {
+            let mut r = 0.0;
+            for ((xk, il), row) in x
+                .iter()
+                .zip(&c.inv_lengthscales)
+                .zip(c.z_scaled.chunks_exact(mp))
+            {
+                let t = xk * il - row[j];
+                r += t * t;
+            }
+            let w = a * (-0.5 * r).exp();
+            acc += w;
+            for (((g, xk), il), row) in grad
+                .iter_mut()
+                .zip(x)
+                .zip(&c.inv_lengthscales)
+                .zip(c.z_scaled.chunks_exact(mp))
+            {
+                *g -= w * (xk * il - row[j]) * il;
+            }
+        }
+        self.mean + acc
+    }
+
     /// Latent predictive variance at a standardised input: [`SparseGp::predict_mean_var`]'s,
     /// with its scratch allocated here (one `m`-vector; meant for
     /// diagnostics and densities, not the per-step path). Clamped at zero against rounding.
@@ -460,6 +494,27 @@ mod tests {
         for x in [[0.4, 0.2], [-1.0, 2.0], [3.0, 0.0]] {
             let (m, _) = gp.predict_mean_var(&x, &mut kbuf);
             assert!((m - gp.predict_mean(&x)).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn the_mean_gradient_matches_finite_differences() {
+        let (gp, ..) = exact_case();
+        let mut grad = [0.0; 2];
+        for x in [[0.4, 0.2], [-1.0, 2.0], [0.9, -0.7]] {
+            let mean = gp.predict_mean_grad(&x, &mut grad);
+            assert!((mean - gp.predict_mean(&x)).abs() < 1e-12);
+            for (k, g) in grad.iter().enumerate() {
+                let h = 1e-6;
+                let (mut up, mut down) = (x, x);
+                up[k] += h;
+                down[k] -= h;
+                let fd = (gp.predict_mean(&up) - gp.predict_mean(&down)) / (2.0 * h);
+                assert!(
+                    (g - fd).abs() < 1e-7 * fd.abs().max(1.0),
+                    "x {x:?} k {k}: {g} vs {fd}"
+                );
+            }
         }
     }
 

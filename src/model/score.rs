@@ -64,6 +64,19 @@ impl ScoreKind {
             ScoreKind::Nlpd => 0.5 * (2.0 * std::f64::consts::PI * v).ln() + 0.5 * e * e / v,
         }
     }
+
+    /// The part of [`ScoreKind::term`] that grows with the error, never negative: all of it
+    /// for `mse` and `ssr`, `e^2 / (2 v)` for `nlpd` (its `ln(2 pi v) / 2` says how unsure
+    /// the model is, not how wrong, and can be negative). Attribution's per-output terms
+    /// (`monitor::attribution`) are these, so shares are of error, and between 0 and 1.
+    #[inline]
+    pub fn error_term(&self, e: f64, v: f64) -> f64 {
+        match self {
+            ScoreKind::Mse => e * e,
+            ScoreKind::Ssr => e * e / v,
+            ScoreKind::Nlpd => 0.5 * e * e / v,
+        }
+    }
 }
 
 impl std::str::FromStr for ScoreKind {
@@ -174,6 +187,10 @@ mod tests {
     fn terms_and_names() {
         assert_eq!(ScoreKind::Mse.term(0.5, 4.0), 0.25);
         assert_eq!(ScoreKind::Ssr.term(0.5, 4.0), 0.0625);
+        for k in [ScoreKind::Mse, ScoreKind::Ssr] {
+            assert_eq!(k.error_term(0.5, 4.0), k.term(0.5, 4.0));
+        }
+        assert_eq!(ScoreKind::Nlpd.error_term(0.5, 4.0), 0.03125);
         let nlpd = ScoreKind::Nlpd.term(0.0, 1.0 / (2.0 * std::f64::consts::PI));
         assert!(nlpd.abs() < 1e-15);
         for k in ScoreKind::ALL {
