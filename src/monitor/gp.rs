@@ -1,5 +1,6 @@
 use std::sync::Arc;
 
+use super::attribution::{Attribution, OutputWindow};
 use super::scratch::GpBatch;
 use super::{
     LoadedModel, Monitor, MonitorError, MonitorState, ScoreScratch, check_transition, mse,
@@ -67,6 +68,35 @@ pub struct GpMonitor {
     compress_at: f64,
     /// Transitions seen since the episode began (saturating).
     episode_step: u32,
+    /// Each output's error term over the recent scored steps, for an alarm's attribution
+    /// (`attribution.rs`). Not part of the checkpoint: it describes the last hundred steps,
+    /// which a restarted daemon sees again within a hundred steps.
+    window: OutputWindow,
+}
+
+/// How much a step's compression shrank its score: `compressed(raw) / raw`, 1 when off. Its
+/// per-output terms are scaled by it, so the attribution window's total is the sum of the
+/// scores the detector saw.
+#[inline]
+fn compression_factor(raw: f64, at: f64) -> f64 {
+    if at > 0.0 && raw > 0.0 {
+        ScoreSettings::compressed(raw, at) / raw
+    } else {
+        1.0
+    }
+}
+
+/// One scored step's squared errors, scaled by `factor`, into the window's next row.
+#[inline]
+fn record_squared_errors(
+    window: &mut OutputWindow,
+    target: &[f64],
+    predicted: &[f64],
+    factor: f64,
+) {
+    for ((w, y), mu) in window.next_row().iter_mut().zip(target).zip(predicted) {
+        *w = (y - mu) * (y - mu) * factor;
+    }
 }
 
 impl GpMonitor {
@@ -91,6 +121,7 @@ impl GpMonitor {
             target: vec![0.0; dout],
             compress_at,
             episode_step: 0,
+            window: OutputWindow::new(dout),
         }
     }
 }
@@ -179,7 +210,16 @@ impl GpMonitor {
                 out[base + b.rows[r]] = Ok(Some(score));
             }
         }
-        if !finite {
+        if finite {
+            // Only now that every row is accepted, in order, so that a chunk scored again one
+            // at a time below records each step once.
+            for r in 0..n {
+                let span = r * dout..(r + 1) * dout;
+                let (y, mu) = (&b.targets[span.clone()], &b.predicted[span]);
+                let factor = compression_factor(mse(y, mu), self.compress_at);
+                record_squared_errors(&mut self.window, y, mu, factor);
+            }
+        } else {
             self.episode_step = before;
             out.truncate(base);
             out.extend(chunk.iter().map(|tr| self.score(tr)));
@@ -220,7 +260,7 @@ impl Monitor for GpMonitor {
             &mut self.target,
         );
         let kind = self.settings.kind;
-        let score = if kind.needs_variance() {
+        let raw = if kind.needs_variance() {
             gp.predict_mean_var_into(
                 &self.input,
                 &mut self.scratch,
@@ -241,9 +281,25 @@ impl Monitor for GpMonitor {
             gp.predict_mean_into(&self.input, &mut self.scratch, &mut self.predicted);
             mse(&self.target, &self.predicted)
         };
-        let score = ScoreSettings::compressed(score, self.compress_at);
+        let score = ScoreSettings::compressed(raw, self.compress_at);
         if score.is_finite() {
             self.episode_step = next;
+            let factor = compression_factor(raw, self.compress_at);
+            if kind.needs_variance() {
+                for ((((w, y), mu), var), out) in self
+                    .window
+                    .next_row()
+                    .iter_mut()
+                    .zip(&self.target)
+                    .zip(&self.predicted)
+                    .zip(&self.variance)
+                    .zip(&gp.outputs)
+                {
+                    *w = kind.error_term(y - mu, var + out.noise) * factor;
+                }
+            } else {
+                record_squared_errors(&mut self.window, &self.target, &self.predicted, factor);
+            }
             Ok(Some(score))
         } else {
             Err(MonitorError::NonFiniteScore)
@@ -270,6 +326,35 @@ impl Monitor for GpMonitor {
 
     fn reset(&mut self) {
         self.episode_step = 0;
+        self.window.clear();
+    }
+
+    fn attribution(&self, tr: &TransitionRef<'_>, ahead: usize) -> Option<Attribution> {
+        let s = &self.model.snapshot;
+        let gp = s.gp.as_ref()?;
+        check_transition(tr, s.obs_dim, s.action_dim).ok()?;
+        let (din, dout) = (self.input.len(), self.target.len());
+        let mut sums = vec![0.0; dout];
+        let steps = self.window.sums(ahead, &mut sums);
+        if steps == 0 {
+            return None;
+        }
+        let (mut input, mut target) = (vec![0.0; din], vec![0.0; dout]);
+        gp_example(self.kind, tr, s.label_transform, &mut input, &mut target);
+        let features = gp.feature_dim();
+        let mut grads = vec![0.0; dout * features];
+        let mut raw = vec![0.0; din];
+        for (j, g) in grads.chunks_exact_mut(features.max(1)).enumerate() {
+            gp.predict_mean_grad(j, &input, &mut raw, g);
+        }
+        Some(Attribution::new(
+            self.kind,
+            s.obs_dim,
+            &sums,
+            steps as u64,
+            &grads,
+            &gp.standardizer.columns,
+        ))
     }
 
     fn state(&self) -> MonitorState {
@@ -594,5 +679,102 @@ mod tests {
             want.iter().map(|o| o.is_ok()).collect::<Vec<_>>()
         );
         assert_eq!((many.steps(), many.alarms()), (one.steps(), one.alarms()));
+    }
+
+    /// A drift in one action dimension (action 1 off by 10 from step 200) makes it the top
+    /// output of every alarm after it, whether the pipeline steps one transition at a time
+    /// or many (the window then ends at the alarm's step, not at the batch's end), for the
+    /// plain score, a compressed one and a variance-weighed one; the shares sum to 1, and the
+    /// input sensitivities too.
+    #[test]
+    fn a_drift_in_one_action_dimension_tops_the_alarms_attribution() {
+        use crate::detect::DetectorSpec;
+        use crate::model::ScoreKind;
+        use crate::monitor::{Pipeline, PipelineOptions, StepScratch};
+        let spec = DetectorSpec::parse("page-hinkley", &[]).unwrap();
+        let data: Vec<_> = run(600)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (o, a, n, end))| {
+                let shift = if i >= 200 { 10.0 } else { 0.0 };
+                (o, vec![a[0], a[0] + shift], n, end)
+            })
+            .collect();
+        let trs: Vec<TransitionRef<'_>> = data
+            .iter()
+            .map(|(o, a, n, end)| transition(o, a, n, *end))
+            .collect();
+        let compressed = ScoreSettings {
+            compress: 0.05,
+            skip_after_reset: 2,
+            ..ScoreSettings::PAPER
+        };
+        let ssr = ScoreSettings::PAPER.with_kind(ScoreKind::Ssr);
+        // Every detection an alarm, so that many alarms fall inside runs.
+        let options = PipelineOptions {
+            alarm_holdoff: 0,
+            ..PipelineOptions::default()
+        };
+        for score in [ScoreSettings::PAPER, compressed, ssr] {
+            let m = model_of(OBS, 2, 8, 11, score);
+            let mut one = Pipeline::new(Arc::clone(&m), &spec, options).unwrap();
+            // Alarms by step, and the pipeline steps of the drift (from transition 200).
+            let (mut want, mut drift_from) = (Vec::new(), None);
+            for (i, tr) in trs.iter().enumerate() {
+                if let Ok(o) = one.step(tr) {
+                    if i >= 200 {
+                        drift_from.get_or_insert(o.step);
+                    }
+                    if o.alarm {
+                        want.push((o.step, one.take_attribution(o.step).unwrap()));
+                        assert!(one.take_attribution(o.step).is_none(), "taken once");
+                    }
+                }
+            }
+            let drift_from = drift_from.unwrap();
+            let mut many = Pipeline::new(Arc::clone(&m), &spec, options).unwrap();
+            let (mut scratch, mut outcomes, mut got) = (StepScratch::new(), Vec::new(), Vec::new());
+            // Runs of 100: batches that end past an alarm's step.
+            for run in trs.chunks(100) {
+                many.step_many(run, &mut scratch, &mut outcomes);
+                for o in outcomes.iter().flatten().filter(|o| o.alarm) {
+                    got.push((o.step, many.take_attribution(o.step).unwrap()));
+                }
+            }
+            let drifted: Vec<_> = want
+                .iter()
+                .filter(|(step, _)| *step >= drift_from)
+                .collect();
+            assert!(!drifted.is_empty(), "{score:?}: no alarm in the drift");
+            for (step, a) in &drifted {
+                assert_eq!(a.top_output, "action[1]", "{score:?} step {step}: {a:?}");
+                assert!(a.window_steps > 0 && a.window_steps <= 100);
+                for list in [&a.outputs, &a.inputs] {
+                    let total: f64 = list.iter().map(|s| s.share).sum();
+                    assert!((total - 1.0).abs() < 1e-9, "{score:?}: {list:?}");
+                }
+                assert_eq!(a.inputs.len(), 2 * OBS);
+                assert!(a.top_input.is_some());
+            }
+            assert_eq!(got.len(), want.len(), "{score:?}");
+            for ((sg, g), (sw, w)) in got.iter().zip(&want) {
+                assert_eq!(
+                    (sg, &g.top_output, g.window_steps),
+                    (sw, &w.top_output, w.window_steps)
+                );
+                for (x, y) in g
+                    .outputs
+                    .iter()
+                    .zip(&w.outputs)
+                    .chain(g.inputs.iter().zip(&w.inputs))
+                {
+                    assert_eq!(x.name, y.name, "{score:?} step {sg}");
+                    assert!(
+                        (x.share - y.share).abs() < 1e-6,
+                        "{score:?} step {sg}: {x:?} vs {y:?}"
+                    );
+                }
+            }
+        }
     }
 }

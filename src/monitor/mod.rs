@@ -9,6 +9,7 @@
 //!
 //! [`IncidentTracker`] groups a pipeline's alarms into incidents (one per drift).
 
+mod attribution;
 mod avg_reward;
 mod gp;
 pub mod incident;
@@ -18,6 +19,7 @@ mod scratch;
 mod source;
 mod state;
 
+pub use attribution::{ATTRIBUTION_WINDOW, Attribution, Share, input_name, output_name};
 pub use avg_reward::AvgRewardMonitor;
 pub use gp::{GpMonitor, gp_example};
 pub use incident::{IncidentChange, IncidentPolicy, IncidentTracker, OpenIncident};
@@ -60,8 +62,17 @@ pub trait Monitor: Send + Sync + std::fmt::Debug {
             out.push(self.score(tr));
         }
     }
-    /// Forgets per-agent history (the reward window).
+    /// Forgets per-agent history (the reward window, the attribution window).
     fn reset(&mut self);
+    /// Which dimension drifted, for an alarm at `tr` (`attribution.rs`): the outputs' shares
+    /// of the score over the recent scored steps and the inputs the prediction is most
+    /// sensitive to at `tr`. `ahead` is how many steps this monitor scored after `tr` (a run
+    /// is scored before the detector sees it: [`Monitor::score_many`]). `None` for a monitor
+    /// without outputs (AveStepRew) or before any step was scored. Called at alarms only, so
+    /// it may allocate.
+    fn attribution(&self, _tr: &TransitionRef<'_>, _ahead: usize) -> Option<Attribution> {
+        None
+    }
     /// The per-agent history as data (for checkpoints).
     fn state(&self) -> MonitorState;
     /// A monitor on the same model carrying on from `state`, once the state is checked to be

@@ -4,9 +4,10 @@ use std::sync::Arc;
 
 pub use checkpoint::{PipelineState, RestoreError};
 
-use super::{LoadedModel, Monitor, MonitorError, ScoreScratch};
+use super::{Attribution, LoadedModel, Monitor, MonitorError, ScoreScratch};
 use crate::data::TransitionRef;
 use crate::detect::{Detector, DetectorContext, DetectorError, DetectorSpec, DriftDirection};
+use crate::gp::BATCH_INPUTS;
 use crate::model::MonitorKind;
 
 /// What the sign filter looks at when a detector fires.
@@ -272,6 +273,10 @@ pub struct Pipeline {
     last_alarm: Option<u64>,
     last_raw: Option<f64>,
     last_score: Option<f64>,
+    /// The attributions of the alarms raised by the last [`Pipeline::step`] or
+    /// [`Pipeline::step_many`], by step, for the caller to take
+    /// ([`Pipeline::take_attribution`]). Empty between alarms, so a step allocates nothing.
+    attributions: Vec<(u64, Attribution)>,
 }
 
 impl Pipeline {
@@ -322,14 +327,36 @@ impl Pipeline {
             last_alarm: None,
             last_raw: None,
             last_score: None,
+            attributions: Vec::new(),
         }
     }
 
     /// Scores one transition and updates the detector. A rejected transition (wrong
     /// dimensions, non-finite values) changes nothing and is not counted as a step.
     pub fn step(&mut self, tr: &TransitionRef<'_>) -> Result<StepOutcome, PipelineError> {
+        self.attributions.clear();
         let raw = self.monitor.score(tr)?;
-        self.step_scored(raw, tr.terminated || tr.truncated)
+        let o = self.step_scored(raw, tr.terminated || tr.truncated)?;
+        self.attribute(&o, tr, 0);
+        Ok(o)
+    }
+
+    /// At an alarm, its attribution, kept for [`Pipeline::take_attribution`]: computed here
+    /// and only here, so the per-step path never pays for the gradient.
+    fn attribute(&mut self, o: &StepOutcome, tr: &TransitionRef<'_>, ahead: usize) {
+        if o.alarm
+            && let Some(a) = self.monitor.attribution(tr, ahead)
+        {
+            self.attributions.push((o.step, a));
+        }
+    }
+
+    /// Which dimension drifted, for the alarm at `step` raised by the last
+    /// [`Pipeline::step`] or [`Pipeline::step_many`] (`monitor::attribution`): `None` for
+    /// another step, an AveStepRew monitor, or a second call for the same alarm.
+    pub fn take_attribution(&mut self, step: u64) -> Option<Attribution> {
+        let at = self.attributions.iter().position(|(s, _)| *s == step)?;
+        Some(self.attributions.swap_remove(at).1)
     }
 
     /// [`Pipeline::step`] over consecutive transitions of one agent, appending one outcome
@@ -344,13 +371,27 @@ impl Pipeline {
         out: &mut Vec<Result<StepOutcome, PipelineError>>,
     ) {
         let StepScratch { raw, score } = scratch;
-        self.monitor.score_many(trs, raw, score);
         out.clear();
-        for (tr, r) in trs.iter().zip(raw.drain(..)) {
-            out.push(match r {
-                Ok(r) => self.step_scored(r, tr.terminated || tr.truncated),
-                Err(e) => Err(PipelineError::Monitor(e)),
-            });
+        self.attributions.clear();
+        // In the batches the monitor predicts in anyway, so that at an alarm it has scored at
+        // most a batch beyond the alarm's step (its attribution window's margin).
+        for chunk in trs.chunks(BATCH_INPUTS) {
+            self.monitor.score_many(chunk, raw, score);
+            // Steps of the chunk the monitor scored after the one at hand.
+            let mut ahead = raw.iter().filter(|r| matches!(r, Ok(Some(_)))).count();
+            for (tr, r) in chunk.iter().zip(raw.drain(..)) {
+                if matches!(r, Ok(Some(_))) {
+                    ahead = ahead.saturating_sub(1);
+                }
+                let o = match r {
+                    Ok(r) => self.step_scored(r, tr.terminated || tr.truncated),
+                    Err(e) => Err(PipelineError::Monitor(e)),
+                };
+                if let Ok(o) = &o {
+                    self.attribute(o, tr, ahead);
+                }
+                out.push(o);
+            }
         }
     }
 
@@ -552,6 +593,21 @@ mod tests {
             (p.steps(), p.alarms(), p.suppressed(), p.last_score()),
             (3, 1, 1, Some(0.5))
         );
+    }
+
+    #[test]
+    fn a_reward_monitors_alarm_has_no_attribution() {
+        let model = reward_model(1);
+        let monitor = model.monitor();
+        let mut p = Pipeline::from_parts(
+            model,
+            monitor,
+            Box::new(Threshold(2.0)),
+            PipelineOptions::default(),
+        );
+        let o = p.step(&tr(-3.0, &[0.0])).unwrap();
+        assert!(o.alarm);
+        assert!(p.take_attribution(o.step).is_none());
     }
 
     #[test]
