@@ -132,6 +132,7 @@ mod tests {
             time: "2026-01-01T00:00:00.000Z".into(),
             time_unix_ms: 1,
             incident: None,
+            attribution: None,
         })
     }
 

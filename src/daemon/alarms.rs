@@ -13,6 +13,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 
 use super::incidents::{Incident, Ledger};
+use crate::monitor::Attribution;
 
 /// One alarm, as published on `<prefix>/<agent>/alarm`, logged and served over HTTP.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,16 +34,22 @@ pub struct Alarm {
     /// The incident it opened or was counted into (absent in logs of older versions).
     #[serde(default)]
     pub incident: Option<u64>,
+    /// Which dimension drifted (`monitor::attribution`): the GP monitor's outputs' shares of
+    /// the recent score and the inputs the prediction is most sensitive to at this step.
+    /// Null for AveStepRew, which has no dimensions; absent in logs of older versions.
+    #[serde(default)]
+    pub attribution: Option<Attribution>,
 }
 
 impl Alarm {
-    /// The alarm `outcome` raises for `agent` on the monitor `slot` shows, stamped now; `seq`
-    /// is assigned by the log.
+    /// The alarm `outcome` raises for `agent` on the monitor `slot` shows, stamped now, with
+    /// the pipeline's `attribution` of it; `seq` is assigned by the log.
     pub fn raised(
         agent: &str,
         slot: &super::view::SlotView,
         outcome: &crate::monitor::StepOutcome,
         t: Option<u64>,
+        attribution: Option<Attribution>,
     ) -> Self {
         let (time, time_unix_ms) = now();
         Self {
@@ -59,6 +66,7 @@ impl Alarm {
             time,
             time_unix_ms,
             incident: None,
+            attribution,
         }
     }
 }
@@ -396,6 +404,7 @@ mod tests {
             time: "2026-01-01T00:00:00.000Z".into(),
             time_unix_ms: ms,
             incident: None,
+            attribution: None,
         }
     }
 

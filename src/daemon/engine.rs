@@ -975,14 +975,26 @@ impl AgentSink<'_> {
         }
         let mut alarm = o.alarm.then(|| {
             v.alarms.inc();
-            Alarm::raised(self.agent, v, &o, t)
+            let attribution = slot.pipeline.take_attribution(o.step);
+            Alarm::raised(self.agent, v, &o, t, attribution)
         });
         let incident = slot.incidents.step(&o, alarm.as_mut(), self.next_incident);
         // Blocks when the writer is behind: alarms are never dropped. The alarm goes first,
         // so it is logged before the incident it opens.
         let waits = &self.metrics.alarm_queue_full;
         if let Some(alarm) = alarm {
-            tracing::info!(agent = %alarm.agent, monitor = %alarm.monitor, step = alarm.step, score = alarm.score, incident = alarm.incident, "alarm");
+            let a = alarm.attribution.as_ref();
+            tracing::info!(
+                agent = %alarm.agent,
+                monitor = %alarm.monitor,
+                step = alarm.step,
+                score = alarm.score,
+                incident = alarm.incident,
+                top_output = a.map(|a| a.top_output.as_str()),
+                top_input = a.and_then(|a| a.top_input.as_deref()),
+                attribution = a.map(|a| a.summary()).as_deref(),
+                "alarm"
+            );
             if super::alarm_writer::send(self.alarms, Record::Alarm(alarm), waits).is_err() {
                 tracing::error!("the alarm writer has stopped; alarm not recorded");
             }
@@ -1505,6 +1517,7 @@ options = { alarm_holdoff = 0 }
                 time,
                 time_unix_ms: ms,
                 incident: Some(id),
+                attribution: None,
             });
         }
         e.restore_incidents(ledger.open(), ledger.next_id(), Instant::now());

@@ -16,7 +16,9 @@ use std::sync::RwLock;
 use serde::{Deserialize, Serialize};
 
 use super::alarms::{Alarm, now};
-use crate::monitor::{IncidentChange, IncidentPolicy, IncidentTracker, OpenIncident, StepOutcome};
+use crate::monitor::{
+    Attribution, IncidentChange, IncidentPolicy, IncidentTracker, OpenIncident, StepOutcome,
+};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -93,6 +95,15 @@ pub struct Incident {
     /// the steps between the last alarm before it and the stop are not known and not counted).
     pub duration_steps: Option<u64>,
     pub duration_ms: Option<u64>,
+    /// Which dimension drifted, as its first alarm said (`Alarm::attribution`): the drift as
+    /// it began, which later alarms do not overwrite. Null for AveStepRew; absent in logs of
+    /// older versions.
+    #[serde(default)]
+    pub attribution: Option<Attribution>,
+    /// The attribution of its latest alarm so far (its first one's until a second comes):
+    /// whether the drift moved to other dimensions as it went on.
+    #[serde(default)]
+    pub last_attribution: Option<Attribution>,
 }
 
 /// What the daemon knows of an open incident beyond the tracker's counts.
@@ -107,6 +118,9 @@ pub struct Meta {
     pub first_t: Option<u64>,
     pub opened: String,
     pub opened_unix_ms: u64,
+    /// The first alarm's attribution and the latest alarm's.
+    pub attribution: Option<Attribution>,
+    pub last_attribution: Option<Attribution>,
 }
 
 impl Meta {
@@ -151,6 +165,8 @@ impl Meta {
             how: end,
             duration_steps,
             duration_ms,
+            attribution: self.attribution.clone(),
+            last_attribution: self.last_attribution.clone(),
         }
     }
 }
@@ -185,6 +201,8 @@ impl Carried {
                 first_t: i.first_t,
                 opened: i.opened.clone(),
                 opened_unix_ms: i.opened_unix_ms,
+                attribution: i.attribution.clone(),
+                last_attribution: i.last_attribution.clone(),
             },
         }
     }
@@ -239,6 +257,8 @@ impl SlotIncidents {
                     first_t: alarm.t,
                     opened: alarm.time.clone(),
                     opened_unix_ms: alarm.time_unix_ms,
+                    attribution: alarm.attribution.clone(),
+                    last_attribution: alarm.attribution.clone(),
                 };
                 *next_id += 1;
                 alarm.incident = Some(meta.id);
@@ -249,6 +269,11 @@ impl SlotIncidents {
             IncidentChange::Counted(_) => {
                 if let Some(alarm) = alarm {
                     alarm.incident = self.id();
+                    if let Some(meta) = self.meta.as_mut()
+                        && alarm.attribution.is_some()
+                    {
+                        meta.last_attribution = alarm.attribution.clone();
+                    }
                 }
                 None
             }
@@ -344,6 +369,9 @@ impl Ledger {
                 if a.score.abs() > i.peak_score.abs() {
                     i.peak_score = a.score;
                 }
+                if a.attribution.is_some() {
+                    i.last_attribution = a.attribution.clone();
+                }
             }
             Some(_) => {}
             None if id >= self.next_id => {
@@ -373,6 +401,8 @@ impl Ledger {
                         how: None,
                         duration_steps: None,
                         duration_ms: None,
+                        attribution: a.attribution.clone(),
+                        last_attribution: a.attribution.clone(),
                     },
                 );
             }
@@ -503,6 +533,7 @@ mod tests {
             time: "2026-01-01T00:00:00.000Z".into(),
             time_unix_ms: 1000 + step,
             incident,
+            attribution: None,
         }
     }
 
