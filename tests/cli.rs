@@ -95,6 +95,66 @@ fn replay_avg_reward_detects_a_reward_drop_after_the_drift() {
     assert!(!lines[20].ends_with(",,0"));
 }
 
+/// A drift in the second of two action dimensions: every alarm `replay` reports names it
+/// (`attribution`), in its JSON and in its text.
+#[test]
+fn replay_names_the_drifted_action_dimension() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m.envdrift");
+    synthetic_snapshot(MonitorKind::GpAction, 2, 2, 20, 5)
+        .unwrap()
+        .save(&model)
+        .unwrap();
+    let data = dir.path().join("d.jsonl");
+    let mut w = TransitionWriter::new(std::fs::File::create(&data).unwrap());
+    for i in 0..400 {
+        let x = (i as f64 * 0.1).sin();
+        w.write(&Transition {
+            obs: vec![x, 0.5 * x],
+            action: vec![0.0, if i < 200 { 0.0 } else { 5.0 }],
+            reward: 0.0,
+            next_obs: vec![x + 0.1, 0.5 * x],
+            terminated: false,
+            truncated: false,
+            agent: None,
+            t: None,
+            episode_start: false,
+        })
+        .unwrap();
+    }
+    w.finish().unwrap();
+    let args = [
+        "replay",
+        "--model",
+        model.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--detector",
+        "page-hinkley",
+    ];
+    let out = envdrift(&[&args[..], &["--json"]].concat());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let report: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    let alarms = report["alarms"].as_array().unwrap();
+    let drifted: Vec<_> = alarms
+        .iter()
+        .filter(|a| a["step"].as_u64().unwrap() >= 200)
+        .collect();
+    assert!(!drifted.is_empty(), "{report}");
+    for a in drifted {
+        assert_eq!(a["attribution"]["top_output"], "action[1]", "{a}");
+    }
+    let out = envdrift(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out)
+            .lines()
+            .any(|l| l.starts_with("alarm step ") && l.contains(": action[1] (")),
+        "{}",
+        stdout(&out)
+    );
+}
+
 #[test]
 fn replay_gp_action_model_and_inspect() {
     let dir = tempfile::tempdir().unwrap();

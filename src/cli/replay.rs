@@ -10,8 +10,8 @@ use envdrift::calibrate::{DetectorRequest, ParamOrigin, choose_detector};
 use envdrift::data::{Transition, TransitionReader};
 use envdrift::gp::BATCH_INPUTS;
 use envdrift::monitor::{
-    IncidentChange, IncidentPolicy, IncidentTracker, LoadedModel, ModelSource, Pipeline,
-    RewardReference, StepScratch,
+    Attribution, IncidentChange, IncidentPolicy, IncidentTracker, LoadedModel, ModelSource,
+    Pipeline, RewardReference, StepScratch,
 };
 use serde::Serialize;
 
@@ -114,6 +114,9 @@ struct AlarmRow {
     #[serde(skip_serializing_if = "Option::is_none")]
     t: Option<u64>,
     score: f64,
+    /// Which dimension drifted, as the daemon's alarm says (GP monitors only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    attribution: Option<Attribution>,
 }
 
 /// The model's source as the flags give it: the one description the daemon's configuration
@@ -253,6 +256,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     step: out.step,
                     t: tr.t,
                     score: out.score.unwrap_or(f64::NAN),
+                    attribution: pipeline.take_attribution(out.step),
                 });
             }
         }
@@ -297,9 +301,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         for a in &report.alarms {
+            let why = a
+                .attribution
+                .as_ref()
+                .map_or(String::new(), |a| format!(": {}", a.summary()));
             match &a.agent {
-                Some(agent) => println!("alarm agent {agent} step {} score {:.4}", a.step, a.score),
-                None => println!("alarm step {} score {:.4}", a.step, a.score),
+                Some(agent) => println!(
+                    "alarm agent {agent} step {} score {:.4}{why}",
+                    a.step, a.score
+                ),
+                None => println!("alarm step {} score {:.4}{why}", a.step, a.score),
             }
         }
         for i in &report.incidents {
