@@ -247,3 +247,38 @@ def test_alarm_names_its_incident() -> None:
     assert Alarm.from_dict({**ALARM, "incident": 3}).incident == 3
     assert Alarm.from_dict(ALARM).incident is None
     assert key_expr("envdrift", "*", "incident") == "envdrift/*/incident"
+
+
+# The attribution of a GP monitor's alarm (docs/wire-protocol.md).
+ATTRIBUTION = {
+    "window_steps": 100,
+    "top_output": "action[1]",
+    "outputs": [{"name": "action[1]", "share": 0.9}, {"name": "action[0]", "share": 0.1}],
+    "top_input": "delta_obs[0]",
+    "inputs": [{"name": "delta_obs[0]", "share": 0.7}, {"name": "obs[0]", "share": 0.3}],
+}
+
+
+def test_alarms_and_incidents_expose_their_attribution() -> None:
+    alarm = Alarm.from_dict({**ALARM, "attribution": ATTRIBUTION})
+    a = alarm.attribution
+    assert a is not None and a.top_output == "action[1]" and a.window_steps == 100
+    assert [s.name for s in a.outputs] == ["action[1]", "action[0]"]
+    assert sum(s.share for s in a.outputs) == pytest.approx(1.0)
+    assert a.top_input == "delta_obs[0]" and a.inputs[1].share == 0.3
+    assert alarm.extra == {}
+    # AveStepRew's alarms carry null; older daemons' none at all.
+    assert Alarm.from_dict({**ALARM, "attribution": None}).attribution is None
+    assert Alarm.from_dict(ALARM).attribution is None
+    no_gradient = {**ATTRIBUTION, "top_input": None, "inputs": []}
+    assert Alarm.from_dict({**ALARM, "attribution": no_gradient}).attribution.top_input is None
+    incident = Incident.from_dict(
+        {**INCIDENT, "attribution": ATTRIBUTION, "last_attribution": no_gradient}
+    )
+    assert incident.attribution == a and incident.last_attribution.inputs == []
+    assert incident.extra == {}
+    assert Incident.from_dict(INCIDENT).attribution is None
+    with pytest.raises(AlarmDecodeError, match="attribution"):
+        Alarm.from_dict({**ALARM, "attribution": [1]})
+    with pytest.raises(AlarmDecodeError, match="attribution"):
+        Incident.from_dict({**INCIDENT, "attribution": {"outputs": []}})

@@ -28,7 +28,9 @@ __all__ = [
     "DEFAULT_PREFIX",
     "TOPICS",
     "Alarm",
+    "Attribution",
     "Incident",
+    "Share",
     "as_vector",
     "action_message",
     "encode_json",
@@ -278,6 +280,60 @@ def encode_json(msg: Union[Dict[str, Any], List[Dict[str, Any]]]) -> bytes:
 
 
 @dataclass(frozen=True)
+class Share:
+    """One dimension's part in an :class:`Attribution`: its name (``action[j]``,
+    ``delta_obs[i]`` or ``obs[i]``) and its fraction (a list's shares sum to 1)."""
+
+    name: str
+    share: float
+
+
+def _shares(items: Any) -> List[Share]:
+    return [Share(name=str(s["name"]), share=float(s["share"])) for s in items or []]
+
+
+@dataclass(frozen=True)
+class Attribution:
+    """Which dimension drifted, as a GP monitor's alarm (and its incident) says.
+
+    :attr:`outputs` are the monitor's outputs (GPAction: the action's dimensions; GPState: the
+    state change's, ``delta_obs[i]``) by their share of the score over the last
+    :attr:`window_steps` scored steps, largest first; :attr:`top_output` names the first.
+    :attr:`inputs` are the model's input features (``obs[i]`` and ``delta_obs[i]`` for
+    GPAction, ``obs[i]`` and ``action[j]`` for GPState) by how sensitive the prediction is to
+    them at the alarm's step, weighted by the outputs' shares; :attr:`top_input` names the
+    first (``None`` when the gradient vanished). ``docs/wire-protocol.md`` has the details.
+    """
+
+    window_steps: int
+    top_output: str
+    outputs: List[Share]
+    top_input: Optional[str] = None
+    inputs: List[Share] = field(default_factory=list)
+
+    @classmethod
+    def from_dict(cls, obj: Any) -> Optional["Attribution"]:
+        """Decode the ``attribution`` field: ``None`` for null (AveStepRew, older daemons)."""
+        if obj is None:
+            return None
+        if not isinstance(obj, Mapping):
+            raise AlarmDecodeError(
+                f"attribution must be a JSON object or null, got {type(obj).__name__}"
+            )
+        try:
+            top_input = obj.get("top_input")
+            return cls(
+                window_steps=int(obj["window_steps"]),
+                top_output=str(obj["top_output"]),
+                outputs=_shares(obj.get("outputs")),
+                top_input=None if top_input is None else str(top_input),
+                inputs=_shares(obj.get("inputs")),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise AlarmDecodeError(f"attribution is malformed: {e!r}") from e
+
+
+@dataclass(frozen=True)
 class Alarm:
     """A drift alarm as the daemon publishes it on ``<prefix>/<agent>/alarm``.
 
@@ -301,10 +357,14 @@ class Alarm:
     kind: Optional[str] = None
     #: The id of the :class:`Incident` this alarm opened or was counted into.
     incident: Optional[int] = None
+    #: Which dimension drifted (GP monitors); ``None`` for AveStepRew and older daemons.
+    attribution: Optional[Attribution] = None
     extra: Dict[str, Any] = field(default_factory=dict)
 
     _REQUIRED = ("agent", "monitor", "detector", "step", "score", "time")
-    _OPTIONAL = ("t", "raw_score", "time_unix_ms", "model_id", "seq", "kind", "incident")
+    _OPTIONAL = (
+        "t", "raw_score", "time_unix_ms", "model_id", "seq", "kind", "incident", "attribution",
+    )
 
     @classmethod
     def from_json(cls, payload: Union[bytes, str]) -> "Alarm":
@@ -341,6 +401,7 @@ class Alarm:
                 seq=None if obj.get("seq") is None else int(obj["seq"]),
                 kind=None if obj.get("kind") is None else str(obj["kind"]),
                 incident=_opt(int, obj.get("incident")),
+                attribution=Attribution.from_dict(obj.get("attribution")),
                 extra={k: v for k, v in obj.items() if k not in known},
             )
         except (TypeError, ValueError) as e:
@@ -390,6 +451,10 @@ class Incident:
     how: Optional[str] = None
     duration_steps: Optional[int] = None
     duration_ms: Optional[int] = None
+    #: Which dimension drifted, as the incident's first alarm said.
+    attribution: Optional[Attribution] = None
+    #: The attribution of its latest alarm so far.
+    last_attribution: Optional[Attribution] = None
     extra: Dict[str, Any] = field(default_factory=dict)
 
     _REQUIRED = ("id", "state", "agent", "monitor", "first_step", "first_score", "count")
@@ -398,6 +463,7 @@ class Incident:
         "opened": str, "opened_unix_ms": int, "last_step": int, "last_score": float,
         "peak_score": float, "resolved": str, "resolved_unix_ms": int, "how": str,
         "duration_steps": int, "duration_ms": int,
+        "attribution": Attribution.from_dict, "last_attribution": Attribution.from_dict,
     }
 
     @property
