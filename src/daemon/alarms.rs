@@ -524,6 +524,39 @@ mod tests {
         );
     }
 
+    /// A log written before alarms carried an attribution reads as before, with none; a new
+    /// alarm's attribution survives the log.
+    #[test]
+    fn old_alarm_lines_read_without_attribution() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("alarms.jsonl");
+        let old = r#"{"seq":0,"agent":"a","monitor":"m","kind":"gp-action","detector":"adwin","model_id":"abc","step":1,"t":2,"score":3.0,"raw_score":0.1,"time":"2026-01-01T00:00:00.000Z","time_unix_ms":5,"incident":0}"#;
+        std::fs::write(&path, format!("{old}\n")).unwrap();
+        let (mut log, loaded) = AlarmLog::open(&path, 10).unwrap();
+        assert_eq!((loaded.total, loaded.bad_lines), (1, 0));
+        assert_eq!(loaded.recent[0].attribution, None);
+        let attribution = crate::monitor::Attribution {
+            window_steps: 7,
+            top_output: "action[1]".into(),
+            outputs: vec![crate::monitor::Share {
+                name: "action[1]".into(),
+                share: 1.0,
+            }],
+            top_input: Some("obs[0]".into()),
+            inputs: vec![crate::monitor::Share {
+                name: "obs[0]".into(),
+                share: 1.0,
+            }],
+        };
+        let mut batch = vec![Record::Alarm(Alarm {
+            attribution: Some(attribution.clone()),
+            ..alarm("b", 9)
+        })];
+        log.append(&mut batch).unwrap();
+        let all = read_log(&path).unwrap();
+        assert_eq!(all[1].attribution, Some(attribution));
+    }
+
     #[test]
     fn pages_and_filters() {
         let alarms: Vec<Alarm> = (0..10)

@@ -607,6 +607,64 @@ mod tests {
         assert!(store.records_after(0, Some("b")).is_empty());
     }
 
+    fn attribution(top: &str) -> Attribution {
+        Attribution {
+            window_steps: 100,
+            top_output: top.into(),
+            outputs: vec![crate::monitor::Share {
+                name: top.into(),
+                share: 1.0,
+            }],
+            top_input: None,
+            inputs: Vec::new(),
+        }
+    }
+
+    /// An incident keeps its first alarm's attribution and follows the latest one's, in the
+    /// engine's records, in the ledger rebuilt from them, and across a hand-over.
+    #[test]
+    fn an_incident_keeps_the_first_attribution_and_follows_the_latest() {
+        let mut slot = SlotIncidents::new(IncidentPolicy {
+            resolve_after: 3,
+            resolve_band: 0.5,
+        });
+        let (mut ledger, mut next_id, mut records) = (Ledger::new(10), 0, Vec::new());
+        let tops = ["action[1]", "action[1]", "action[0]"];
+        for (k, top) in tops.iter().enumerate() {
+            let step = 2 * k as u64;
+            let mut a = alarm(2 * k as u64, step, 5.0, None);
+            a.attribution = Some(attribution(top));
+            let rec = slot.step(&outcome(step, 5.0, true), Some(&mut a), &mut next_id);
+            ledger.alarm(&a);
+            if let Some(r) = rec {
+                ledger.record(&r);
+                records.push(r);
+            }
+        }
+        let firing = &records[0];
+        assert_eq!(firing.attribution, Some(attribution("action[1]")));
+        assert_eq!(firing.last_attribution, firing.attribution);
+        let open = &ledger.open()[0];
+        assert_eq!(open.attribution, Some(attribution("action[1]")));
+        assert_eq!(open.last_attribution, Some(attribution("action[0]")));
+        // Handed over (a reload, a restart) and resolved: both kept.
+        let carried = slot.take().unwrap();
+        let mut next = SlotIncidents::new(IncidentPolicy::DEFAULT);
+        next.restore(carried);
+        let resolved = next.resolve(How::Api).unwrap();
+        assert_eq!(resolved.attribution, Some(attribution("action[1]")));
+        assert_eq!(resolved.last_attribution, Some(attribution("action[0]")));
+        let from_log = Carried::from_record(open).resolve(How::Api);
+        assert_eq!(from_log.last_attribution, Some(attribution("action[0]")));
+        // A record of an older version has neither.
+        let mut old = serde_json::to_value(firing).unwrap();
+        let o = old.as_object_mut().unwrap();
+        o.remove("attribution");
+        o.remove("last_attribution");
+        let old: Incident = serde_json::from_value(old).unwrap();
+        assert_eq!((old.attribution, old.last_attribution), (None, None));
+    }
+
     #[test]
     fn an_alarm_whose_record_was_lost_opens_its_incident() {
         let mut l = Ledger::new(2);
