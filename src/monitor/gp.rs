@@ -777,4 +777,41 @@ mod tests {
             }
         }
     }
+
+    /// GPState's outputs are the state change's dimensions: a change in how one state
+    /// dimension moves (the fourth, from transition 200) tops its alarms' attribution, named
+    /// `delta_obs[3]`, and the inputs are the state and the action.
+    #[test]
+    fn a_drift_in_one_state_dimension_tops_gp_states_attribution() {
+        use crate::detect::DetectorSpec;
+        use crate::monitor::{Pipeline, PipelineOptions};
+        let s = crate::model::synthetic_snapshot(MonitorKind::GpState, OBS, 1, 8, 3).unwrap();
+        let m = LoadedModel::new(s).unwrap();
+        let spec = DetectorSpec::parse("page-hinkley", &[]).unwrap();
+        let mut p = Pipeline::new(m, &spec, PipelineOptions::default()).unwrap();
+        let mut drifted = Vec::new();
+        for (i, (o, a, mut n, end)) in run(600).into_iter().enumerate() {
+            if i >= 200 && n.len() > 3 {
+                n[3] += 5.0;
+            }
+            if let Ok(out) = p.step(&transition(&o, &a, &n, end))
+                && out.alarm
+                && i >= 200
+            {
+                drifted.push(p.take_attribution(out.step).unwrap());
+            }
+        }
+        assert!(!drifted.is_empty());
+        for a in &drifted {
+            assert_eq!(a.top_output, "delta_obs[3]", "{a:?}");
+            assert_eq!(a.outputs.len(), OBS);
+            let mut names: Vec<&str> = a.inputs.iter().map(|s| s.name.as_str()).collect();
+            names.sort();
+            assert!(
+                names.contains(&"action[0]") && names.contains(&"obs[9]"),
+                "{names:?}"
+            );
+            assert_eq!(names.len(), OBS + 1);
+        }
+    }
 }
