@@ -38,8 +38,12 @@ def run(cmd, **kw):
     return r
 
 
+RULES = []  # detection-rule flags given to both calibrate and replay (--rules)
+
+
 def replay_alarms(binary, model, data, detector):
-    r = run([binary, "replay", "--model", model, "--data", data, "--detector", detector, "--json"])
+    r = run([binary, "replay", "--model", model, "--data", data, "--detector", detector, "--json",
+             *RULES])
     rep = json.loads(r.stdout)
     return len(rep["alarms"]), rep["steps"], rep["detector_origin"], rep["detector_spec"]
 
@@ -48,6 +52,9 @@ def one_model(binary, work, name, train, reference, calibration, undrifted, budg
     """Train, calibrate at each budget, replay every detector over every undrifted run."""
     work.mkdir(parents=True, exist_ok=True)
     model = work / "m.envdrift"
+    # Calibrated models depend on the rules: each set of rules' files apart, on one fit.
+    cal_dir = work / ("rules-" + "_".join(r.strip("-") for r in RULES) if RULES else "default")
+    cal_dir.mkdir(exist_ok=True)
     t0 = time.time()
     if not model.exists():
         run([binary, "train", "--data", train, "--reference", reference, "--monitor", "action",
@@ -56,13 +63,14 @@ def one_model(binary, work, name, train, reference, calibration, undrifted, budg
     rows = []
     configs = [("default", None, model)]
     for b in budgets:
-        out = work / f"m-{b:g}.envdrift"
+        out = cal_dir / f"m-{b:g}.envdrift"
         t0 = time.time()
         r = run([binary, "calibrate", "--model", model, "--reference", calibration,
-                 "--false-alarm-every", f"{b:g}", "--out", out, "--json", "--quiet"])
+                 "--false-alarm-every", f"{b:g}", "--out", out, "--json", "--quiet", *RULES])
         secs = time.time() - t0
         cal = json.loads(r.stdout)["calibration"]
         log.write(json.dumps({"env": name, "model": str(work.name), "calibrate_budget": b,
+                              "rules": RULES,
                               "seconds": round(secs, 1), "calibration": cal}) + "\n")
         warnings = [w for w in r.stderr.splitlines() if w.startswith("warning:")]
         for w in warnings:
@@ -73,6 +81,7 @@ def one_model(binary, work, name, train, reference, calibration, undrifted, budg
             for k, data in enumerate(undrifted):
                 alarms, steps, origin, spec = replay_alarms(binary, m, data, det)
                 row = {"env": name, "model": work.name, "config": label, "budget": budget,
+                       "rules": RULES,
                        "detector": det, "run": k, "alarms": alarms, "steps": steps,
                        "origin": origin, "spec": spec}
                 rows.append(row)
@@ -131,7 +140,11 @@ def main():
     ap.add_argument("--sim-steps", type=int, default=1_000_000)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--binary", default=str(ROOT / "target/release/envdrift"))
+    ap.add_argument("--rules", default="",
+                    help="detection-rule flags for calibrate and replay, e.g. "
+                         "'--sign-rule window-mean --reset-on-suppressed false'")
     args = ap.parse_args()
+    RULES.extend(args.rules.split())
     budgets = [float(b) for b in args.budgets.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(os.environ.get("WORK", "/tmp/envdrift-calibration"))
