@@ -105,8 +105,37 @@ def sim_inputs(binary, work, env, steps, seed):
     return files
 
 
+def poisson_interval(k, level=0.95):
+    """Exact (Garwood) interval for a Poisson mean from k events, by bisection on the
+    regularised incomplete gamma (no scipy needed)."""
+    import math
+
+    def cdf(k, mu):  # P(X <= k)
+        term, total = math.exp(-mu), math.exp(-mu)
+        for i in range(1, k + 1):
+            term *= mu / i
+            total += term
+        return total
+
+    a = (1 - level) / 2
+
+    def solve(f, lo, hi):
+        for _ in range(200):
+            mid = (lo + hi) / 2
+            if f(mid):
+                lo = mid
+            else:
+                hi = mid
+        return (lo + hi) / 2
+
+    lower = 0.0 if k == 0 else solve(lambda mu: 1 - cdf(k - 1, mu) < a, 0.0, 10.0 * k + 10)
+    upper = solve(lambda mu: cdf(k, mu) > a, 0.0, 10.0 * k + 10)
+    return lower, upper
+
+
 def summarize(rows):
-    """Steps per alarm pooled over models and runs, per env x detector x config."""
+    """Steps per alarm pooled over models and runs, per env x detector x config, with the
+    realized rate's ratio to the budget and its exact 95% Poisson interval."""
     table = {}
     for r in rows:
         key = (r["env"], r["detector"], r["config"])
@@ -114,7 +143,8 @@ def summarize(rows):
         table[key] = (a + r["alarms"], s + r["steps"])
     envs = sorted({k[0] for k in table})
     configs = sorted({k[2] for k in table}, key=lambda c: (c != "default", float(c) if c != "default" else 0))
-    print("\nalarms per undrifted step, pooled (steps per alarm; ratio to the budget)")
+    print("\nalarms over undrifted steps, pooled (steps per alarm; realized rate over the "
+          "budget's, with its exact 95% Poisson interval)")
     print("| env | detector | " + " | ".join(configs) + " |")
     print("|---|---|" + "---|" * len(configs))
     for env in envs:
@@ -124,8 +154,11 @@ def summarize(rows):
                 a, s = table.get((env, det, c), (0, 0))
                 per = s / a if a else float("inf")
                 cell = f"{a} in {s} ({per:.0f})" if a else f"0 in {s}"
-                if c != "default" and a:
-                    cell += f", {float(c) / per:.2f}x"
+                if c != "default" and s:
+                    # realized rate over the budgeted one: alarms / (steps / budget)
+                    expected = s / float(c)
+                    lo, hi = poisson_interval(a)
+                    cell += f"; {a / expected:.2f}x [{lo / expected:.2f}, {hi / expected:.2f}]"
                 cells.append(cell)
             print(f"| {env} | {det} | " + " | ".join(cells) + " |")
 
@@ -138,12 +171,19 @@ def main():
     ap.add_argument("--budgets", default="1e4,1e5")
     ap.add_argument("--sim", action="store_true", help="also the built-in simulator's envs")
     ap.add_argument("--sim-steps", type=int, default=1_000_000)
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--out", type=Path)
     ap.add_argument("--binary", default=str(ROOT / "target/release/envdrift"))
+    ap.add_argument("--summarize", type=Path, metavar="RESULTS_JSONL",
+                    help="only print the summary of an earlier run's results.jsonl")
     ap.add_argument("--rules", default="",
                     help="detection-rule flags for calibrate and replay, e.g. "
                          "'--sign-rule window-mean --reset-on-suppressed false'")
     args = ap.parse_args()
+    if args.summarize:
+        summarize([json.loads(line) for line in open(args.summarize) if '"config"' in line])
+        return
+    if args.out is None:
+        ap.error("--out is required")
     RULES.extend(args.rules.split())
     budgets = [float(b) for b in args.budgets.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
