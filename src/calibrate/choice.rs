@@ -141,14 +141,15 @@ pub fn choose_detector(
 ) -> Result<DetectorChoice, DetectorError> {
     let configured = request.uncalibrated()?;
     let mut notes = Vec::new();
+    // Where the sensitivity comes from when the calibration is not used.
+    let uncalibrated = match request.names_sensitivity(&configured) {
+        Some(_) => ParamOrigin::Explicit,
+        None => ParamOrigin::Default,
+    };
     let Some(c) = calibration else {
-        let origin = match request.names_sensitivity(&configured) {
-            Some(_) => ParamOrigin::Explicit,
-            None => ParamOrigin::Default,
-        };
         return Ok(DetectorChoice {
             spec: configured,
-            origin,
+            origin: uncalibrated,
             notes,
         });
     };
@@ -159,11 +160,7 @@ pub fn choose_detector(
             c.budget
         ));
         return Ok(DetectorChoice {
-            origin: if request.names_sensitivity(&configured).is_some() {
-                ParamOrigin::Explicit
-            } else {
-                ParamOrigin::Default
-            },
+            origin: uncalibrated,
             spec: configured,
             notes,
         });
@@ -177,11 +174,7 @@ pub fn choose_detector(
             s.value
         ));
         return Ok(DetectorChoice {
-            origin: if request.names_sensitivity(&configured).is_some() {
-                ParamOrigin::Explicit
-            } else {
-                ParamOrigin::Default
-            },
+            origin: uncalibrated,
             spec: configured,
             notes,
         });
