@@ -28,6 +28,10 @@ pub struct MonitorDef {
     pub source: String,
     /// The configuration it was built from, to tell on reload whether anything changed.
     pub config: MonitorConfig,
+    /// Which calibration the model file held (`calibration_key`), so a reload that finds the
+    /// same file and configuration reuses this monitor's recalibrated model instead of
+    /// recalibrating again.
+    pub file_calibration: Option<String>,
 }
 
 /// Why a configured monitor could not be loaded; shown as `monitor[i] (name).key: why`.
@@ -99,6 +103,26 @@ impl MonitorDef {
 
 /// Loads one monitor; the error says which key of `monitor[index]` and why.
 pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, LoadError> {
+    load_reusing(index, cfg, None)
+}
+
+/// What identifies a model file's calibration: its budget, method, seed, rules, time and
+/// sources (the values follow from the sources).
+fn calibration_key(c: &crate::model::Calibration) -> String {
+    format!(
+        "{}|{}|{}|{}|{}|{:?}",
+        c.budget, c.method, c.seed, c.rules, c.created_unix, c.reference.sources
+    )
+}
+
+/// [`load`], on reload: when `previous` was built from the same configuration and the same
+/// model file (id and stored calibration), its recalibrated model is reused rather than
+/// recalibrated again.
+pub fn load_reusing(
+    index: usize,
+    cfg: &MonitorConfig,
+    previous: Option<&MonitorDef>,
+) -> Result<MonitorDef, LoadError> {
     let err = |key: &str, cause| LoadError {
         index,
         name: cfg.name.clone(),
@@ -112,10 +136,18 @@ pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, LoadError> 
     cfg.options
         .validate()
         .map_err(|e| err("options", LoadCause::Options(e)))?;
-    let model = match cfg.false_alarm_every {
-        Some(budget) => recalibrated(&cfg.name, &cfg.source, model, budget, &cfg.options)
+    let file_calibration = model.snapshot.calibration.as_ref().map(calibration_key);
+    let model = match (cfg.false_alarm_every, previous) {
+        (Some(_), Some(p))
+            if p.config == *cfg
+                && p.model.id == model.id
+                && p.file_calibration == file_calibration =>
+        {
+            Arc::clone(&p.model)
+        }
+        (Some(budget), _) => recalibrated(&cfg.name, &cfg.source, model, budget, &cfg.options)
             .map_err(|e| err("false_alarm_every", e))?,
-        None => model,
+        (None, _) => model,
     };
     let choice = choose_detector(
         &cfg.detector_request,
@@ -136,6 +168,7 @@ pub fn load(index: usize, cfg: &MonitorConfig) -> Result<MonitorDef, LoadError> 
         options: cfg.options,
         source: cfg.source.describe(),
         config: cfg.clone(),
+        file_calibration,
     };
     // Build one pipeline now so a bad detector parameter fails at start, not at the first step.
     def.pipeline("")
@@ -393,5 +426,42 @@ mod calibration_tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("false-alarm budget"), "{e}");
+    }
+
+    #[test]
+    fn a_reload_reuses_a_recalibration_and_sees_a_file_recalibrated_in_place() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = calibrated_model(dir.path());
+        let text = |extra: &str| {
+            format!(
+                "[[monitor]]\nname = \"m\"\nmodel = \"{}\"\ndetector = {{ kind = \"page-hinkley\" }}\n{extra}\n",
+                path.display()
+            )
+        };
+        let cfg = |extra: &str| Config::from_toml(&text(extra), None, Vec::new()).unwrap();
+        let running = cfg("false_alarm_every = 8000");
+        let old = load_all(&running.monitors).unwrap();
+        let same = crate::daemon::reload::plan(&running, &old, cfg("false_alarm_every = 8000"));
+        assert_eq!(same.report.monitors[0].result, "unchanged");
+        assert!(Arc::ptr_eq(&same.monitors[0].model, &old[0].model));
+
+        // The file recalibrated in place (same model id, another threshold): reloaded.
+        let plain = cfg("");
+        let before = load_all(&plain.monitors).unwrap();
+        let mut s = ModelSnapshot::load(&path).unwrap();
+        let c = s.calibration.as_mut().unwrap();
+        let d = &mut c.detectors[0];
+        let spec: DetectorSpec = serde_json::from_str(&d.spec).unwrap();
+        d.value *= 2.0;
+        d.spec = serde_json::to_string(&spec.with_sensitivity(d.value).unwrap()).unwrap();
+        c.created_unix += 1;
+        s.save(&path).unwrap();
+        let after = crate::daemon::reload::plan(&plain, &before, cfg(""));
+        assert_eq!(after.report.monitors[0].result, "reloaded");
+        assert_eq!(after.monitors[0].model.id, before[0].model.id);
+        assert_eq!(
+            after.monitors[0].detector.sensitivity().value,
+            2.0 * before[0].detector.sensitivity().value
+        );
     }
 }

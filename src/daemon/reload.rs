@@ -109,10 +109,17 @@ pub fn plan(running: &Config, old: &[Arc<MonitorDef>], mut new: Config) -> Plan 
     for (i, cfg) in new.monitors.iter().enumerate() {
         let previous = old.iter().find(|m| m.name == cfg.name);
         let previous_model_id = previous.map(|m| m.model.id.clone());
-        match monitor_def::load(i, cfg).and_then(|def| fits_its_agents(i, previous, def)) {
+        let loaded = monitor_def::load_reusing(i, cfg, previous.map(|p| &**p))
+            .and_then(|def| fits_its_agents(i, previous, def));
+        match loaded {
             Ok(def) => {
                 let (result, def) = match previous {
-                    Some(p) if p.config == *cfg && p.model.id == def.model.id => {
+                    // The detector too: a model file recalibrated in place keeps its id.
+                    Some(p)
+                        if p.config == *cfg
+                            && p.model.id == def.model.id
+                            && p.detector == def.detector =>
+                    {
                         ("unchanged", Arc::clone(p))
                     }
                     Some(_) => ("reloaded", Arc::new(def)),
