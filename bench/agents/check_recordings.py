@@ -15,7 +15,9 @@ DRIFT_AT-1 ends an episode. The optional kinds: a model's "calibration" is one p
 "undrifted" a list named model-M/undrifted-K.jsonl, and "returns" has an entry for a kind
 exactly when some model has it. In train, reference, calibration and undrifted files the number
 of lines that end an episode equals the number of returns the manifest lists for the kind. No
-two files of a folder start from the same obs (two runs with one seed would). Needs only the
+two files of a folder start from the same obs (two runs with one seed would). A set of a
+single-dimension drift (record.py --drift NAME) has "drift_name" and "drifted_action" (an action
+index) besides the standard keys; the paper's sets have neither. Needs only the
 standard library. Prints one summary line per folder; exits 1 on any error.
 """
 
@@ -29,6 +31,11 @@ DIMS = {"pendulum": (3, 1), "mountain-car": (2, 1), "lunar-lander": (8, 2), "rea
 KEYS = {"format", "env", "gym_id", "policy", "policy_file", "drift", "drift_at", "seed_base",
         "label_transform", "models", "returns"}
 FIELDS = {"obs", "action", "reward", "next_obs", "terminated", "truncated"}
+DRIFT_KEYS = {"drift_name", "drifted_action"}
+# (env, drift_name) -> the action dimension that drift changes: envs.SINGLE_DRIFTS, written out
+# here to need no gymnasium (test_record.py checks that the two agree).
+DRIFTED_ACTIONS = {("reacher", "joint0-gear"): 0, ("reacher", "joint1-gear"): 1,
+                   ("lunar-lander", "main-engine"): 0, ("lunar-lander", "side-engine"): 1}
 MODEL_KEYS = {"seed", "train", "reference", "production"}
 EXTRA_KINDS = ("calibration", "undrifted")
 RETURN_KEYS = {"train", "reference", "production_undrifted", "production_drifted"}
@@ -78,8 +85,17 @@ def check_dir(d, args):
     d = Path(d)
     man = json.loads((d / "manifest.json").read_text())
     errors = []
-    if set(man) != KEYS:
+    # A single-dimension drift's set (record.py --set attribution --drift NAME) also names its
+    # drift and the action dimension it changes; the paper's sets have neither key.
+    drift_keys = set(man) & DRIFT_KEYS
+    if set(man) - drift_keys != KEYS or drift_keys not in (set(), DRIFT_KEYS):
         errors.append(f"{d}/manifest.json: keys {sorted(man)}")
+    if drift_keys == DRIFT_KEYS and (
+            (man.get("env"), man["drift_name"]) not in DRIFTED_ACTIONS
+            or type(man["drifted_action"]) is not int
+            or DRIFTED_ACTIONS[(man.get("env"), man["drift_name"])] != man["drifted_action"]):
+        errors.append(f"{d}/manifest.json: drift_name {man['drift_name']!r}, drifted_action "
+                      f"{man['drifted_action']!r}")
     if man.get("format") != "envdrift-recording/1":
         errors.append(f"{d}/manifest.json: format {man.get('format')!r}")
     dims = DIMS[man["env"]]

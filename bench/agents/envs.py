@@ -18,13 +18,34 @@ Drifts (the protocol's "Environments and drifts"):
 - reacher: Reacher-v5 (the paper used v4); drifted, motor gear 200 -> 185 on both joints
   (model.actuator_gear[:, 0], which reset() leaves as it is).
 
+Single-dimension drifts (issue 21's attribution benchmark, apart from the paper's): each changes
+the effect of one action dimension only, so that an alarm's attribution can be checked against
+the dimension that drifted. `make_env(name, drifted=DRIFT_NAME)` builds one (`drifted=True` is
+the paper's drift, exactly as before); SINGLE_DRIFTS lists them with the action dimension each
+changes:
+- reacher "joint0-gear": motor gear of joint 0 (action[0]) 200 -> REACHER_GEAR_ONE_JOINT,
+  joint 1 left at 200 (model.actuator_gear[0, 0]).
+- reacher "joint1-gear": the same for joint 1 (action[1]), joint 0 left at 200.
+- lunar-lander "main-engine": the main engine's power (action[0]) scaled by
+  LANDER_ENGINE_SCALE, 13.0 -> 10.4; the side engines and everything else as in the
+  undrifted env.
+- lunar-lander "side-engine": the side engines' power (action[1]) scaled by
+  LANDER_ENGINE_SCALE, 0.6 -> 0.48.
+The LunarLander ones are `EnginePowerLunarLander`, a subclass whose step() is gymnasium's own
+LunarLander.step run with the module constants MAIN_ENGINE_POWER and SIDE_ENGINE_POWER bound to
+the instance's values (the module's globals are never changed, so undrifted envs in the same
+process are intact), registered as `envdrift/EnginePowerLunarLander-v3` with LunarLander-v3's
+1000-step limit.
+
 Only gymnasium and numpy are needed here (no torch).
 """
 
 import math
+import types
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.box2d import lunar_lander
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
 
 ENVS = ("pendulum", "mountain-car", "lunar-lander", "reacher")
@@ -55,6 +76,30 @@ REACHER_GEAR = 200.0
 REACHER_GEAR_DRIFTED = 185.0
 
 WINDY_MOUNTAIN_CAR_ID = "envdrift/WindyMountainCarContinuous-v0"
+
+# Single-dimension drifts (attribution benchmark). REACHER_GEAR_ONE_JOINT: why this size, in
+# bench/agents/README.md ("Single-dimension drifts").
+REACHER_GEAR_ONE_JOINT = 150.0
+LANDER_MAIN_ENGINE_POWER = 13.0  # gymnasium's lunar_lander.MAIN_ENGINE_POWER
+LANDER_SIDE_ENGINE_POWER = 0.6  # gymnasium's lunar_lander.SIDE_ENGINE_POWER
+LANDER_ENGINE_SCALE = 0.8
+ENGINE_POWER_LANDER_ID = "envdrift/EnginePowerLunarLander-v3"
+
+# env -> drift name -> (the action dimension it changes, description).
+SINGLE_DRIFTS = {
+    "reacher": {
+        "joint0-gear": (0, f"motor gear of joint 0 only 200 -> {REACHER_GEAR_ONE_JOINT:g} (action[0])"),
+        "joint1-gear": (1, f"motor gear of joint 1 only 200 -> {REACHER_GEAR_ONE_JOINT:g} (action[1])"),
+    },
+    "lunar-lander": {
+        "main-engine": (0, f"main engine power x{LANDER_ENGINE_SCALE:g}, "
+                           f"{LANDER_MAIN_ENGINE_POWER:g} -> "
+                           f"{LANDER_MAIN_ENGINE_POWER * LANDER_ENGINE_SCALE:g} (action[0])"),
+        "side-engine": (1, f"side engine power x{LANDER_ENGINE_SCALE:g}, "
+                           f"{LANDER_SIDE_ENGINE_POWER:g} -> "
+                           f"{LANDER_SIDE_ENGINE_POWER * LANDER_ENGINE_SCALE:g} (action[1])"),
+    },
+}
 
 
 class WindyMountainCarEnv(Continuous_MountainCarEnv):
@@ -125,14 +170,86 @@ if WINDY_MOUNTAIN_CAR_ID not in gym.registry:
     )
 
 
-def set_reacher_gear(env, gear):
-    """Set both Reacher motors' gear (MuJoCo actuator_gear[:, 0]); reset() keeps it."""
+class EnginePowerLunarLander(lunar_lander.LunarLander):
+    """LunarLander with its engines' power set per instance.
+
+    step() is gymnasium's LunarLander.step itself (its code object), run with a copy of the
+    lunar_lander module's globals in which MAIN_ENGINE_POWER and SIDE_ENGINE_POWER are this
+    instance's `main_engine_power` and `side_engine_power`. Nothing else differs; the module's
+    own globals are left as they are.
+    """
+
+    def __init__(self, main_engine_power=LANDER_MAIN_ENGINE_POWER,
+                 side_engine_power=LANDER_SIDE_ENGINE_POWER, **kwargs):
+        self.main_engine_power = float(main_engine_power)
+        self.side_engine_power = float(side_engine_power)
+        base = lunar_lander.LunarLander.step
+        scope = dict(vars(lunar_lander))
+        scope["MAIN_ENGINE_POWER"] = self.main_engine_power
+        scope["SIDE_ENGINE_POWER"] = self.side_engine_power
+        self._base_step = types.FunctionType(base.__code__, scope, base.__name__,
+                                             base.__defaults__, base.__closure__)
+        super().__init__(**kwargs)
+
+    def step(self, action):
+        return self._base_step(self, action)
+
+
+if ENGINE_POWER_LANDER_ID not in gym.registry:
+    gym.register(
+        id=ENGINE_POWER_LANDER_ID,
+        entry_point=EnginePowerLunarLander,
+        max_episode_steps=1000,
+        reward_threshold=200,
+    )
+
+
+def set_reacher_gear(env, gear, joint=None):
+    """Set the Reacher motors' gear (MuJoCo actuator_gear[:, 0]): both, or only `joint` (0 or
+    1, the actuator action[joint] drives); reset() keeps it."""
     model = env.unwrapped.model
-    model.actuator_gear[:, 0] = gear
+    if joint is None:
+        model.actuator_gear[:, 0] = gear
+    else:
+        model.actuator_gear[joint, 0] = gear
+
+
+def drifted_action(name, drift):
+    """The action dimension single-dimension drift `drift` of env `name` changes."""
+    return _single_drift(name, drift)[0]
+
+
+def _single_drift(name, drift):
+    try:
+        return SINGLE_DRIFTS[name][drift]
+    except KeyError:
+        known = ", ".join(f"{e}: {', '.join(d)}" for e, d in SINGLE_DRIFTS.items())
+        raise ValueError(f"unknown drift {drift!r} for env {name!r}; single-dimension drifts: "
+                         f"{known}") from None
+
+
+def make_single_drift_env(name, drift, **kwargs):
+    """Env `name` with single-dimension drift `drift` (see SINGLE_DRIFTS)."""
+    _single_drift(name, drift)
+    if name == "reacher":
+        env = gym.make("Reacher-v5", **kwargs)
+        set_reacher_gear(env, REACHER_GEAR_ONE_JOINT, joint=drifted_action(name, drift))
+        return env
+    main, side = LANDER_MAIN_ENGINE_POWER, LANDER_SIDE_ENGINE_POWER
+    if drift == "main-engine":
+        main *= LANDER_ENGINE_SCALE
+    else:
+        side *= LANDER_ENGINE_SCALE
+    return gym.make(ENGINE_POWER_LANDER_ID, continuous=True, main_engine_power=main,
+                    side_engine_power=side, **kwargs)
 
 
 def make_env(name, drifted=False, **kwargs):
-    """Build env `name` (see ENVS), drifted or not, with gymnasium's default wrappers."""
+    """Build env `name` (see ENVS), with gymnasium's default wrappers: undrifted
+    (drifted=False), with the paper's drift (drifted=True), or with a single-dimension drift
+    (drifted="joint0-gear" etc., see SINGLE_DRIFTS)."""
+    if isinstance(drifted, str):
+        return make_single_drift_env(name, drifted, **kwargs)
     if name == "pendulum":
         return gym.make("Pendulum-v1", g=PENDULUM_G_DRIFTED if drifted else PENDULUM_G, **kwargs)
     if name == "mountain-car":

@@ -7,6 +7,7 @@
         --undrifted-runs 3 --undrifted-steps 100000
     python bench/agents/record.py --env pendulum --set holdout --only calibration,undrifted \
         --undrifted-runs 3
+    python bench/agents/record.py --env reacher --set attribution --drift joint0-gear --jobs 1
 
 Layout of one recorded set (a contract with the Rust side):
 
@@ -43,6 +44,17 @@ the same s, and the MountainCar wind generator is seeded from it (SeedSequence([
 
 Returns in the manifest are those of episodes that the env ended (terminated or its time limit);
 an episode cut by the drift switch or by the end of a file is left out.
+
+Single-dimension drifts (the attribution benchmark, issue 21): `--set attribution --drift NAME`
+records a set whose production files switch into envs.SINGLE_DRIFTS[env][NAME] instead of the
+paper's drift (NAME: joint0-gear, joint1-gear for reacher; main-engine, side-engine for
+lunar-lander). Each such drift has its own seed_base (ATTRIBUTION_SEEDS, 2000 to 5000; at most
+10 models, so its seeds are used by no other set), its own folder (default
+/work/recordings/attribution/<env>-<NAME>/), and its manifest names it: "drift" is its
+description, and two keys only such a manifest has, "drift_name" (NAME) and "drifted_action"
+(the action dimension it changes). The layout is otherwise the standard one. `--drift paper`
+(the default) is the paper's drift, and the only one --set tune and holdout take: their files
+and manifests are what they were before --drift existed.
 """
 
 import argparse
@@ -53,9 +65,15 @@ import sys
 import time
 from pathlib import Path
 
-from envs import DIMS, DRIFTS, ENVS, GYM_IDS, make_env
+from envs import DIMS, DRIFTS, ENVS, GYM_IDS, SINGLE_DRIFTS, make_env
 
 SETS = {"tune": 0, "holdout": 1000}
+PAPER_DRIFT = "paper"
+# The attribution set's seed_base per single-dimension drift (models < 10 keep each drift's
+# seeds, seed_base .. seed_base + 999, apart from every other set's).
+ATTRIBUTION_SEEDS = {("reacher", "joint0-gear"): 2000, ("reacher", "joint1-gear"): 3000,
+                     ("lunar-lander", "main-engine"): 4000, ("lunar-lander", "side-engine"): 5000}
+MAX_ATTRIBUTION_MODELS = 10
 LABEL_TRANSFORM = {"lunar-lander": "lunar-lander"}
 ALGOS = {"pendulum": "sac", "mountain-car": "sac", "lunar-lander": "ppo", "reacher": "ppo"}
 
@@ -77,10 +95,12 @@ def _floats(x):
 def record_run(task):
     """Write one file; return (relative path, episode returns (undrifted, drifted), steps,
     seconds spent in the stepping loop)."""
-    name, out_dir, rel, seed, steps, drift_at = task
+    name, out_dir, rel, seed, steps, drift_at, *drift = task
+    # drift: True (the paper's) or a single-dimension drift's name (envs.SINGLE_DRIFTS).
+    drift = drift[0] if drift else True
     envs = [make_env(name, drifted=False)]
     if drift_at is not None:
-        envs.append(make_env(name, drifted=True))
+        envs.append(make_env(name, drifted=drift))
     act = _policy(name, envs[0].action_space)
     returns = ([], [])
     path = Path(out_dir) / rel
@@ -194,7 +214,7 @@ def plan(seed_base, models, runs, train_steps, reference_steps, production_steps
     return planned, entries, tasks
 
 
-def _run_tasks(name, out, tasks, jobs):
+def _run_tasks(name, out, tasks, jobs, drift=PAPER_DRIFT):
     """Record every task (longest first, so the pool ends together); results by task index."""
     order = sorted(range(len(tasks)), key=lambda i: -tasks[i][4])
     results = {}
@@ -206,6 +226,8 @@ def _run_tasks(name, out, tasks, jobs):
               f"{time.time() - t0:.0f} s since start)", flush=True)
 
     args = [(name, str(out), t[2], t[3], t[4], t[5]) for t in tasks]
+    if drift != PAPER_DRIFT:
+        args = [a + (drift,) for a in args]
     if jobs <= 1:
         _init_worker()
         for i in order:
@@ -254,30 +276,52 @@ def _summary(name, set_name, out, tasks, results, wall):
           f"{steps / max(cpu, 1e-9):.0f} steps/s per worker) -> {out}", flush=True)
 
 
+def seed_base_of(name, set_name, drift=PAPER_DRIFT):
+    """The set's seed_base: SETS for the paper's drift (tune, holdout), ATTRIBUTION_SEEDS for a
+    single-dimension drift (set attribution); any other pairing is refused."""
+    if drift == PAPER_DRIFT:
+        if set_name not in SETS:
+            sys.exit(f"--set {set_name} records single-dimension drifts: give --drift NAME")
+        return SETS[set_name]
+    if set_name != "attribution":
+        sys.exit(f"--drift {drift} records into --set attribution (its own seeds), not {set_name}")
+    if (name, drift) not in ATTRIBUTION_SEEDS:
+        known = ", ".join(f"{e} {d}" for e, d in ATTRIBUTION_SEEDS)
+        sys.exit(f"no single-dimension drift {drift!r} for {name} (known: {known})")
+    return ATTRIBUTION_SEEDS[(name, drift)]
+
+
 def record_env(name, set_name, out, models, runs, train_steps, reference_steps, production_steps,
                drift_at, jobs, calibration_steps=0, undrifted_runs=0,
-               undrifted_steps=DEFAULT_UNDRIFTED_STEPS):
-    """Record a whole set (the standard files, and the optional kinds whose size is nonzero)."""
-    seed_base = SETS[set_name]
+               undrifted_steps=DEFAULT_UNDRIFTED_STEPS, drift=PAPER_DRIFT):
+    """Record a whole set (the standard files, and the optional kinds whose size is nonzero);
+    `drift` is the production files' drift: the paper's, or a single-dimension one's name."""
+    seed_base = seed_base_of(name, set_name, drift)
+    if drift != PAPER_DRIFT and models > MAX_ATTRIBUTION_MODELS:
+        sys.exit(f"--models is at most {MAX_ATTRIBUTION_MODELS} with --drift (seeds "
+                 f"seed_base + 100*M must stay below the next drift's)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     kinds, entries, tasks = plan(seed_base, models, runs, train_steps, reference_steps,
                                  production_steps, drift_at, calibration_steps, undrifted_runs,
                                  undrifted_steps)
-    results, wall = _run_tasks(name, out, tasks, jobs)
+    results, wall = _run_tasks(name, out, tasks, jobs, drift)
     manifest = {
         "format": "envdrift-recording/1",
         "env": name,
         "gym_id": GYM_IDS[name],
         "policy": ALGOS[name],
         "policy_file": f"bench/agents/policies/{name}.zip",
-        "drift": DRIFTS[name],
+        "drift": DRIFTS[name] if drift == PAPER_DRIFT else SINGLE_DRIFTS[name][drift][1],
         "drift_at": drift_at,
         "seed_base": seed_base,
         "label_transform": LABEL_TRANSFORM.get(name),
         "models": entries,
         "returns": _returns(tasks, results, kinds),
     }
+    if drift != PAPER_DRIFT:
+        manifest["drift_name"] = drift
+        manifest["drifted_action"] = SINGLE_DRIFTS[name][drift][0]
     _write_manifest(out, manifest)
     _summary(name, set_name, out, tasks, results, wall)
 
@@ -286,7 +330,7 @@ def record_only(name, set_name, out, only, jobs, calibration_steps, undrifted_ru
     """Record only the kinds in `only` (a subset of EXTRA_KINDS) for the set already in `out`,
     for every model of its manifest, and merge them into its manifest.json (their entries and
     returns replace any recorded before; nothing else in the manifest or the folder changes)."""
-    seed_base = SETS[set_name]
+    seed_base = seed_base_of(name, set_name)
     out = Path(out)
     path = out / "manifest.json"
     if not path.exists():
@@ -320,7 +364,9 @@ def record_only(name, set_name, out, only, jobs, calibration_steps, undrifted_ru
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", required=True, choices=list(ENVS) + ["all"])
-    ap.add_argument("--set", required=True, choices=list(SETS))
+    ap.add_argument("--set", required=True, choices=list(SETS) + ["attribution"],
+                    help="tune (seed_base 0), holdout (1000): the paper's drift; attribution: a "
+                         "single-dimension --drift, its own seed_base (ATTRIBUTION_SEEDS)")
     ap.add_argument("--out", help="output folder (default /work/recordings/<set>/<env>); only with one env")
     ap.add_argument("--models", type=int, default=3)
     ap.add_argument("--runs", type=int, default=10)
@@ -341,10 +387,21 @@ def main():
                          "set already in the output folder, merging them into its manifest.json "
                          "(--models, --runs and the standard sizes are then ignored)")
     ap.add_argument("--jobs", type=int, default=2)
+    drifts = sorted({d for ds in SINGLE_DRIFTS.values() for d in ds})
+    ap.add_argument("--drift", default=PAPER_DRIFT, choices=[PAPER_DRIFT] + drifts,
+                    help="the production files' drift: the paper's (default; sets tune and holdout) "
+                         "or a single-dimension one (set attribution, one env that has it; "
+                         "envs.SINGLE_DRIFTS)")
     args = ap.parse_args()
     names = list(ENVS) if args.env == "all" else [args.env]
     if args.out and len(names) > 1:
         sys.exit("--out needs a single --env")
+    if args.drift != PAPER_DRIFT or args.set == "attribution":
+        if len(names) > 1:
+            sys.exit("--drift needs a single --env")
+        seed_base_of(names[0], args.set, args.drift)
+        if args.only is not None:
+            sys.exit("--only is for the paper's sets (tune, holdout)")
     only = None
     if args.only is not None:
         only = [k.strip() for k in args.only.split(",") if k.strip()]
@@ -358,6 +415,9 @@ def main():
         sys.exit("--calibration-steps and --undrifted-runs must be >= 0, --undrifted-steps > 0")
     if args.undrifted_runs > MAX_UNDRIFTED_RUNS:
         sys.exit(f"--undrifted-runs is at most {MAX_UNDRIFTED_RUNS} (seeds s + 50 .. s + 99)")
+    if only is None and 10 + args.runs > 100:
+        sys.exit("--runs is at most 90 (production seeds s + 10 + R would reach the next "
+                 "model's s + 100)")
     if args.undrifted_runs > 0 and only is None and 10 + args.runs > UNDRIFTED_SEED:
         sys.exit(f"--runs is at most {UNDRIFTED_SEED - 10} with --undrifted-runs (production seeds "
                  f"s + 10 + R would reach the undrifted runs' s + {UNDRIFTED_SEED} + K)")
@@ -370,13 +430,15 @@ def main():
         sys.exit("--drift-at must lie inside the production run")
     for name in names:
         out = args.out or f"/work/recordings/{args.set}/{name}"
+        if args.drift != PAPER_DRIFT:
+            out = args.out or f"/work/recordings/attribution/{name}-{args.drift}"
         if only is not None:
             record_only(name, args.set, out, only, args.jobs, calibration_steps,
                         args.undrifted_runs, args.undrifted_steps)
         else:
             record_env(name, args.set, out, args.models, args.runs, args.train_steps,
                        args.reference_steps, args.production_steps, args.drift_at, args.jobs,
-                       calibration_steps, args.undrifted_runs, args.undrifted_steps)
+                       calibration_steps, args.undrifted_runs, args.undrifted_steps, args.drift)
 
 
 if __name__ == "__main__":
