@@ -138,14 +138,34 @@ pub(crate) fn table_csv(reports: &[EvalReport], labels: &[String], after_drift: 
     )
 }
 
+/// What a budgeted variant is apart from its budget: variants of one family differ only in
+/// the budget, and only they share a line.
+fn family(v: &VariantReport) -> String {
+    let mut bare = v.variant.clone();
+    bare.budget = None;
+    bare.describe()
+}
+
 /// Delay against budget for one environment: one line per detector (GPAction), and the
-/// periodic floor, on a logarithmic budget axis. `None` with fewer than two budgets.
+/// periodic floor, on a logarithmic budget axis, for the family of budgeted variants with the
+/// most budgets (variants that differ in more than the budget would not make a line). `None`
+/// with fewer than two budgets in any family.
 pub(crate) fn figure(
     title: &str,
     r: &EvalReport,
     after_drift: f64,
 ) -> Result<Option<String>, String> {
-    let variants = budgeted(r);
+    let all = budgeted(r);
+    let mut families: Vec<String> = all.iter().map(|(v, _)| family(v)).collect();
+    families.dedup();
+    let best = families.iter().max_by_key(|f| {
+        let n = all.iter().filter(|(v, _)| family(v) == **f).count();
+        (n, std::cmp::Reverse(families.iter().position(|g| g == *f)))
+    });
+    let variants: Vec<(&VariantReport, f64)> = match best {
+        Some(f) => all.into_iter().filter(|(v, _)| family(v) == *f).collect(),
+        None => Vec::new(),
+    };
     let budgets: Vec<f64> = variants.iter().map(|(_, b)| *b).collect();
     if budgets.len() < 2 {
         return Ok(None);
