@@ -41,6 +41,12 @@ impl Budget {
         }
     }
 
+    /// A budget written in the code, for constants: unchecked (a const fn cannot return the
+    /// error), so every constant made with it has a test that [`Budget::new`] accepts it.
+    pub const fn const_steps(steps: f64) -> Self {
+        Self(steps)
+    }
+
     /// Steps between false alarms.
     pub fn steps(&self) -> f64 {
         self.0

@@ -162,6 +162,19 @@ impl Default for HttpConfig {
 pub struct AlarmsConfig {
     pub log: PathBuf,
     pub memory: usize,
+    /// A daily false-alarm budget shared by every monitor that states none of its own
+    /// (neither `false_alarm_every` nor `false_alarms_per_day`): the daemon derives one ARL0
+    /// for them all from their agents' measured step rates (`budget.rs`).
+    pub false_alarms_per_day: Option<f64>,
+    /// Over how long the agents' step rates are measured for a daily budget; the first
+    /// derivation waits this long, and the rate is re-read every tenth of it.
+    #[serde(deserialize_with = "duration")]
+    pub step_rate_window: Duration,
+    /// The longest ARL0 a daily budget calibrates to. Calibration costs grow with the budget
+    /// (a search plays about 40 budgets of resampled steps per evaluation), and a budget far
+    /// beyond the reference cannot be verified from it; a derived ARL0 above this is capped,
+    /// and `/agents` says so with the alarms per day to expect instead.
+    pub max_false_alarm_every: Budget,
 }
 
 impl Default for AlarmsConfig {
@@ -169,6 +182,9 @@ impl Default for AlarmsConfig {
         Self {
             log: PathBuf::from("alarms.jsonl"),
             memory: 100_000,
+            false_alarms_per_day: None,
+            step_rate_window: Duration::from_secs(600),
+            max_false_alarm_every: DEFAULT_MAX_DAILY_EVERY,
         }
     }
 }
@@ -188,6 +204,11 @@ pub struct CheckpointConfig {
     #[serde(deserialize_with = "duration")]
     pub interval: Duration,
 }
+
+/// `alarms.max_false_alarm_every` when unset: one million steps, about 5.6 hours at 50 Hz,
+/// ten times the default budget (docs/detectors.md, "A fleet budget", measures what
+/// calibrating to it costs).
+pub const DEFAULT_MAX_DAILY_EVERY: Budget = Budget::const_steps(1e6);
 
 /// The checkpoint's file name when `checkpoint.path` is not set.
 pub const DEFAULT_CHECKPOINT_FILE: &str = "envdrift.checkpoint";
@@ -260,9 +281,21 @@ pub struct MonitorConfig {
     /// under other detection rules), the daemon recalibrates it at load from the reference
     /// the snapshot holds.
     pub false_alarm_every: Option<Budget>,
+    /// False alarms a day for all the agents it watches (the whole fleet's, in a fleet): its
+    /// own, or `[alarms]`'s when it states no budget of its own (`Config::from_toml` fills that
+    /// in). The daemon turns it into an ARL0 from the measured step rates and recalibrates.
+    pub daily_budget: Option<DailyBudget>,
     pub options: PipelineOptions,
     /// When its incidents resolve by themselves (`crate::monitor::incident`).
     pub incidents: IncidentPolicy,
+}
+
+/// A monitor's daily false-alarm budget and whose it is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DailyBudget {
+    pub per_day: f64,
+    /// `[alarms]`'s, shared with the other monitors that state none; else the monitor's own.
+    pub shared: bool,
 }
 
 /// A `[[monitor]]` table as written: `model = "file"` or an `avg_reward` table.
@@ -276,6 +309,7 @@ struct RawMonitorConfig {
     avg_reward: Option<AvgRewardConfig>,
     detector: DetectorRequest,
     false_alarm_every: Option<Budget>,
+    false_alarms_per_day: Option<f64>,
     #[serde(default)]
     options: PipelineOptions,
     #[serde(default)]
@@ -316,6 +350,14 @@ impl TryFrom<RawMonitorConfig> for MonitorConfig {
             .detector
             .uncalibrated()
             .map_err(|e| format!("monitor `{name}`: detector: {e}"))?;
+        if r.false_alarm_every.is_some() && r.false_alarms_per_day.is_some() {
+            return Err(format!(
+                "monitor `{name}`: set either `false_alarm_every` (steps between false alarms) or `false_alarms_per_day` (for all its agents, from their step rates), not both"
+            ));
+        }
+        if let Some(f) = r.false_alarms_per_day {
+            check_per_day(f).map_err(|e| format!("monitor `{name}`: false_alarms_per_day {e}"))?;
+        }
         Ok(Self {
             name: r.name,
             agents: r.agents,
@@ -323,9 +365,24 @@ impl TryFrom<RawMonitorConfig> for MonitorConfig {
             detector,
             detector_request: r.detector,
             false_alarm_every: r.false_alarm_every,
+            daily_budget: r.false_alarms_per_day.map(|per_day| DailyBudget {
+                per_day,
+                shared: false,
+            }),
             options: r.options,
             incidents: r.incidents,
         })
+    }
+}
+
+/// A daily budget must be a positive, finite number of alarms.
+fn check_per_day(f: f64) -> Result<(), String> {
+    if f.is_finite() && f > 0.0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "must be a positive, finite number of false alarms a day (e.g. 24, or 0.5 for one every two days), got {f}"
+        ))
     }
 }
 
@@ -446,7 +503,23 @@ impl Config {
         config.resolve_paths(&base);
         config.source = path.map(Path::to_path_buf);
         config.validate()?;
+        config.share_daily_budget();
         Ok(config)
+    }
+
+    /// `[alarms] false_alarms_per_day` goes to every monitor that states no budget of its own.
+    fn share_daily_budget(&mut self) {
+        let Some(per_day) = self.alarms.false_alarms_per_day else {
+            return;
+        };
+        for m in &mut self.monitors {
+            if m.false_alarm_every.is_none() && m.daily_budget.is_none() {
+                m.daily_budget = Some(DailyBudget {
+                    per_day,
+                    shared: true,
+                });
+            }
+        }
     }
 
     fn resolve_paths(&mut self, base: &Path) {
@@ -548,6 +621,19 @@ impl Config {
         }
         if self.alarms.log.as_os_str().is_empty() {
             return Err(invalid("alarms.log", "must be a file path"));
+        }
+        if let Some(f) = self.alarms.false_alarms_per_day {
+            check_per_day(f).map_err(|r| invalid("alarms.false_alarms_per_day", r))?;
+        }
+        let w = self.alarms.step_rate_window;
+        if !(Duration::from_secs(1)..=Duration::from_secs(86_400)).contains(&w) {
+            return Err(invalid(
+                "alarms.step_rate_window",
+                format!(
+                    "must be between 1s and 24h, got {}",
+                    humantime::format_duration(w)
+                ),
+            ));
         }
         for (key, v, min) in [
             ("alarms.memory", self.alarms.memory, 1),
@@ -695,7 +781,19 @@ impl Config {
         keep("zenoh", &mut self.zenoh, &running.zenoh, &mut changed);
         keep("bus", &mut self.bus, &running.bus, &mut changed);
         keep("http", &mut self.http, &running.http, &mut changed);
-        keep("alarms", &mut self.alarms, &running.alarms, &mut changed);
+        // The daily budget's keys apply on reload; the log and its memory need a restart.
+        let mut alarms = self.alarms.clone();
+        alarms.false_alarms_per_day = running.alarms.false_alarms_per_day;
+        alarms.step_rate_window = running.alarms.step_rate_window;
+        alarms.max_false_alarm_every = running.alarms.max_false_alarm_every;
+        if alarms != running.alarms {
+            changed.push("alarms");
+            let budget = self.alarms.clone();
+            self.alarms = running.alarms.clone();
+            self.alarms.false_alarms_per_day = budget.false_alarms_per_day;
+            self.alarms.step_rate_window = budget.step_rate_window;
+            self.alarms.max_false_alarm_every = budget.max_false_alarm_every;
+        }
         keep("limits", &mut self.limits, &running.limits, &mut changed);
         keep("fleet", &mut self.fleet, &running.fleet, &mut changed);
         keep(
@@ -945,6 +1043,79 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert!(e.contains("bind"), "{e}");
         let e = err(&MINIMAL.replace("threshold", "treshold"));
         assert!(e.contains("treshold"), "{e}");
+    }
+
+    #[test]
+    fn daily_budgets_are_the_monitors_own_or_shared_from_alarms() {
+        let two = format!(
+            "{MINIMAL}\n[[monitor]]\nname = \"own\"\navg_reward = {{ window = 10, mu = 0.0, sigma = 1.0 }}\ndetector = {{ kind = \"adwin\" }}\nfalse_alarms_per_day = 2.5\n[[monitor]]\nname = \"steps\"\navg_reward = {{ window = 10, mu = 0.0, sigma = 1.0 }}\ndetector = {{ kind = \"adwin\" }}\nfalse_alarm_every = 5000\n"
+        );
+        let c = parse(&two).unwrap();
+        assert_eq!(c.monitors[0].daily_budget, None);
+        assert_eq!(
+            c.monitors[1].daily_budget,
+            Some(DailyBudget {
+                per_day: 2.5,
+                shared: false
+            })
+        );
+        assert_eq!(c.alarms.step_rate_window, Duration::from_secs(600));
+        assert_eq!(c.alarms.max_false_alarm_every.steps(), 1e6);
+        // [alarms]'s goes to the monitors that state no budget of their own.
+        let c = parse(&format!(
+            "{two}\n[alarms]\nfalse_alarms_per_day = 24\nstep_rate_window = \"2m\"\nmax_false_alarm_every = 1e5\n"
+        ))
+        .unwrap();
+        assert_eq!(
+            c.monitors[0].daily_budget,
+            Some(DailyBudget {
+                per_day: 24.0,
+                shared: true
+            })
+        );
+        assert_eq!(c.monitors[1].daily_budget.unwrap().per_day, 2.5);
+        assert_eq!(c.monitors[2].daily_budget, None);
+        assert_eq!(c.alarms.step_rate_window, Duration::from_secs(120));
+
+        // Nonsense is refused with the key and the value.
+        for bad in ["0", "-1", "nan", "inf"] {
+            let e = err(&format!("{MINIMAL}false_alarms_per_day = {bad}\n"));
+            assert!(
+                e.contains("false_alarms_per_day must be a positive"),
+                "{bad}: {e}"
+            );
+            let e = err(&format!(
+                "{MINIMAL}\n[alarms]\nfalse_alarms_per_day = {bad}\n"
+            ));
+            assert!(
+                e.starts_with("alarms.false_alarms_per_day: must be"),
+                "{bad}: {e}"
+            );
+        }
+        let e = err(&format!(
+            "{MINIMAL}false_alarms_per_day = 1\nfalse_alarm_every = 5000\n"
+        ));
+        assert!(e.contains("not both"), "{e}");
+        let e = err(&format!("{MINIMAL}\n[alarms]\nstep_rate_window = \"0s\"\n"));
+        assert!(
+            e.starts_with("alarms.step_rate_window: must be between"),
+            "{e}"
+        );
+        let e = err(&format!("{MINIMAL}\n[alarms]\nmax_false_alarm_every = 5\n"));
+        assert!(e.contains("between 10"), "{e}");
+
+        // A reload applies a new daily budget; the log's keys still need a restart.
+        let running = parse(MINIMAL).unwrap();
+        let mut new = parse(&format!("{MINIMAL}\n[alarms]\nfalse_alarms_per_day = 3\n")).unwrap();
+        assert!(new.keep_restart_only(&running).is_empty());
+        assert_eq!(new.alarms.false_alarms_per_day, Some(3.0));
+        let mut new = parse(&format!(
+            "{MINIMAL}\n[alarms]\nfalse_alarms_per_day = 3\nmemory = 5\n"
+        ))
+        .unwrap();
+        assert_eq!(new.keep_restart_only(&running), vec!["alarms"]);
+        assert_eq!(new.alarms.memory, running.alarms.memory);
+        assert_eq!(new.alarms.false_alarms_per_day, Some(3.0));
     }
 
     #[test]

@@ -77,6 +77,34 @@ impl Control {
         tx.send(cmd).ok()
     }
 
+    /// The configuration in force and its monitors.
+    pub async fn state(&self) -> (Config, Vec<Arc<MonitorDef>>) {
+        self.state.lock().await.clone()
+    }
+
+    /// Swaps in `new` for the running monitor `from` (a daily budget's recalibration), as a
+    /// reload would. `false` when `from` is no longer running (a reload replaced it while the
+    /// calibration ran: the new one is judged afresh) or the daemon is stopping.
+    pub async fn replace_monitor(&self, from: &Arc<MonitorDef>, new: MonitorDef) -> bool {
+        let mut state = self.state.lock().await;
+        let Some(i) = state.1.iter().position(|m| Arc::ptr_eq(m, from)) else {
+            return false;
+        };
+        let mut monitors = state.1.clone();
+        monitors[i] = Arc::new(new);
+        let (reply, rx) = oneshot::channel();
+        let sent = self.send(Command::Swap {
+            monitors: monitors.clone(),
+            reply,
+        });
+        if sent.is_none() || rx.await.is_err() {
+            return false;
+        }
+        set_model_info(&self.metrics, &state.1, &monitors);
+        state.1 = monitors;
+        true
+    }
+
     /// Re-reads the configuration file the daemon was started with, and every model.
     pub async fn reload(&self) -> ReloadReport {
         let source = self.state.lock().await.0.source.clone();

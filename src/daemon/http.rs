@@ -35,6 +35,8 @@ pub struct AppState {
     pub registry: Arc<Registry>,
     pub metrics: Metrics,
     pub view: Arc<AgentsView>,
+    /// The daily false-alarm budgets' arithmetic, shown under `/agents`.
+    pub budgets: Arc<super::budget::BudgetView>,
     pub store: Arc<AlarmStore>,
     pub incidents: Arc<IncidentStore>,
     pub live: broadcast::Sender<Arc<Live>>,
@@ -110,7 +112,7 @@ async fn fleet(State(s): State<AppState>) -> Response {
 }
 
 async fn agents(State(s): State<AppState>) -> Response {
-    Json(json!({ "agents": s.view.json() })).into_response()
+    Json(json!({ "agents": s.view.json(), "budgets": s.budgets.json() })).into_response()
 }
 
 #[derive(Debug, Deserialize)]

@@ -16,6 +16,7 @@
 
 pub mod alarm_writer;
 pub mod alarms;
+pub mod budget;
 pub mod bus;
 pub mod checkpoint;
 pub mod config;
@@ -95,6 +96,7 @@ pub struct Daemon {
     worker: JoinHandle<()>,
     writer: JoinHandle<()>,
     http_task: tokio::task::JoinHandle<()>,
+    budget_task: tokio::task::JoinHandle<()>,
 }
 
 impl Daemon {
@@ -222,11 +224,20 @@ impl Daemon {
         ));
         let ready = Arc::new(AtomicBool::new(false));
         let (stop_tx, stop_rx) = watch::channel(false);
+        let budgets = Arc::new(budget::BudgetView::default());
+        let budget_task = tokio::spawn(budget::run(
+            Arc::clone(&control),
+            Arc::clone(&view),
+            fleet.clone(),
+            Arc::clone(&budgets),
+            stop_rx.clone(),
+        ));
         let app = http::router(http::AppState {
             ready: Arc::clone(&ready),
             registry: Arc::new(registry),
             metrics: metrics.clone(),
             view: Arc::clone(&view),
+            budgets,
             store,
             incidents,
             live,
@@ -261,6 +272,7 @@ impl Daemon {
             worker,
             writer,
             http_task,
+            budget_task,
         })
     }
 
@@ -284,6 +296,8 @@ impl Daemon {
     pub async fn shutdown(self) -> Result<(), DaemonError> {
         tracing::info!("stopping");
         self.ready.store(false, Ordering::SeqCst);
+        // No recalibration is swapped in while the daemon stops.
+        self.budget_task.abort();
         self.metrics.up.set(0);
         systemd::stopping();
         for s in self.subscribers {

@@ -137,24 +137,48 @@ pub fn load_reusing(
         .validate()
         .map_err(|e| err("options", LoadCause::Options(e)))?;
     let file_calibration = model.snapshot.calibration.as_ref().map(calibration_key);
+    let same_file = |p: &MonitorDef| {
+        p.config == *cfg && p.model.id == model.id && p.file_calibration == file_calibration
+    };
     let model = match (cfg.false_alarm_every, previous) {
-        (Some(_), Some(p))
-            if p.config == *cfg
-                && p.model.id == model.id
-                && p.file_calibration == file_calibration =>
-        {
-            Arc::clone(&p.model)
-        }
+        (Some(_), Some(p)) if same_file(p) => Arc::clone(&p.model),
         (Some(budget), _) => recalibrated(&cfg.name, &cfg.source, model, budget, &cfg.options)
             .map_err(|e| err("false_alarm_every", e))?,
+        // A daily budget's model was recalibrated to the step rates measured since start: a
+        // reload that changes neither the configuration nor the file keeps it.
+        (None, Some(p)) if cfg.daily_budget.is_some() && same_file(p) => Arc::clone(&p.model),
         (None, _) => model,
     };
+    if let Some(d) = cfg.daily_budget
+        && model.snapshot.calibration.is_none()
+        && !cfg.source.has_reference_run()
+    {
+        let key = if d.shared {
+            "false_alarms_per_day (from [alarms])"
+        } else {
+            "false_alarms_per_day"
+        };
+        return Err(err(
+            key,
+            LoadCause::NoCalibrationReference(crate::calibrate::DEFAULT_BUDGET),
+        ));
+    }
+    finish(cfg, model, file_calibration).map_err(|(key, cause)| err(key, cause))
+}
+
+/// The monitor's detector chosen against `model`'s calibration, and one pipeline built so a
+/// bad parameter fails now rather than at the first step.
+fn finish(
+    cfg: &MonitorConfig,
+    model: Arc<LoadedModel>,
+    file_calibration: Option<String>,
+) -> Result<MonitorDef, (&'static str, LoadCause)> {
     let choice = choose_detector(
         &cfg.detector_request,
         model.snapshot.calibration.as_ref(),
         &cfg.options,
     )
-    .map_err(|e| err("detector", LoadCause::Detector(e)))?;
+    .map_err(|e| ("detector", LoadCause::Detector(e)))?;
     for note in &choice.notes {
         tracing::warn!(monitor = %cfg.name, "{note}");
     }
@@ -170,10 +194,22 @@ pub fn load_reusing(
         config: cfg.clone(),
         file_calibration,
     };
-    // Build one pipeline now so a bad detector parameter fails at start, not at the first step.
     def.pipeline("")
-        .map_err(|e| err("detector", LoadCause::Detector(e)))?;
+        .map_err(|e| ("detector", LoadCause::Detector(e)))?;
     Ok(def)
+}
+
+/// `def` with its model recalibrated to `budget` (a daily budget's derived ARL0), everything
+/// else as it was. Blocking: it runs the calibration's search, on the calling thread.
+pub fn rebudgeted(def: &MonitorDef, budget: Budget) -> Result<MonitorDef, LoadCause> {
+    let model = recalibrated(
+        &def.name,
+        &def.config.source,
+        Arc::clone(&def.model),
+        budget,
+        &def.options,
+    )?;
+    finish(&def.config, model, def.file_calibration.clone()).map_err(|(_, cause)| cause)
 }
 
 /// The model calibrated to `budget` under `rules`: as loaded when its calibration already is
@@ -462,6 +498,51 @@ mod calibration_tests {
         assert_eq!(
             after.monitors[0].detector.sensitivity().value,
             2.0 * before[0].detector.sensitivity().value
+        );
+    }
+
+    #[test]
+    fn a_daily_budget_recalibrates_in_place_and_a_reload_keeps_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = calibrated_model(dir.path());
+        let text = format!(
+            "[[monitor]]\nname = \"m\"\nmodel = \"{}\"\ndetector = {{ kind = \"page-hinkley\" }}\nfalse_alarms_per_day = 24\n",
+            path.display()
+        );
+        let running = Config::from_toml(&text, None, Vec::new()).unwrap();
+        let old = load_all(&running.monitors).unwrap();
+        // At load: the file's calibration (nothing is measured yet).
+        assert_eq!(
+            old[0].choice.origin,
+            ParamOrigin::Calibrated { budget: 2_000.0 }
+        );
+
+        // The keeper's recalibration: another budget, the same model id and configuration.
+        let re = rebudgeted(&old[0], Budget::new(8_000.0).unwrap()).unwrap();
+        assert_eq!(
+            re.choice.origin,
+            ParamOrigin::Calibrated { budget: 8_000.0 }
+        );
+        assert_eq!(re.model.id, old[0].model.id);
+        assert_eq!(re.config, old[0].config);
+        assert!(re.detector.sensitivity().value > old[0].detector.sensitivity().value);
+
+        // A reload that changes neither the configuration nor the file keeps it.
+        let live = vec![Arc::new(re)];
+        let again = Config::from_toml(&text, None, Vec::new()).unwrap();
+        let plan = crate::daemon::reload::plan(&running, &live, again);
+        assert_eq!(plan.report.monitors[0].result, "unchanged");
+        assert!(Arc::ptr_eq(&plan.monitors[0].model, &live[0].model));
+        assert_eq!(
+            plan.monitors[0].choice.origin,
+            ParamOrigin::Calibrated { budget: 8_000.0 }
+        );
+        // One that changes the budget starts again from the file's calibration.
+        let other = Config::from_toml(&text.replace("= 24", "= 48"), None, Vec::new()).unwrap();
+        let plan = crate::daemon::reload::plan(&running, &live, other);
+        assert_eq!(
+            plan.monitors[0].choice.origin,
+            ParamOrigin::Calibrated { budget: 2_000.0 }
         );
     }
 }

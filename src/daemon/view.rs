@@ -108,6 +108,18 @@ impl AgentsView {
             .collect()
     }
 
+    /// Every slot's scored steps: (agent, monitor, steps), for the daily budget's step rates.
+    pub fn slot_steps(&self) -> Vec<(String, String, u64)> {
+        let map = self.map.read().unwrap_or_else(|p| p.into_inner());
+        map.iter()
+            .flat_map(|(agent, slots)| {
+                slots
+                    .iter()
+                    .map(|s| (agent.clone(), s.monitor.clone(), s.steps.get()))
+            })
+            .collect()
+    }
+
     pub fn len(&self) -> usize {
         self.map.read().map(|m| m.len()).unwrap_or(0)
     }

@@ -90,6 +90,17 @@ impl ModelSource {
         }
     }
 
+    /// Whether [`ModelSource::reference_run`] has a run to read (without reading it).
+    pub fn has_reference_run(&self) -> bool {
+        matches!(
+            self,
+            ModelSource::AvgReward {
+                reference: RewardReference::Run(_),
+                ..
+            }
+        )
+    }
+
     /// The reference run an AveStepRew source reads its statistics from, read again: the
     /// undrifted episodes a calibration can resample. `None` for a model file (its snapshot
     /// holds its calibration reference, if any) and for given statistics.
