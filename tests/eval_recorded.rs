@@ -98,6 +98,14 @@ fn a_recorded_set_gives_the_tables_and_the_report() {
     let dir = tempfile::tempdir().unwrap();
     let set = dir.path().join("pendulum");
     write_set(&set, 2, 2);
+    // As a single-dimension drift's set names it (gravity acts through Pendulum's one action
+    // dimension, so every attribution must name it).
+    let path = set.join("manifest.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    manifest["drift_name"] = serde_json::json!("gravity");
+    manifest["drifted_action"] = serde_json::json!(0);
+    std::fs::write(&path, serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
     let report = dir.path().join("report");
     let mut args = vec!["eval", "--data", set.to_str().unwrap()];
     args.extend(SMALL);
@@ -129,8 +137,19 @@ fn a_recorded_set_gives_the_tables_and_the_report() {
         let blocks = v["blocks"].as_array().unwrap();
         assert_eq!(blocks.len(), 2);
         for b in blocks {
-            for m in b["methods"].as_array().unwrap() {
+            for (mi, m) in b["methods"].as_array().unwrap().iter().enumerate() {
                 assert_eq!(m["outcomes"].as_array().unwrap().len(), 4);
+                // GPAction's detected runs all name the one action; AveStepRew has none.
+                let a = &m["attribution"];
+                match mi {
+                    0 => {
+                        assert_eq!(a["runs"], m["detected_runs"], "{m}");
+                        assert_eq!(a["drifted_output"], "action[0]", "{a}");
+                        assert_eq!(a["top_is_drifted"], a["runs"], "{a}");
+                    }
+                    1 => assert!(a["top_is_drifted"].is_null(), "{a}"),
+                    _ => assert!(a.is_null(), "{m}"),
+                }
             }
         }
         let auc = v["auc"][0][1].as_f64().unwrap();
@@ -157,6 +176,12 @@ fn a_recorded_set_gives_the_tables_and_the_report() {
     }
     // The paper's Pendulum Page-Hinkley GPAction false alarms (4.53) stand beside ours.
     assert!(table3.contains("4.53"), "{table3}");
+    let attribution = read("attribution.md");
+    assert!(
+        attribution.contains("| pendulum | paper | page-hinkley | GPAction |"),
+        "{attribution}"
+    );
+    assert!(index.contains("id=\"attribution\""));
     let table2 = read("table2.md");
     assert!(table2.contains("0.994"), "{table2}");
     let svgs: Vec<String> = std::fs::read_dir(&report)

@@ -255,6 +255,27 @@ fn print_tables(r: &EvalReport) {
                     m.outcomes.len()
                 );
             }
+            // Which dimension drifted: where the first alarms after the drift put the score.
+            for m in &b.methods {
+                let Some(a) = m.attribution.as_ref().filter(|a| a.runs > 0) else {
+                    continue;
+                };
+                let tops: Vec<String> = a
+                    .top_outputs
+                    .iter()
+                    .map(|(n, c)| format!("{n} {c}"))
+                    .collect();
+                let drifted = match (&a.drifted_output, a.top_is_drifted) {
+                    (Some(d), Some(hits)) => format!("; drifted {d}: {hits} of {}", a.runs),
+                    _ => String::new(),
+                };
+                println!(
+                    "  {:<14} top output of {} detected runs: {}{drifted}",
+                    m.method,
+                    a.runs,
+                    tops.join(", ")
+                );
+            }
         }
         println!();
         let ranks: Vec<String> = v

@@ -8,11 +8,13 @@
 //! Methods are then ranked per run (1 = best, ties averaged) and the ranks averaged; the
 //! Friedman statistic says whether the ranks differ more than chance.
 
+mod attribution;
 mod metrics;
 mod protocol;
 mod ranking;
 mod source;
 
+pub use attribution::{AttributionSummary, TOP_INPUTS, attributions_at, summarize};
 pub use metrics::{RunOutcome, auc, normalised_scores, run_outcome};
 pub use protocol::{
     BlockReport, EvalReport, GP_METHODS, LabelChoice, METHODS, MISSED_DELAY, MethodReport,

@@ -12,12 +12,16 @@ use std::sync::{Arc, Mutex};
 
 use serde::Serialize;
 
+use super::attribution::{AttributionSummary, attributions_at, summarize};
 use super::source::{DataSource, ModelData};
 use super::{RunOutcome, auc, friedman, normalised_scores, run_outcome};
 use crate::data::Transition;
 use crate::detect::DetectorSpec;
 use crate::model::{LabelTransform, ModelSnapshot, MonitorKind};
-use crate::monitor::{LoadedModel, Pipeline, PipelineOptions, ScoreScratch, avg_reward_reference};
+use crate::monitor::{
+    Attribution, LoadedModel, Pipeline, PipelineOptions, ScoreScratch, avg_reward_reference,
+    output_name,
+};
 use crate::sim::SimError;
 use crate::train::{FitOptions, Scoring, TrainConfig, TrainError, train, with_scoring};
 
@@ -385,6 +389,9 @@ pub struct MethodReport {
     pub score_mean: f64,
     pub detected_runs: usize,
     pub outcomes: Vec<RunOutcome>,
+    /// Which dimension drifted, by the attribution of each detected run's first alarm after
+    /// the drift (GP methods; `None` for AveStepRew, which has no outputs to attribute).
+    pub attribution: Option<AttributionSummary>,
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
@@ -476,6 +483,9 @@ struct ModelResult {
     calibration_notes: Vec<String>,
     /// Per variant, detector and method: (alarms, steps) over the undrifted runs.
     realized: Vec<Vec<Vec<(u64, u64)>>>,
+    /// Per variant, detector and GP method: the attribution of each detected run's first
+    /// alarm after the drift.
+    attributions: Vec<Vec<Vec<Vec<Attribution>>>>,
 }
 
 /// A production run's raw scores under one model (one monitor, in order) and where its
@@ -550,6 +560,15 @@ fn evaluate_model(
         }),
     };
     let drift_at = source.drift_at();
+    if let Some(k) = source.drifted_action()
+        && let Some(first) = data.training.first()
+        && k >= first.action.len()
+    {
+        return Err(ProtocolError::Other(format!(
+            "the source's drifted action {k} is not one of the {} action dimensions",
+            first.action.len()
+        )));
+    }
     let mut gp_snapshots = Vec::with_capacity(GP_METHODS);
     let mut heldout_mse: [Vec<f64>; GP_METHODS] = Default::default();
     let mut dropped: [Vec<String>; GP_METHODS] = Default::default();
@@ -601,6 +620,7 @@ fn evaluate_model(
     let mut realized = vec![vec![vec![(0u64, 0u64); METHODS.len()]; nd]; nv];
     let mut outcomes = vec![vec![vec![Vec::new(); METHODS.len()]; nd]; nv];
     let mut aucs = vec![vec![Vec::new(); GP_METHODS]; nv];
+    let mut attributions = vec![vec![vec![Vec::new(); GP_METHODS]; nd]; nv];
     let mut traces = vec![vec![TraceSums::default(); GP_METHODS]; nv];
     // Variants that score alike share one scoring pass over the runs.
     let mut scored: Vec<Scored> = Vec::new();
@@ -679,9 +699,15 @@ fn evaluate_model(
                 ..variant.options
             };
             for (mi, (model, model_runs)) in models.iter().zip(runs).enumerate() {
+                // (detector, step) of each detector's first alarm after the drift.
+                let mut firsts: Vec<(usize, u64)> = Vec::new();
                 for (di, spec) in method_specs[mi].iter().enumerate() {
                     let (alarms, scores) = detect_run(model, spec, options, &model_runs[r])?;
-                    outcomes[vi][di][mi].push(run_outcome(&alarms, drift_at, MISSED_DELAY));
+                    let outcome = run_outcome(&alarms, drift_at, MISSED_DELAY);
+                    if outcome.detected && mi < GP_METHODS {
+                        firsts.push((di, drift_at + outcome.delay));
+                    }
+                    outcomes[vi][di][mi].push(outcome);
                     if di == 0 && mi < GP_METHODS {
                         let split = (drift_at as usize).min(scores.len());
                         let before: Vec<f64> = scores[..split].iter().flatten().copied().collect();
@@ -690,6 +716,17 @@ fn evaluate_model(
                             aucs[vi][mi].push(a);
                         }
                         traces[vi][mi].add(&scores);
+                    }
+                }
+                // One more pass of the GP's monitor up to the last of those alarms gives
+                // each its attribution, as the daemon's monitor would have had it.
+                if !firsts.is_empty() {
+                    let steps: Vec<u64> = firsts.iter().map(|&(_, s)| s).collect();
+                    let found = attributions_at(model, &data.production[r], &steps)?;
+                    for ((di, _), a) in firsts.into_iter().zip(found) {
+                        if let Some(a) = a {
+                            attributions[vi][di][mi].push(a);
+                        }
                     }
                 }
             }
@@ -710,6 +747,7 @@ fn evaluate_model(
         label,
         calibration_notes,
         realized,
+        attributions,
     })
 }
 
@@ -871,6 +909,18 @@ pub fn run_protocol(
                         score_mean: mean(s[mi * runs..(mi + 1) * runs].iter().copied()),
                         detected_runs: o.iter().filter(|x| x.detected).count(),
                         outcomes: o.clone(),
+                        attribution: (mi < GP_METHODS).then(|| {
+                            let all: Vec<Attribution> = per_model
+                                .iter()
+                                .flat_map(|r| r.attributions[vi][di][mi].iter().cloned())
+                                .collect();
+                            // The drift changes one action: GPAction's output of that name.
+                            let drifted = source
+                                .drifted_action()
+                                .filter(|_| mi == 0)
+                                .map(|k| output_name(MonitorKind::GpAction, k));
+                            summarize(&all, drifted)
+                        }),
                     }
                 })
                 .collect();
@@ -1006,6 +1056,51 @@ mod tests {
         (source, cfg)
     }
 
+    /// The simulator, as a source whose drift changes action `k` only.
+    struct OneAction(SimSource, usize);
+
+    impl DataSource for OneAction {
+        fn env(&self) -> &str {
+            self.0.env()
+        }
+        fn models(&self) -> usize {
+            self.0.models()
+        }
+        fn drift_at(&self) -> u64 {
+            self.0.drift_at()
+        }
+        fn drifted_action(&self) -> Option<usize> {
+            Some(self.1)
+        }
+        fn load(&self, m: usize) -> Result<ModelData, ProtocolError> {
+            self.0.load(m)
+        }
+        fn describe(&self) -> String {
+            self.0.describe()
+        }
+    }
+
+    #[test]
+    fn a_single_dimension_drift_counts_the_runs_that_name_it() {
+        let (source, mut cfg) = small();
+        cfg.variants.truncate(1);
+        cfg.detectors.truncate(1);
+        let r = run_protocol(&OneAction(source.clone(), 0), &cfg, &()).unwrap();
+        let gp_action = &r.variants[0].blocks[0].methods[0];
+        let at = gp_action.attribution.as_ref().unwrap();
+        assert!(at.runs > 0, "no run detected: {gp_action:?}");
+        // One action: the top output is always the drifted one.
+        assert_eq!(at.drifted_output.as_deref(), Some("action[0]"));
+        assert_eq!(at.top_is_drifted, Some(at.runs));
+        assert_eq!(at.accuracy(), Some(1.0));
+        // GPState's outputs are state changes: no drifted output to count.
+        let gp_state = r.variants[0].blocks[0].methods[1].attribution.as_ref();
+        assert_eq!(gp_state.unwrap().top_is_drifted, None);
+        // An action the runs do not have is an error, not a count of nothing.
+        let e = run_protocol(&OneAction(source, 1), &cfg, &()).unwrap_err();
+        assert!(e.to_string().contains("drifted action 1"), "{e}");
+    }
+
     #[test]
     fn a_small_protocol_runs_and_is_deterministic_whatever_the_jobs() {
         let (source, cfg) = small();
@@ -1016,9 +1111,28 @@ mod tests {
             assert_eq!(v.rank_rows, 8);
             for b in &v.blocks {
                 assert_eq!(b.methods.len(), 4);
-                for m in &b.methods {
+                for (mi, m) in b.methods.iter().enumerate() {
                     assert_eq!(m.outcomes.len(), 4);
                     assert!(m.outcomes.iter().all(|o| o.delay <= MISSED_DELAY));
+                    // Every detected run's first alarm is attributed (GP methods only); the
+                    // simulator's Pendulum has one action, so it carries every score.
+                    match (&m.attribution, mi < GP_METHODS) {
+                        (Some(at), true) => {
+                            assert_eq!(at.runs, m.detected_runs, "{}", m.method);
+                            let tops: usize = at.top_outputs.iter().map(|(_, c)| c).sum();
+                            assert_eq!(tops, at.runs);
+                            assert_eq!(at.top_is_drifted, None);
+                            if mi == 0 && at.runs > 0 {
+                                assert_eq!(
+                                    at.top_outputs,
+                                    vec![("action[0]".to_string(), at.runs)]
+                                );
+                                assert!((at.mean_shares[0].1 - 1.0).abs() < 1e-12);
+                            }
+                        }
+                        (None, false) => {}
+                        (at, _) => panic!("{}: attribution {at:?}", m.method),
+                    }
                 }
             }
             let ranks: f64 = v.average_ranks.iter().map(|r| r.1).sum();

@@ -40,6 +40,12 @@ pub trait DataSource: Sync {
     fn label_transform(&self) -> Option<Option<LabelTransform>> {
         None
     }
+    /// The action dimension the source's drift changes, when it changes one only (a
+    /// single-dimension drift, `record.py --drift NAME`): the evaluation then counts how often
+    /// an alarm's attribution names it. `None` for drifts of the whole dynamics (the paper's).
+    fn drifted_action(&self) -> Option<usize> {
+        None
+    }
     /// Model `m`'s runs. Called once per model, possibly from several threads.
     fn load(&self, m: usize) -> Result<ModelData, ProtocolError>;
     /// A line for the record: where the runs came from.
@@ -140,6 +146,12 @@ pub struct Manifest {
     /// Episode returns per run kind, for the record (not used by the evaluation).
     #[serde(default)]
     pub returns: serde_json::Value,
+    /// A single-dimension drift's name (`record.py --drift NAME`), with the action dimension
+    /// it changes; the paper's sets have neither.
+    #[serde(default)]
+    pub drift_name: Option<String>,
+    #[serde(default)]
+    pub drifted_action: Option<usize>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -234,6 +246,10 @@ impl DataSource for RecordingSource {
 
     fn label_transform(&self) -> Option<Option<LabelTransform>> {
         Some(self.label)
+    }
+
+    fn drifted_action(&self) -> Option<usize> {
+        self.manifest.drifted_action
     }
 
     fn load(&self, m: usize) -> Result<ModelData, ProtocolError> {

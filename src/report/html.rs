@@ -18,6 +18,8 @@ pub(crate) struct Page<'a> {
     pub score_figures: &'a [Vec<Figure>],
     /// Delay at matched false-alarm rates, when a variant was calibrated to a budget.
     pub budgets: Option<&'a (Table, Vec<Figure>)>,
+    /// Which dimension drifted, when the runs' alarms had attributions.
+    pub attribution: Option<&'a Table>,
 }
 
 const STYLE: &str = r#"
@@ -184,6 +186,12 @@ pub(crate) fn index(p: &Page) -> String {
              the variants calibrated to a false-alarm budget, beside a periodic detector.</p>\n",
         );
     }
+    if p.attribution.is_some() {
+        out.push_str(
+            "<p class=\"note\"><a href=\"#attribution\">Which dimension drifted</a>: the \
+             attribution of each detected run's first alarm after the drift.</p>\n",
+        );
+    }
 
     out.push_str("<section id=\"setup\">\n<h2>What was run</h2>\n");
     if p.reports.is_empty() {
@@ -263,6 +271,14 @@ pub(crate) fn index(p: &Page) -> String {
         for f in figs {
             out.push_str(&figure(f));
         }
+        out.push_str("</section>\n");
+    }
+
+    if let Some(table) = p.attribution {
+        out.push_str("<section id=\"attribution\">\n<h2>Which dimension drifted</h2>\n");
+        let mut t = table.clone();
+        t.title.clear();
+        out.push_str(&format!("<div class=\"scroll\">{}</div>\n", t.html(3)));
         out.push_str("</section>\n");
     }
 

@@ -23,6 +23,7 @@
 //! Numbers are formatted with fixed decimals throughout, so a report's files compare equal
 //! across machines when the results do.
 
+mod attribution;
 mod budgets;
 mod figures;
 mod fmt;
@@ -320,6 +321,15 @@ pub fn write_report(
         budget_part = Some((table, figs));
     }
 
+    // Which dimension drifted: the attribution of each detected run's first alarm.
+    let mut attribution_part = None;
+    if attribution::any(reports) {
+        let table = attribution::table(reports, &labels);
+        out.write("attribution.csv", &attribution::table_csv(reports, &labels))?;
+        out.write("attribution.md", &table.markdown(1))?;
+        attribution_part = Some(table);
+    }
+
     let page = html::index(&html::Page {
         reports,
         labels: &labels,
@@ -329,6 +339,7 @@ pub fn write_report(
         cd_figures: &cd_figures,
         score_figures: &score_figures,
         budgets: budget_part.as_ref(),
+        attribution: attribution_part.as_ref(),
     });
     out.write("index.html", &page)?;
     Ok(out.names.len())
@@ -376,6 +387,7 @@ mod tests {
                                     score_mean: mi as f64 * 0.5 - 0.75,
                                     detected_runs: runs,
                                     outcomes,
+                                    attribution: None,
                                 }
                             })
                             .collect(),
@@ -524,6 +536,44 @@ mod tests {
         assert!(svg.contains("periodic (floor)"));
         let html = std::fs::read_to_string(dir.path().join("index.html")).unwrap();
         assert!(html.contains("id=\"budgets\""));
+    }
+
+    #[test]
+    fn attributions_get_their_part() {
+        let mut r = report("reacher", &["paper"]);
+        let summary = |tops: [usize; 2], drifted: Option<usize>| crate::eval::AttributionSummary {
+            runs: tops[0] + tops[1],
+            top_outputs: vec![("action[0]".into(), tops[0]), ("action[1]".into(), tops[1])],
+            mean_shares: vec![("action[0]".into(), 0.25), ("action[1]".into(), 0.75)],
+            top_inputs: vec![("obs[4]".into(), 2), ("delta_obs[6]".into(), 1)],
+            drifted_output: drifted.map(|k| format!("action[{k}]")),
+            top_is_drifted: drifted.map(|k| tops[k]),
+        };
+        r.variants[0].blocks[0].methods[0].attribution = Some(summary([1, 2], Some(1)));
+        r.variants[0].blocks[0].methods[1].attribution = Some(summary([3, 0], None));
+        let dir = tempfile::tempdir().unwrap();
+        let plain =
+            write_report(&[report("reacher", &["paper"])], SUMMARY, RUNS, dir.path()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let n = write_report(std::slice::from_ref(&r), SUMMARY, RUNS, dir.path()).unwrap();
+        // attribution.csv and attribution.md.
+        assert_eq!(n, plain + 2);
+        let md = std::fs::read_to_string(dir.path().join("attribution.md")).unwrap();
+        assert!(
+            md.contains("| reacher | paper | prob-cusum | GPAction | 3 | action[0] 1, action[1] 2 | action[0] 0.25, action[1] 0.75 | obs[4] 2, delta_obs[6] 1 | action[1]: 2 of 3 (67%) |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| GPState | 3 |") && md.contains("| - |"),
+            "{md}"
+        );
+        let csv = std::fs::read_to_string(dir.path().join("attribution.csv")).unwrap();
+        assert!(
+            csv.contains("reacher,paper,prob-cusum,GPAction,3,action[1],2,0.750000,true"),
+            "{csv}"
+        );
+        let html = std::fs::read_to_string(dir.path().join("index.html")).unwrap();
+        assert!(html.contains("id=\"attribution\""));
     }
 
     #[test]
