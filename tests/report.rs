@@ -73,6 +73,9 @@ fn a_small_evaluation_gives_a_complete_report() {
         "table2.md",
         "ranks.csv",
         "ranks.md",
+        // Which dimension drifted: the detected runs' first alarms carry attributions.
+        "attribution.csv",
+        "attribution.md",
         "index.html",
     ]
     .iter()
