@@ -9,9 +9,7 @@ use crate::calibrate::{
     calibrate, calibration_rules, choose_detector,
 };
 use crate::detect::{DetectorError, DetectorSpec};
-use crate::monitor::{
-    LoadedModel, ModelSource, OptionsError, Pipeline, PipelineOptions, SourceError,
-};
+use crate::monitor::{LoadedModel, OptionsError, Pipeline, PipelineOptions, SourceError};
 
 /// A monitor ready to make pipelines for new agents. Shared (`Arc`) by every agent's slot.
 #[derive(Debug)]
@@ -142,8 +140,9 @@ pub fn load_reusing(
     };
     let model = match (cfg.false_alarm_every, previous) {
         (Some(_), Some(p)) if same_file(p) => Arc::clone(&p.model),
-        (Some(budget), _) => recalibrated(&cfg.name, &cfg.source, model, budget, &cfg.options)
-            .map_err(|e| err("false_alarm_every", e))?,
+        (Some(budget), _) => {
+            recalibrated(cfg, model, budget).map_err(|e| err("false_alarm_every", e))?
+        }
         // A daily budget's model was recalibrated to the step rates measured since start: a
         // reload that changes neither the configuration nor the file keeps it.
         (None, Some(p)) if cfg.daily_budget.is_some() && same_file(p) => Arc::clone(&p.model),
@@ -202,13 +201,7 @@ fn finish(
 /// `def` with its model recalibrated to `budget` (a daily budget's derived ARL0), everything
 /// else as it was. Blocking: it runs the calibration's search, on the calling thread.
 pub fn rebudgeted(def: &MonitorDef, budget: Budget) -> Result<MonitorDef, LoadCause> {
-    let model = recalibrated(
-        &def.name,
-        &def.config.source,
-        Arc::clone(&def.model),
-        budget,
-        &def.options,
-    )?;
+    let model = recalibrated(&def.config, Arc::clone(&def.model), budget)?;
     finish(&def.config, model, def.file_calibration.clone()).map_err(|(_, cause)| cause)
 }
 
@@ -218,12 +211,11 @@ pub fn rebudgeted(def: &MonitorDef, budget: Budget) -> Result<MonitorDef, LoadCa
 /// calibration had (all four when it has none) are calibrated again, with their stored
 /// parameters.
 fn recalibrated(
-    monitor: &str,
-    source: &ModelSource,
+    cfg: &MonitorConfig,
     model: Arc<LoadedModel>,
     budget: Budget,
-    rules: &PipelineOptions,
 ) -> Result<Arc<LoadedModel>, LoadCause> {
+    let (monitor, source, rules) = (cfg.name.as_str(), &cfg.source, &cfg.options);
     let (episodes, detectors, seed, sources) = match model.snapshot.calibration.as_ref() {
         Some(c) => {
             let same_rules = calibration_rules(c).is_some_and(|mut r| {
@@ -278,6 +270,14 @@ fn recalibrated(
     };
     let detectors = if detectors.is_empty() {
         all_detectors()
+    } else {
+        detectors
+    };
+    // Only the detector the monitor runs: the others' thresholds would never be used, and each
+    // costs as much as this one (at 10^6 steps, seconds to minutes of the one thread).
+    let kind = cfg.detector_request.kind.as_str();
+    let detectors = if detectors.iter().any(|d| d.name() == kind) {
+        detectors.into_iter().filter(|d| d.name() == kind).collect()
     } else {
         detectors
     };
@@ -351,6 +351,11 @@ mod calibration_tests {
     /// A synthetic model calibrated (Page-Hinkley only) to 2,000 steps on 200 episodes of
     /// varied scores, written to `dir`.
     fn calibrated_model(dir: &std::path::Path) -> std::path::PathBuf {
+        calibrated_model_for(dir, &["page-hinkley"])
+    }
+
+    /// The same, calibrated for `detectors`.
+    fn calibrated_model_for(dir: &std::path::Path, detectors: &[&str]) -> std::path::PathBuf {
         let mut snapshot = synthetic_snapshot(MonitorKind::GpAction, 1, 1, 4, 0).unwrap();
         let values: Vec<f64> = (0..10_000)
             .map(|i| 1.0 + 0.5 * (((i * 7919) % 101) as f64 / 50.0 - 1.0))
@@ -369,7 +374,10 @@ mod calibration_tests {
             &episodes,
             &CalibrationRequest {
                 budget: Budget::new(2_000.0).unwrap(),
-                detectors: vec![DetectorSpec::default_for("page-hinkley").unwrap()],
+                detectors: detectors
+                    .iter()
+                    .map(|d| DetectorSpec::default_for(d).unwrap())
+                    .collect(),
                 rules: PipelineOptions::DEFAULT,
                 settings: SearchSettings {
                     expected_alarms: 20.0,
@@ -504,7 +512,7 @@ mod calibration_tests {
     #[test]
     fn a_daily_budget_recalibrates_in_place_and_a_reload_keeps_it() {
         let dir = tempfile::tempdir().unwrap();
-        let path = calibrated_model(dir.path());
+        let path = calibrated_model_for(dir.path(), &["page-hinkley", "adwin"]);
         let text = format!(
             "[[monitor]]\nname = \"m\"\nmodel = \"{}\"\ndetector = {{ kind = \"page-hinkley\" }}\nfalse_alarms_per_day = 24\n",
             path.display()
@@ -526,6 +534,13 @@ mod calibration_tests {
         assert_eq!(re.model.id, old[0].model.id);
         assert_eq!(re.config, old[0].config);
         assert!(re.detector.sensitivity().value > old[0].detector.sensitivity().value);
+        // Only the monitor's own detector was recalibrated: the file's calibration holds two.
+        let names = |d: &MonitorDef| -> Vec<String> {
+            let c = d.model.snapshot.calibration.as_ref().unwrap();
+            c.detectors.iter().map(|d| d.detector.clone()).collect()
+        };
+        assert_eq!(names(&old[0]), ["page-hinkley", "adwin"]);
+        assert_eq!(names(&re), ["page-hinkley"]);
 
         // A reload that changes neither the configuration nor the file keeps it.
         let live = vec![Arc::new(re)];
