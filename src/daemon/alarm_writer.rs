@@ -5,8 +5,10 @@
 //! wakes, and alarms raised while a sync is running share the next one. Under a burst that
 //! bounds the syncs per second by the disk's sync time rather than by the alarm rate.
 
-use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
-use std::time::Instant;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
+use std::time::{Duration, Instant};
 
 use prometheus_client::metrics::counter::Counter;
 
@@ -17,6 +19,47 @@ use super::metrics::Metrics;
 /// dropped). It also bounds one commit: the writer takes at most this many per sync, so a
 /// commit holds at most twice the queue in memory however fast records keep coming.
 pub const QUEUE: usize = 1024;
+
+/// How often the writer retries a log it could not write (a full disk) while no new record
+/// comes.
+pub const RETRY: Duration = Duration::from_secs(1);
+
+/// Whether the alarm log is being written: `/readyz` is not ready, with the reason, while it
+/// is not (records are still scored and published, and wait in memory to be written).
+#[derive(Debug)]
+pub struct LogHealth {
+    ok: AtomicBool,
+    reason: Mutex<Option<String>>,
+}
+
+impl Default for LogHealth {
+    fn default() -> Self {
+        Self {
+            ok: AtomicBool::new(true),
+            reason: Mutex::new(None),
+        }
+    }
+}
+
+impl LogHealth {
+    /// `None` while the log is written; otherwise why not.
+    pub fn problem(&self) -> Option<String> {
+        if self.ok.load(Ordering::SeqCst) {
+            return None;
+        }
+        self.reason
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+            .or_else(|| Some("the alarm log cannot be written".into()))
+    }
+
+    fn set(&self, problem: Option<String>) {
+        let ok = problem.is_none();
+        *self.reason.lock().unwrap_or_else(|p| p.into_inner()) = problem;
+        self.ok.store(ok, Ordering::SeqCst);
+    }
+}
 
 /// A record on its way to the writer, with when it was raised: its wait until publication is
 /// `envdrift_alarm_delay_seconds`.
@@ -52,15 +95,32 @@ pub fn send(tx: &Tx, record: Record, waits: &Counter) -> Result<(), WriterGone> 
 }
 
 /// Runs until every sender is gone and the queue is drained; `deliver` publishes a record.
+/// While records wait to be written (the log failed), it retries every [`RETRY`].
 pub fn run(
     rx: Receiver<Queued>,
     mut log: AlarmLog,
     mut deliver: impl FnMut(&Record),
     metrics: &Metrics,
+    health: &LogHealth,
 ) {
     let mut group = Vec::new();
     let mut raised = Vec::new();
-    while let Ok(first) = rx.recv() {
+    loop {
+        let first = if log.pending_records() > 0 {
+            match rx.recv_timeout(RETRY) {
+                Ok(r) => r,
+                Err(RecvTimeoutError::Timeout) => {
+                    retry(&mut log, metrics, health);
+                    continue;
+                }
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        } else {
+            match rx.recv() {
+                Ok(r) => r,
+                Err(_) => break,
+            }
+        };
         group.push(first.record);
         raised.push(first.raised);
         while group.len() < QUEUE {
@@ -72,7 +132,7 @@ pub fn run(
                 Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
             }
         }
-        commit(&mut log, &mut group, metrics);
+        commit(&mut log, &mut group, metrics, health);
         let start = Instant::now();
         for (r, at) in group.iter().zip(&raised) {
             deliver(r);
@@ -88,25 +148,75 @@ pub fn run(
         group.clear();
         raised.clear();
     }
+    // The last chance for records a full disk held back.
+    if log.pending_records() > 0 {
+        retry(&mut log, metrics, health);
+    }
+    if log.pending_records() > 0 {
+        metrics.alarm_log_lost.inc_by(log.pending_records());
+        tracing::error!(
+            records = log.pending_records(),
+            "alarm log closed with records it could not write: they were published but are not in the log"
+        );
+    }
     tracing::info!(next_seq = log.next_seq(), "alarm log closed");
 }
 
-/// One write and one sync for the whole group; a failure is counted and the records are
-/// published anyway (an alarm that cannot be logged is better seen than lost).
-fn commit(log: &mut AlarmLog, group: &mut [Record], metrics: &Metrics) {
+/// One write and one sync for the whole group (and whatever an earlier failure left
+/// pending); a failure is counted, the records are published anyway (an alarm that cannot be
+/// logged is better seen than lost) and wait in memory to be written.
+fn commit(log: &mut AlarmLog, group: &mut [Record], metrics: &Metrics, health: &LogHealth) {
     let start = Instant::now();
-    match log.append(group) {
+    let lost = log.lost();
+    let result = log.append(group);
+    metrics.alarm_log_lost.inc_by(log.lost() - lost);
+    match result {
         Ok(()) => {
             metrics.alarm_log_commits.inc();
             metrics
                 .alarm_log_commit_seconds
                 .0
                 .observe(start.elapsed().as_secs_f64());
+            recovered(health, metrics);
         }
-        Err(e) => {
-            metrics.alarm_log_errors.inc_by(group.len() as u64);
-            tracing::error!(error = %e, records = group.len(), "alarm log write failed; publishing anyway");
+        Err(e) => failed(&e, log, health, metrics),
+    }
+    metrics.alarm_log_pending.set(log.pending_records() as i64);
+}
+
+/// Another attempt at the records a failure left pending.
+fn retry(log: &mut AlarmLog, metrics: &Metrics, health: &LogHealth) {
+    match log.flush() {
+        Ok(()) => {
+            metrics.alarm_log_commits.inc();
+            tracing::info!(
+                next_seq = log.next_seq(),
+                "alarm log written again: the records held back are on disk"
+            );
+            recovered(health, metrics);
         }
+        Err(e) => failed(&e, log, health, metrics),
+    }
+    metrics.alarm_log_pending.set(log.pending_records() as i64);
+}
+
+fn failed(e: &super::alarms::AlarmLogError, log: &AlarmLog, health: &LogHealth, metrics: &Metrics) {
+    metrics.alarm_log_errors.inc();
+    let first = health.problem().is_none();
+    health.set(Some(format!(
+        "{e}; {} record(s) wait in memory to be written",
+        log.pending_records()
+    )));
+    if first {
+        metrics.up.set(0);
+        tracing::error!(error = %e, pending = log.pending_records(), "alarm log write failed; publishing anyway, retrying every second; not ready until it is written");
+    }
+}
+
+fn recovered(health: &LogHealth, metrics: &Metrics) {
+    if health.problem().is_some() {
+        health.set(None);
+        metrics.up.set(1);
     }
 }
 
@@ -205,6 +315,7 @@ mod tests {
                         let _ = seen_tx.send((seq(r), on_disk));
                     },
                     &metrics,
+                    &LogHealth::default(),
                 )
             })
         };

@@ -13,6 +13,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 
 use super::incidents::{Incident, Ledger};
+use super::log_marks::{self, Marks};
 use crate::monitor::Attribution;
 
 /// One alarm, as published on `<prefix>/<agent>/alarm`, logged and served over HTTP.
@@ -122,12 +123,37 @@ pub enum AlarmLogError {
 }
 
 /// The append-only alarm log.
+///
+/// A commit counts only when its records are whole on disk. A write or sync that fails (a full
+/// disk) is cut back to the last whole commit, so no partial line is left for the next record
+/// to be appended onto; its records stay in memory, numbered, and are written first by the
+/// next commit or [`AlarmLog::flush`] (up to [`MAX_PENDING_BYTES`]; beyond that they are
+/// counted as lost). Numbers are reserved in the marks file before they are handed out
+/// (`log_marks`), so none repeats across a restart.
 #[derive(Debug)]
 pub struct AlarmLog {
     path: PathBuf,
     file: File,
     next_seq: u64,
+    /// The file's length after the last whole commit.
+    committed_len: u64,
+    /// A failed write may have left bytes after `committed_len` that the cut could not remove.
+    dirty: bool,
+    /// Records numbered (and published) but not yet on disk, as the lines to write.
+    pending: Vec<u8>,
+    pending_records: u64,
+    /// Records given up: beyond [`MAX_PENDING_BYTES`] while the log could not be written.
+    lost: u64,
+    marks: Marks,
+    /// Incident ids below this may have been handed out before (the marks' reservation).
+    incident_floor: u64,
+    /// Incident ids below this are in use: the log's, the floor, and those appended since.
+    incident_used: u64,
 }
+
+/// The most bytes of records held in memory while the log cannot be written (a full disk):
+/// about 100,000 alarms. Beyond it new records are still published but counted as lost.
+pub const MAX_PENDING_BYTES: usize = 64 << 20;
 
 /// What was found in an existing log at start.
 #[derive(Debug, Default)]
@@ -141,6 +167,10 @@ pub struct Loaded {
     pub incidents: Ledger,
     /// Incident records read.
     pub incident_records: u64,
+    /// Bytes of a torn last line (a write cut short) removed from the end of the log.
+    pub torn_bytes: u64,
+    /// What went wrong with the marks file, if anything (the log still opens).
+    pub marks_warning: Option<String>,
 }
 
 impl AlarmLog {
@@ -174,14 +204,25 @@ impl AlarmLog {
         let mut max_seq: Option<u64> = None;
         let mut reader = BufReader::new(&mut file);
         let mut line = String::new();
-        let mut ends_with_newline = true;
+        // The end of the last whole line: where the next record goes.
+        let mut whole_len = 0u64;
+        let mut torn = 0u64;
         loop {
             line.clear();
             let n = reader.read_line(&mut line).map_err(io)?;
             if n == 0 {
                 break;
             }
-            ends_with_newline = line.ends_with('\n');
+            if !line.ends_with('\n') {
+                // A torn last line: a write cut short (a crash, a full disk). No commit ever
+                // counted it (a commit ends with its newline, then syncs), so it is cut off,
+                // which needs no disk space, and counted.
+                torn = n as u64;
+                loaded.bad_lines += 1;
+                tracing::warn!(path = %path.display(), bytes = n, "cutting a torn last line off the alarm log");
+                break;
+            }
+            whole_len += n as u64;
             let text = line.trim();
             if text.is_empty() {
                 continue;
@@ -222,24 +263,59 @@ impl AlarmLog {
             }
         }
         drop(reader);
-        if !ends_with_newline {
-            // A torn last line: end it so the next alarm starts on a line of its own.
-            file.write_all(b"\n").map_err(io)?;
+        if torn > 0 {
+            file.set_len(whole_len).map_err(io)?;
             file.sync_data().map_err(io)?;
+            loaded.torn_bytes = torn;
         }
         loaded.recent = recent.into();
+        let (marks, warning) = Marks::open(path);
+        loaded.marks_warning = warning;
+        let next_seq = max_seq.map_or(0, |m| m + 1).max(marks.seq);
+        let incident_floor = marks.incident;
+        let incident_used = loaded.incidents.next_id().max(incident_floor);
         Ok((
             Self {
                 path: path.to_path_buf(),
                 file,
-                next_seq: max_seq.map_or(0, |m| m + 1),
+                next_seq,
+                committed_len: whole_len,
+                dirty: false,
+                pending: Vec::new(),
+                pending_records: 0,
+                lost: 0,
+                marks,
+                incident_floor,
+                incident_used,
             },
             loaded,
         ))
     }
 
-    /// Numbers, writes and syncs the records; when this returns Ok they survive a crash.
+    /// Numbers, writes and syncs the records; when this returns Ok they, and every record an
+    /// earlier failed commit left pending, survive a crash. On an error the records are
+    /// numbered all the same (they may be published) and wait in memory for the next commit
+    /// or [`AlarmLog::flush`].
     pub fn append(&mut self, records: &mut [Record]) -> Result<(), AlarmLogError> {
+        // Reserve the numbers before handing them out (`log_marks`). A marks file that cannot
+        // be written does not hold the records back; the error is reported after the write.
+        let seq_end = self.next_seq + records.len() as u64;
+        let incident_end = records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Incident(i) => Some(i.id + 1),
+                Record::Alarm(_) => None,
+            })
+            .max()
+            .unwrap_or(0);
+        self.incident_used = self.incident_used.max(incident_end);
+        let marked = self
+            .marks
+            .cover(seq_end, incident_end)
+            .map_err(|e| AlarmLogError::Io {
+                path: log_marks::path_for(&self.path).display().to_string(),
+                source: e,
+            });
         let mut buf = Vec::with_capacity(256 * records.len());
         for r in records.iter_mut() {
             // Serialising plain data to a Vec cannot fail.
@@ -261,16 +337,81 @@ impl AlarmLog {
             self.next_seq += 1;
             buf.push(b'\n');
         }
+        if self.pending.len() + buf.len() > MAX_PENDING_BYTES && !self.pending.is_empty() {
+            // Held too long already: these are published but will not be logged.
+            self.lost += records.len() as u64;
+        } else {
+            self.pending.extend_from_slice(&buf);
+            self.pending_records += records.len() as u64;
+        }
+        self.flush()?;
+        marked
+    }
+
+    /// Writes and syncs the records a failed commit left pending. Ok when none is left.
+    pub fn flush(&mut self) -> Result<(), AlarmLogError> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
         let io = |source| AlarmLogError::Io {
             path: self.path.display().to_string(),
             source,
         };
-        self.file.write_all(&buf).map_err(io)?;
-        self.file.sync_data().map_err(io)
+        if self.dirty {
+            self.file.set_len(self.committed_len).map_err(io)?;
+            self.dirty = false;
+        }
+        let written = self
+            .file
+            .write_all(&self.pending)
+            .and_then(|()| self.file.sync_data());
+        match written {
+            Ok(()) => {
+                self.committed_len += self.pending.len() as u64;
+                self.pending.clear();
+                self.pending_records = 0;
+                Ok(())
+            }
+            Err(e) => {
+                // Cut the partial write back off, so the next attempt starts on a whole line;
+                // if even that fails, the next attempt cuts first.
+                self.dirty = self.file.set_len(self.committed_len).is_err();
+                Err(io(e))
+            }
+        }
     }
 
     pub fn next_seq(&self) -> u64 {
         self.next_seq
+    }
+
+    /// Records numbered but not yet on disk.
+    pub fn pending_records(&self) -> u64 {
+        self.pending_records
+    }
+
+    /// Records given up since the log was opened (published, never logged).
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+
+    /// Incident ids below this may have been handed out already (from the marks file): the
+    /// engine numbers new incidents from at least here.
+    pub fn incident_floor(&self) -> u64 {
+        self.incident_floor
+    }
+}
+
+impl Drop for AlarmLog {
+    /// With every record on disk, the marks are set to the numbers used (`Marks::settle`), so
+    /// a clean restart numbers on without a gap; after a failure they keep their reservation.
+    fn drop(&mut self) {
+        if self.pending.is_empty()
+            && !self.dirty
+            && let Err(e) = self.marks.settle(self.next_seq, self.incident_used)
+        {
+            tracing::warn!(error = %e, "alarm log marks not settled; the next start leaves a gap in the numbering");
+        }
     }
 }
 

@@ -143,6 +143,10 @@ pub struct HttpConfig {
     pub header_read_timeout: Duration,
     /// Connections served at once (live streams included); beyond it new ones are closed.
     pub max_connections: usize,
+    /// Serve HTTP on an address other than loopback without a token. Off by default: such a
+    /// bind lets anyone on the network read every alarm and agent, and it is refused at start
+    /// unless this says it is meant.
+    pub allow_public: bool,
 }
 
 impl Default for HttpConfig {
@@ -153,6 +157,7 @@ impl Default for HttpConfig {
             token_file: None,
             header_read_timeout: Duration::from_secs(10),
             max_connections: 256,
+            allow_public: false,
         }
     }
 }
@@ -547,6 +552,20 @@ impl Config {
 
     /// Checks every value; the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        let ip = self.http.listen.ip();
+        if !ip.is_loopback()
+            && self.http.token.is_none()
+            && self.http.token_file.is_none()
+            && !self.http.allow_public
+        {
+            return Err(invalid(
+                "http.listen",
+                format!(
+                    "{} is reachable beyond this machine and no http.token is set: anyone who can reach it reads every alarm, incident and agent (GET needs no token). Bind 127.0.0.1 (and put a proxy with authentication in front), set http.token (or token_file), or set http.allow_public = true if this is meant",
+                    self.http.listen
+                ),
+            ));
+        }
         for (key, list) in [
             ("zenoh.listen", &self.zenoh.listen),
             ("zenoh.connect", &self.zenoh.connect),
@@ -1043,6 +1062,23 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         assert!(e.contains("bind"), "{e}");
         let e = err(&MINIMAL.replace("threshold", "treshold"));
         assert!(e.contains("treshold"), "{e}");
+    }
+
+    #[test]
+    fn a_public_http_bind_needs_a_token_or_says_it_is_meant() {
+        let e = err(&format!("{MINIMAL}\n[http]\nlisten = \"0.0.0.0:9464\"\n"));
+        assert!(
+            e.starts_with("http.listen: 0.0.0.0:9464 is reachable"),
+            "{e}"
+        );
+        assert!(e.contains("http.allow_public = true"), "{e}");
+        for ok in [
+            "listen = \"0.0.0.0:9464\"\ntoken = \"s3cret-token\"",
+            "listen = \"0.0.0.0:9464\"\nallow_public = true",
+            "listen = \"[::1]:9464\"",
+        ] {
+            parse(&format!("{MINIMAL}\n[http]\n{ok}\n")).unwrap();
+        }
     }
 
     #[test]

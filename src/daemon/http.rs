@@ -32,6 +32,8 @@ use super::view::AgentsView;
 #[derive(Clone)]
 pub struct AppState {
     pub ready: Arc<AtomicBool>,
+    /// Whether the alarm log is written: not ready while it cannot be (a full disk).
+    pub log_health: Arc<super::alarm_writer::LogHealth>,
     pub registry: Arc<Registry>,
     pub metrics: Metrics,
     pub view: Arc<AgentsView>,
@@ -74,14 +76,20 @@ async fn livez() -> &'static str {
 }
 
 async fn readyz(State(s): State<AppState>) -> Response {
-    if s.ready.load(Ordering::SeqCst) {
-        (StatusCode::OK, Json(json!({ "ready": true }))).into_response()
-    } else {
-        (
+    if !s.ready.load(Ordering::SeqCst) {
+        return (
             StatusCode::SERVICE_UNAVAILABLE,
-            Json(json!({ "ready": false })),
+            Json(json!({ "ready": false, "reason": "starting or stopping" })),
         )
-            .into_response()
+            .into_response();
+    }
+    match s.log_health.problem() {
+        None => (StatusCode::OK, Json(json!({ "ready": true }))).into_response(),
+        Some(reason) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(json!({ "ready": false, "reason": reason })),
+        )
+            .into_response(),
     }
 }
 
@@ -348,8 +356,7 @@ fn authorize(s: &AppState, headers: &HeaderMap) -> Result<(), Response> {
     let given = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .map(str::trim);
+        .and_then(bearer);
     match given {
         Some(g) if constant_time_eq(g.as_bytes(), token.as_bytes()) => Ok(()),
         _ => Err((
@@ -359,6 +366,13 @@ fn authorize(s: &AppState, headers: &HeaderMap) -> Result<(), Response> {
         )
             .into_response()),
     }
+}
+
+/// The credentials of a `Bearer` authorization: HTTP's scheme names are case-insensitive
+/// (RFC 9110, 11.1), so `bearer` and `BEARER` are the same scheme.
+fn bearer(value: &str) -> Option<&str> {
+    let (scheme, rest) = value.trim_start().split_once(' ')?;
+    scheme.eq_ignore_ascii_case("bearer").then(|| rest.trim())
 }
 
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
@@ -423,5 +437,24 @@ async fn resolve_incident(
             format!("incident {id} is no longer open"),
         ),
         None => error(StatusCode::SERVICE_UNAVAILABLE, "the daemon is stopping"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::bearer;
+
+    #[test]
+    fn the_bearer_scheme_is_case_insensitive_and_other_schemes_are_not_bearer() {
+        for v in [
+            "Bearer s3cret-token",
+            "bearer s3cret-token",
+            "BEARER   s3cret-token ",
+        ] {
+            assert_eq!(bearer(v), Some("s3cret-token"), "{v}");
+        }
+        assert_eq!(bearer("Basic czNjcmV0"), None);
+        assert_eq!(bearer("Bearer"), None);
+        assert_eq!(bearer("Bearers s3cret-token"), None);
     }
 }

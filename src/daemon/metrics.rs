@@ -136,7 +136,15 @@ const HELP: &[(&str, &str)] = &[
     ),
     (
         "envdrift_alarm_log_errors",
-        "Alarms that could not be written or synced to the alarm log",
+        "Failed writes or syncs of the alarm log (a full disk, say); each is cut back to the last whole commit and retried, its records waiting in memory (envdrift_alarm_log_pending)",
+    ),
+    (
+        "envdrift_alarm_log_pending",
+        "Records published but not yet written to the alarm log, waiting for a failed log to be writable again",
+    ),
+    (
+        "envdrift_alarm_log_lost",
+        "Records published that never reached the alarm log: beyond the 64 MiB held while it could not be written, or still held when the daemon stopped",
     ),
     (
         "envdrift_alarm_log_commits",
@@ -255,6 +263,8 @@ pub struct Metrics {
     pub up: Gauge,
     pub reloads: Family<ReloadResult, Counter>,
     pub alarm_log_errors: Counter,
+    pub alarm_log_pending: Gauge,
+    pub alarm_log_lost: Counter,
     pub alarm_log_commits: Counter,
     pub alarm_queue_full: Counter,
     pub alarm_log_commit_seconds: Seconds,
@@ -362,6 +372,16 @@ impl Metrics {
             "envdrift_alarm_log_errors",
             help("envdrift_alarm_log_errors"),
             m.alarm_log_errors.clone(),
+        );
+        r.register(
+            "envdrift_alarm_log_pending",
+            help("envdrift_alarm_log_pending"),
+            m.alarm_log_pending.clone(),
+        );
+        r.register(
+            "envdrift_alarm_log_lost",
+            help("envdrift_alarm_log_lost"),
+            m.alarm_log_lost.clone(),
         );
         for (name, h) in [
             (

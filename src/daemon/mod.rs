@@ -28,6 +28,7 @@ mod http_server;
 pub mod incidents;
 pub mod ingest;
 pub mod join;
+pub mod log_marks;
 pub mod metrics;
 pub mod monitor_def;
 pub mod outlet;
@@ -99,12 +100,27 @@ pub struct Daemon {
     budget_task: tokio::task::JoinHandle<()>,
 }
 
+/// A write beyond a file-size limit (RLIMIT_FSIZE, systemd's `LimitFSIZE=`) raises SIGXFSZ,
+/// whose default action ends the process; ignored, the write fails with EFBIG instead, which
+/// the alarm log handles as it handles a full disk (cut back, retried, not ready meanwhile).
+fn ignore_file_size_signal() {
+    // SAFETY: setting a signal's disposition to SIG_IGN installs no handler code, so it cannot
+    // race with or run anything; the call only changes the process's disposition table.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
+}
+
 impl Daemon {
     /// Loads models, opens the alarm log and the Zenoh session, binds HTTP, and reports ready
     /// (to `/readyz` and systemd) only once all of that has worked.
     pub async fn start(config: Config) -> Result<Self, DaemonError> {
+        ignore_file_size_signal();
         let (metrics, registry) = Metrics::new();
         let token = config.token()?.map(Arc::<str>::from);
+        if !config.http.listen.ip().is_loopback() {
+            tracing::warn!(listen = %config.http.listen, token = token.is_some(), "HTTP is served beyond this machine: every GET endpoint (alarms, incidents, agents, metrics) answers anyone who can reach it; only the state-changing ones need the token");
+        }
         let monitor_cfgs = config.monitors.clone();
         let monitors = tokio::task::spawn_blocking(move || monitor_def::load_all(&monitor_cfgs))
             .await
@@ -126,10 +142,14 @@ impl Daemon {
             source,
         })?;
         let (log, loaded) = AlarmLog::open(&config.alarms.log, config.alarms.memory)?;
-        tracing::info!(path = %config.alarms.log.display(), alarms = loaded.total, unreadable_lines = loaded.bad_lines, "alarm log opened");
+        tracing::info!(path = %config.alarms.log.display(), alarms = loaded.total, unreadable_lines = loaded.bad_lines, torn_bytes_cut = loaded.torn_bytes, next_seq = log.next_seq(), "alarm log opened");
+        if let Some(w) = &loaded.marks_warning {
+            tracing::warn!("alarm log marks: {w}");
+        }
         let store = Arc::new(AlarmStore::new(loaded.recent, config.alarms.memory));
         let open_incidents = loaded.incidents.open();
-        let next_incident = loaded.incidents.next_id();
+        // Ids an earlier run handed out but could not log (the marks file) are not reused.
+        let next_incident = loaded.incidents.next_id().max(log.incident_floor());
         tracing::info!(
             records = loaded.incident_records,
             open = open_incidents.len(),
@@ -160,6 +180,7 @@ impl Daemon {
         };
         let fleet = membership.as_ref().map(|m| Arc::clone(&m.fleet));
         let (alarm_tx, alarm_rx) = mpsc::sync_channel::<alarm_writer::Queued>(alarm_writer::QUEUE);
+        let log_health = Arc::new(alarm_writer::LogHealth::default());
         let writer = {
             let outlets = outlet::Outlets {
                 session: session.clone(),
@@ -170,9 +191,12 @@ impl Daemon {
                 metrics: metrics.clone(),
             };
             let metrics = metrics.clone();
+            let health = Arc::clone(&log_health);
             std::thread::Builder::new()
                 .name("envdrift-alarms".into())
-                .spawn(move || alarm_writer::run(alarm_rx, log, |r| outlets.deliver(r), &metrics))
+                .spawn(move || {
+                    alarm_writer::run(alarm_rx, log, |r| outlets.deliver(r), &metrics, &health)
+                })
                 .map_err(|e| DaemonError::Internal(e.to_string()))?
         };
 
@@ -234,6 +258,7 @@ impl Daemon {
         ));
         let app = http::router(http::AppState {
             ready: Arc::clone(&ready),
+            log_health,
             registry: Arc::new(registry),
             metrics: metrics.clone(),
             view: Arc::clone(&view),
