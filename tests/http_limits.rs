@@ -199,6 +199,108 @@ async fn connections_beyond_the_cap_are_refused_and_livez_answers_once_the_junk_
     r.daemon.shutdown().await.unwrap();
 }
 
+/// Slow-header clients that hold every slot of the main listener and reconnect as soon as
+/// they are closed, while a prober asks the probe listener (`http.probe_listen`) for
+/// `/livez` and `/readyz`: every probe is answered (counts only, no timing).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn probes_are_answered_on_their_own_listener_whatever_holds_the_main_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let zport = free_port();
+    let monitors = r#"
+[[monitor]]
+name = "reward"
+avg_reward = { window = 10, mu = 0.0, sigma = 1.0 }
+detector = { kind = "page-hinkley" }
+"#;
+    let text = common::config_text(zport, dir.path(), 4, None, monitors).replace(
+        "listen = \"127.0.0.1:0\"",
+        "listen = \"127.0.0.1:0\"\nheader_read_timeout = \"10s\"\nmax_connections = 8\nprobe_listen = \"127.0.0.1:0\"",
+    );
+    let daemon = Daemon::start(parse(&text, None)).await.unwrap();
+    let (addr, probe) = (daemon.http_addr(), daemon.probe_addr().unwrap());
+    assert_ne!(addr, probe);
+
+    // 1,000 reconnecting slow-header clients against 8 slots (file descriptors for them: the
+    // soft limit raised to the hard one, at most 8192).
+    raise_open_files(8192);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flooders: Vec<_> = (0..4)
+        .map(|_| {
+            let stop = std::sync::Arc::clone(&stop);
+            std::thread::spawn(move || {
+                let mut held: Vec<TcpStream> = Vec::new();
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    // Keep the ones the server has not closed; reconnect the rest.
+                    held.retain_mut(|s| {
+                        let mut b = [0u8; 256];
+                        matches!(s.read(&mut b), Err(e) if e.kind() == ErrorKind::WouldBlock)
+                    });
+                    while held.len() < 250 {
+                        match TcpStream::connect(addr) {
+                            Ok(mut s) => {
+                                let _ = s.write_all(b"GET /livez HTTP/1.1\r\nHost: e\r\nX-Slow: ");
+                                let _ = s.set_nonblocking(true);
+                                held.push(s);
+                            }
+                            Err(_) => break,
+                        }
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            })
+        })
+        .collect();
+    // The main listener is full: its /livez goes unanswered at least once.
+    wait_until("the main listener at its cap", || {
+        try_get(addr, "/livez").is_none()
+    });
+    let mut answered = 0;
+    for i in 0..200 {
+        let path = if i % 2 == 0 { "/livez" } else { "/readyz" };
+        if let Some((200, _)) = try_get(probe, path) {
+            answered += 1;
+        }
+    }
+    // The probe listener serves nothing else.
+    assert_eq!(try_get(probe, "/agents").map(|(s, _)| s), Some(404));
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for f in flooders {
+        f.join().unwrap();
+    }
+    // At least 99% (the issue's bar); on loopback it is every one.
+    assert!(answered >= 198, "{answered} of 200 probes answered");
+    assert!(
+        sample(
+            probe_metrics_addr(&daemon),
+            "envdrift_http_connections_rejected_total"
+        ) >= 1.0
+    );
+    daemon.shutdown().await.unwrap();
+}
+
+fn raise_open_files(want: u64) {
+    let mut l = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit/setrlimit read and write the rlimit struct given, nothing else.
+    unsafe {
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut l) == 0 && l.rlim_cur < want as libc::rlim_t {
+            l.rlim_cur = l.rlim_max.min(want as libc::rlim_t);
+            libc::setrlimit(libc::RLIMIT_NOFILE, &l);
+        }
+    }
+}
+
+/// `/metrics` is on the main listener; once the flood stops it answers again.
+fn probe_metrics_addr(daemon: &Daemon) -> SocketAddr {
+    let addr = daemon.http_addr();
+    wait_until("the main listener answers again", || {
+        try_get(addr, "/livez").is_some()
+    });
+    addr
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_idle_kept_alive_connection_is_closed_after_the_timeout() {
     let r = start("1s", 64).await;

@@ -147,6 +147,10 @@ pub struct HttpConfig {
     /// bind lets anyone on the network read every alarm and agent, and it is refused at start
     /// unless this says it is meant.
     pub allow_public: bool,
+    /// A second listener for `/livez` and `/readyz` only, with connection slots of its own
+    /// (`http_server::PROBE_CONNECTIONS`), so a liveness probe is answered however many
+    /// clients hold the main listener's `max_connections`.
+    pub probe_listen: Option<SocketAddr>,
 }
 
 impl Default for HttpConfig {
@@ -158,6 +162,7 @@ impl Default for HttpConfig {
             header_read_timeout: Duration::from_secs(10),
             max_connections: 256,
             allow_public: false,
+            probe_listen: None,
         }
     }
 }
@@ -426,6 +431,8 @@ const OVERRIDES: &[(&str, &str, &str, Kind)] = &[
         Kind::Str,
     ),
     ("HTTP_MAX_CONNECTIONS", "http", "max_connections", Kind::Int),
+    ("HTTP_ALLOW_PUBLIC", "http", "allow_public", Kind::Bool),
+    ("HTTP_PROBE_LISTEN", "http", "probe_listen", Kind::Str),
     ("ALARMS_LOG", "alarms", "log", Kind::Str),
     ("ALARMS_MEMORY", "alarms", "memory", Kind::Int),
     ("LIMITS_MAX_AGENTS", "limits", "max_agents", Kind::Int),
@@ -564,6 +571,15 @@ impl Config {
                     "{} is reachable beyond this machine and no http.token is set: anyone who can reach it reads every alarm, incident and agent (GET needs no token). Bind 127.0.0.1 (and put a proxy with authentication in front), set http.token (or token_file), or set http.allow_public = true if this is meant",
                     self.http.listen
                 ),
+            ));
+        }
+        if let Some(p) = self.http.probe_listen
+            && p.port() != 0
+            && p == self.http.listen
+        {
+            return Err(invalid(
+                "http.probe_listen",
+                format!("{p} is http.listen itself; give the probes an address of their own"),
             ));
         }
         for (key, list) in [
@@ -1079,6 +1095,19 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
         ] {
             parse(&format!("{MINIMAL}\n[http]\n{ok}\n")).unwrap();
         }
+        // The probe listener needs an address of its own.
+        let e = err(&format!(
+            "{MINIMAL}\n[http]\nlisten = \"127.0.0.1:9464\"\nprobe_listen = \"127.0.0.1:9464\"\n"
+        ));
+        assert!(
+            e.starts_with("http.probe_listen: 127.0.0.1:9464 is http.listen"),
+            "{e}"
+        );
+        let c = parse(&format!(
+            "{MINIMAL}\n[http]\nprobe_listen = \"127.0.0.1:9463\"\n"
+        ))
+        .unwrap();
+        assert_eq!(c.http.probe_listen.unwrap().port(), 9463);
     }
 
     #[test]

@@ -67,6 +67,15 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
 }
 
+/// The probe listener's routes (`http.probe_listen`): liveness and readiness, nothing else, so
+/// its few connection slots are only ever held by probes.
+pub fn probe_router(state: AppState) -> Router {
+    Router::new()
+        .route("/livez", get(livez))
+        .route("/readyz", get(readyz))
+        .with_state(state)
+}
+
 fn error(status: StatusCode, message: impl Into<String>) -> Response {
     (status, Json(json!({ "error": message.into() }))).into_response()
 }

@@ -28,6 +28,14 @@ use super::metrics::HttpConnections;
 /// `max_connections` x 64 KiB. A longer head is answered 431 and the connection closed.
 const MAX_BUF: usize = 64 * 1024;
 
+/// Connection slots of the probe listener (`http.probe_listen`): a probe is one short request,
+/// so a handful answers any number of probers that are not hostile.
+pub const PROBE_CONNECTIONS: usize = 16;
+
+/// The probe listener's header read timeout: a probe sends its request at once, and a slot
+/// held by anything slower is freed within this.
+pub const PROBE_HEADER_TIMEOUT: Duration = Duration::from_secs(2);
+
 /// Serves `app` on `listener` until `stop` turns true (or its sender is gone); then accepts no
 /// more, lets each connection finish its request in flight and closes the idle ones, and
 /// returns once every connection has ended.

@@ -207,6 +207,18 @@ const HELP: &[(&str, &str)] = &[
         "HTTP connections closed because no complete request head came within http.header_read_timeout (half-sent requests and idle keep-alive connections)",
     ),
     (
+        "envdrift_http_probe_connections",
+        "Connections open now on the probe listener (http.probe_listen; /livez and /readyz only)",
+    ),
+    (
+        "envdrift_http_probe_connections_rejected",
+        "Probe-listener connections closed at once because all of its 16 slots were held",
+    ),
+    (
+        "envdrift_http_probe_connections_timed_out",
+        "Probe-listener connections closed because no complete request head came within 2 s",
+    ),
+    (
         "envdrift_checkpoint_writes",
         "Checkpoints of the detectors' state, by result (ok, failed, skipped: the previous one was still being written)",
     ),
@@ -278,6 +290,8 @@ pub struct Metrics {
     pub fleet_skipped: Counter,
     pub fleet_released: Counter,
     pub http: HttpConnections,
+    /// The same for the probe listener (`http.probe_listen`).
+    pub probe: HttpConnections,
     pub checkpoint_writes: Family<CheckpointResult, Counter>,
     pub checkpoint_last_bytes: Gauge,
     pub checkpoint_last_write_seconds: FloatGauge,
@@ -448,6 +462,21 @@ impl Metrics {
             "envdrift_http_connections_timed_out",
             help("envdrift_http_connections_timed_out"),
             m.http.timed_out.clone(),
+        );
+        r.register(
+            "envdrift_http_probe_connections",
+            help("envdrift_http_probe_connections"),
+            m.probe.open.clone(),
+        );
+        r.register(
+            "envdrift_http_probe_connections_rejected",
+            help("envdrift_http_probe_connections_rejected"),
+            m.probe.rejected.clone(),
+        );
+        r.register(
+            "envdrift_http_probe_connections_timed_out",
+            help("envdrift_http_probe_connections_timed_out"),
+            m.probe.timed_out.clone(),
         );
         r.register(
             "envdrift_checkpoint_writes",

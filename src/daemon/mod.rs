@@ -85,6 +85,8 @@ pub enum DaemonError {
 /// process; call `shutdown` to drain queues and flush the alarm log.
 pub struct Daemon {
     http_addr: SocketAddr,
+    probe_addr: Option<SocketAddr>,
+    probe_task: Option<tokio::task::JoinHandle<()>>,
     view: Arc<AgentsView>,
     control: Arc<Control>,
     ready: Arc<AtomicBool>,
@@ -141,6 +143,19 @@ impl Daemon {
             addr: config.http.listen,
             source,
         })?;
+        let probe_listener = match config.http.probe_listen {
+            Some(addr) => {
+                let l = tokio::net::TcpListener::bind(addr)
+                    .await
+                    .map_err(|source| DaemonError::Http { addr, source })?;
+                let bound = l
+                    .local_addr()
+                    .map_err(|source| DaemonError::Http { addr, source })?;
+                Some((l, bound))
+            }
+            None => None,
+        };
+        let probe_addr = probe_listener.as_ref().map(|(_, a)| *a);
         let (log, loaded) = AlarmLog::open(&config.alarms.log, config.alarms.memory)?;
         tracing::info!(path = %config.alarms.log.display(), alarms = loaded.total, unreadable_lines = loaded.bad_lines, torn_bytes_cut = loaded.torn_bytes, next_seq = log.next_seq(), "alarm log opened");
         if let Some(w) = &loaded.marks_warning {
@@ -256,7 +271,7 @@ impl Daemon {
             Arc::clone(&budgets),
             stop_rx.clone(),
         ));
-        let app = http::router(http::AppState {
+        let state = http::AppState {
             ready: Arc::clone(&ready),
             log_health,
             registry: Arc::new(registry),
@@ -270,7 +285,22 @@ impl Daemon {
             control: Arc::clone(&control),
             stopping: stop_rx.clone(),
             fleet: fleet.clone(),
+        };
+        // The probes' own listener first: it shares the state, not the main one's slots.
+        let probe_task = probe_listener.map(|(listener, addr)| {
+            let app = http::probe_router(state.clone());
+            let limits = config::HttpConfig {
+                header_read_timeout: http_server::PROBE_HEADER_TIMEOUT,
+                max_connections: http_server::PROBE_CONNECTIONS,
+                ..config.http.clone()
+            };
+            let (connections, stop_rx) = (metrics.probe.clone(), stop_rx.clone());
+            tracing::info!(%addr, "http probe listener (/livez, /readyz) listening");
+            tokio::spawn(async move {
+                http_server::serve(listener, app, &limits, connections, stop_rx).await;
+            })
         });
+        let app = http::router(state);
         let http_task = {
             let (limits, connections) = (config.http.clone(), metrics.http.clone());
             tokio::spawn(async move {
@@ -285,6 +315,8 @@ impl Daemon {
         tracing::info!("ready");
         Ok(Self {
             http_addr,
+            probe_addr,
+            probe_task,
             view,
             control,
             ready,
@@ -304,6 +336,11 @@ impl Daemon {
     /// The bound HTTP address (useful with port 0).
     pub fn http_addr(&self) -> SocketAddr {
         self.http_addr
+    }
+
+    /// The probe listener's bound address, when `http.probe_listen` is set.
+    pub fn probe_addr(&self) -> Option<SocketAddr> {
+        self.probe_addr
     }
 
     pub fn control(&self) -> Arc<Control> {
@@ -355,6 +392,13 @@ impl Daemon {
             .is_err()
         {
             tracing::warn!("http server did not stop within 10 s");
+        }
+        if let Some(t) = self.probe_task
+            && tokio::time::timeout(Duration::from_secs(10), t)
+                .await
+                .is_err()
+        {
+            tracing::warn!("http probe listener did not stop within 10 s");
         }
         if let Err(e) = self.session.close().await {
             tracing::warn!(error = %e, "closing the zenoh session failed");
