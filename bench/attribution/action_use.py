@@ -5,7 +5,8 @@ A single-dimension drift changes what one action dimension does; it shows in the
 the steps where the policy uses that dimension. For each recorded set (record.py --set
 attribution --drift NAME) this prints, over the production runs' drifted parts (steps
 drift_at..end), each action dimension's mean |a_j| and, for LunarLander, the share of steps on
-which each engine fires (main: a0 > 0, throttle (a0 + 1) / 2; side: |a1| > 0.5, throttle |a1|),
+which each engine fires (main: a0 > 0, throttle (a0 + 1) / 2; side: |a1| > 0.5, throttle |a1|;
+and at |a1| <= 0.625, where 0.8 of the impulse is less than any undrifted side firing gives),
 and the mean squared error the drift puts on the action label where the engine fires, if
 the GP inferred the action exactly from the state change (Reacher: the torque is 0.75 a_j, so
 (0.25 a_j)^2; LunarLander: the impulse is 0.8 of the throttle's, which a throttle 0.8 as large
@@ -46,9 +47,9 @@ def label_error(env, drift, a):
 
 
 def main():
-    print("| set | steps | mean abs(a0) | mean abs(a1) | main fires | side fires | drifted "
-          "dimension's label error per step (where it fires: mean) |")
-    print("|---|---:|---:|---:|---:|---:|---|")
+    print("| set | steps | mean abs(a0) | mean abs(a1) | main fires | side fires | side fires "
+          "at most 0.625 | drifted dimension's label error per step (where it fires: mean) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---|")
     for d in map(Path, sys.argv[1:]):
         man = json.loads((d / "manifest.json").read_text())
         if "drift_name" not in man:
@@ -57,6 +58,7 @@ def main():
         n = 0
         absa = [0.0, 0.0]
         fires = [0, 0]
+        weak_side = 0  # side firings with 0.8 |a1| <= 0.5: weaker than any undrifted firing
         err, err_n = 0.0, 0
         for entry in man["models"]:
             for rel in entry["production"]:
@@ -70,13 +72,15 @@ def main():
                         absa[1] += abs(a[1])
                         fires[0] += a[0] > 0
                         fires[1] += abs(a[1]) > 0.5
+                        weak_side += 0.5 < abs(a[1]) <= 0.625
                         e = label_error(env, drift, a)
                         err += e
                         if env == "reacher" or (drift == "main-engine" and a[0] > 0) or (
                                 drift == "side-engine" and abs(a[1]) > 0.5):
                             err_n += 1
         lander = env == "lunar-lander"
-        fire = (f"{fires[0] / n:.3f} | {fires[1] / n:.3f}" if lander else "- | -")
+        fire = (f"{fires[0] / n:.3f} | {fires[1] / n:.3f} | {weak_side / n:.3f}" if lander
+                else "- | - | -")
         print(f"| {d.name} | {n} | {absa[0] / n:.4f} | {absa[1] / n:.4f} | {fire} | "
               f"{err / n:.5f} ({err / max(err_n, 1):.5f}) |")
 
