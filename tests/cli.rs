@@ -93,6 +93,58 @@ fn replay_avg_reward_detects_a_reward_drop_after_the_drift() {
     assert_eq!(lines[1], ",0,,,0");
     assert!(lines[20].starts_with(",19,"));
     assert!(!lines[20].ends_with(",,0"));
+
+    // With the drift step known: false alarms and delay, as eval counts them.
+    let drift = |at: &str, json: bool| {
+        let mut args = vec![
+            "replay",
+            "--monitor",
+            "avg-reward",
+            "--window",
+            "20",
+            "--reference",
+            reference.to_str().unwrap(),
+            "--data",
+            production.to_str().unwrap(),
+            "--detector",
+            "page-hinkley",
+            "--drift-at",
+            at,
+        ];
+        if json {
+            args.push("--json");
+        }
+        envdrift(&args)
+    };
+    let out = drift("1000", true);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    let d = &r["drift"];
+    assert_eq!(d["drift_at"], 1000);
+    let row = &d["agents"][0];
+    let before = alarms
+        .iter()
+        .filter(|a| a["step"].as_u64().unwrap() < 1000)
+        .count();
+    assert_eq!(row["false_alarms"], before as u64, "{d}");
+    assert_eq!(row["delay"], first - 1000, "{d}");
+    assert_eq!(row["penalised_delay"], row["delay"]);
+    let text = stdout(&drift("1000", false));
+    assert!(
+        text.contains(&format!(
+            "drift at step 1000: {before} false alarms before it, delay {} steps",
+            first - 1000
+        )),
+        "{text}"
+    );
+    // A drift step beyond the data is an error naming both numbers.
+    let out = drift("5000", false);
+    assert!(!out.status.success());
+    let e = stderr(&out);
+    assert!(
+        e.contains("--drift-at 5000") && e.contains("2000 steps"),
+        "{e}"
+    );
 }
 
 /// A drift in the second of two action dimensions: every alarm `replay` reports names it
@@ -320,6 +372,10 @@ fn replay_and_serve_give_avg_reward_the_same_model_id() {
         .unwrap();
         let out = envdrift(&["serve", "--check", "--config", config.to_str().unwrap()]);
         assert!(out.status.success(), "{}", stderr(&out));
+        // Logs to a pipe are plain text: no colour codes for a file or journald to keep.
+        let log = stderr(&out);
+        assert!(log.contains(" INFO "), "{log}");
+        assert!(!log.contains('\u{1b}'), "colour codes in {log:?}");
         // "monitor reward: avg-reward-10 model <id> from ..."
         let text = stdout(&out);
         let id = text

@@ -74,6 +74,11 @@ pub struct Args {
     /// Print a JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// The step the data is known to drift at (each agent's, counted from its first row):
+    /// also report, per agent, the false alarms before it and the delay of the first alarm at
+    /// or after it, as `eval` counts them.
+    #[arg(long)]
+    pub drift_at: Option<u64>,
 }
 
 #[derive(Serialize)]
@@ -93,6 +98,55 @@ struct Report {
     held: u64,
     /// The alarms grouped as the daemon groups them: one incident per drift.
     incidents: Vec<IncidentRow>,
+    /// With `--drift-at`: false alarms and delay per agent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    drift: Option<DriftReport>,
+}
+
+#[derive(Serialize)]
+struct DriftReport {
+    drift_at: u64,
+    agents: Vec<DriftRow>,
+}
+
+/// One agent's outcome against a known drift step, as `eval` counts it.
+#[derive(Serialize)]
+struct DriftRow {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    agent: Option<String>,
+    steps: u64,
+    /// Alarms before the drift.
+    false_alarms: u64,
+    /// The first alarm at or after the drift minus the drift step; null when none came.
+    delay: Option<u64>,
+    /// The delay as the paper's protocol charges it: `MISSED_DELAY` (4000) when none came.
+    penalised_delay: u64,
+}
+
+/// Each agent's false alarms and delay against a drift at `drift_at`.
+fn drift_report(
+    drift_at: u64,
+    alarms: &[AlarmRow],
+    steps: impl Iterator<Item = (Option<String>, u64)>,
+) -> DriftReport {
+    let agents = steps
+        .map(|(agent, steps)| {
+            let at: Vec<u64> = alarms
+                .iter()
+                .filter(|a| a.agent == agent)
+                .map(|a| a.step)
+                .collect();
+            let o = envdrift::eval::run_outcome(&at, drift_at, envdrift::eval::MISSED_DELAY);
+            DriftRow {
+                agent,
+                steps,
+                false_alarms: o.false_alarms,
+                delay: o.detected.then_some(o.delay),
+                penalised_delay: o.delay,
+            }
+        })
+        .collect();
+    DriftReport { drift_at, agents }
 }
 
 #[derive(Serialize)]
@@ -281,6 +335,26 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             });
         }
     }
+    if let Some(d) = args.drift_at
+        && pipelines.values().all(|(p, _)| p.steps() <= d)
+    {
+        bail!(
+            "--drift-at {d}: no agent's run in {} is longer than that ({} steps at most)",
+            args.data.display(),
+            pipelines
+                .values()
+                .map(|(p, _)| p.steps())
+                .max()
+                .unwrap_or(0)
+        );
+    }
+    let drift = args.drift_at.map(|d| {
+        drift_report(
+            d,
+            &alarms,
+            pipelines.iter().map(|(a, (p, _))| (a.clone(), p.steps())),
+        )
+    });
     let report = Report {
         model_id: model.id.clone(),
         monitor: model.kind().name(),
@@ -296,6 +370,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         held: pipelines.values().map(|(p, _)| p.held()).sum(),
         alarms,
         incidents,
+        drift,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -327,6 +402,28 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     "incident {who}steps {}..={} ({} alarms), open at the end",
                     i.first_step, i.last_step, i.alarms
                 ),
+            }
+        }
+        if let Some(d) = &report.drift {
+            for r in &d.agents {
+                let who = r
+                    .agent
+                    .as_deref()
+                    .map_or(String::new(), |a| format!("agent {a}: "));
+                let after = match r.delay {
+                    _ if r.steps <= d.drift_at => {
+                        format!("its {} steps end before the drift", r.steps)
+                    }
+                    Some(delay) => format!("delay {delay} steps"),
+                    None => format!(
+                        "no alarm after it (the paper's protocol charges {})",
+                        r.penalised_delay
+                    ),
+                };
+                println!(
+                    "{who}drift at step {}: {} false alarms before it, {after}",
+                    d.drift_at, r.false_alarms
+                );
             }
         }
         eprintln!(

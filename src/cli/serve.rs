@@ -1,3 +1,4 @@
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -76,5 +77,30 @@ pub(crate) fn init_logging() {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(colour(std::io::stderr().is_terminal(), |k| {
+            std::env::var_os(k)
+        }))
         .try_init();
+}
+
+/// Colour codes only on a terminal: a file, a pipe or journald would store them as
+/// `^[[32m` noise. `NO_COLOR` (any value, the common convention) turns them off on a terminal
+/// too.
+fn colour(terminal: bool, var: impl Fn(&str) -> Option<std::ffi::OsString>) -> bool {
+    terminal && var("NO_COLOR").is_none_or(|v| v.is_empty())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::colour;
+
+    #[test]
+    fn colour_only_on_a_terminal_and_never_with_no_color() {
+        let none = |_: &str| None;
+        assert!(!colour(false, none), "a file, pipe or journald");
+        assert!(colour(true, none));
+        assert!(!colour(true, |k: &str| (k == "NO_COLOR").then(|| "1".into())));
+        // An empty NO_COLOR is unset, by the convention.
+        assert!(colour(true, |_: &str| Some("".into())));
+    }
 }
