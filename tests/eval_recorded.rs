@@ -146,6 +146,13 @@ fn a_recorded_set_gives_the_tables_and_the_report() {
                         assert_eq!(a["runs"], m["detected_runs"], "{m}");
                         assert_eq!(a["drifted_output"], "action[0]", "{a}");
                         assert_eq!(a["top_is_drifted"], a["runs"], "{a}");
+                        // A trained model has held-out errors: the rise is reported too,
+                        // for mse scores (the robust variant scores ssr: none).
+                        if v["variant"]["name"] == "robust" {
+                            assert_eq!(a["top_rises"], serde_json::json!([]), "{a}");
+                        } else {
+                            assert_eq!(a["rise_is_drifted"], a["runs"], "{a}");
+                        }
                     }
                     1 => assert!(a["top_is_drifted"].is_null(), "{a}"),
                     _ => assert!(a.is_null(), "{m}"),

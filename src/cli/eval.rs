@@ -265,10 +265,13 @@ fn print_tables(r: &EvalReport) {
                     .iter()
                     .map(|(n, c)| format!("{n} {c}"))
                     .collect();
-                let drifted = match (&a.drifted_output, a.top_is_drifted) {
+                let mut drifted = match (&a.drifted_output, a.top_is_drifted) {
                     (Some(d), Some(hits)) => format!("; drifted {d}: {hits} of {}", a.runs),
                     _ => String::new(),
                 };
+                if let (Some(d), Some(hits)) = (&a.drifted_output, a.rise_is_drifted) {
+                    drifted.push_str(&format!(", by rise {hits} of {} name {d}", a.runs));
+                }
                 println!(
                     "  {:<14} top output of {} detected runs: {}{drifted}",
                     m.method,

@@ -73,6 +73,9 @@ impl Alarm {
 }
 
 /// What the alarm writer logs, then publishes: an alarm, or an incident opening or resolving.
+// An incident holds two attributions, so it is the larger variant; records are made a few per
+// alarm, never per step, so boxing it would buy nothing but an allocation.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Record {
     Alarm(Alarm),
@@ -688,6 +691,11 @@ mod tests {
                 name: "obs[0]".into(),
                 share: 1.0,
             }],
+            rise: vec![crate::monitor::Share {
+                name: "action[1]".into(),
+                share: 1.0,
+            }],
+            top_rise: Some("action[1]".into()),
         };
         let mut batch = vec![Record::Alarm(Alarm {
             attribution: Some(attribution.clone()),

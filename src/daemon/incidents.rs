@@ -617,6 +617,8 @@ mod tests {
             }],
             top_input: None,
             inputs: Vec::new(),
+            rise: Vec::new(),
+            top_rise: None,
         }
     }
 

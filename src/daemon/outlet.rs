@@ -13,6 +13,9 @@ use super::incidents::{Incident, IncidentState, IncidentStore};
 use super::metrics::Metrics;
 
 /// One event of the SSE stream: `event: alarm` or `event: incident`, `id: <seq>`.
+// The incident variant is the larger (two attributions); events are a few per alarm, held in
+// an `Arc` by the broadcast channel, so boxing would buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Live {
     Alarm(Alarm),

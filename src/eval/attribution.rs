@@ -32,6 +32,12 @@ pub struct AttributionSummary {
     pub drifted_output: Option<String>,
     /// Runs whose top output is [`AttributionSummary::drifted_output`].
     pub top_is_drifted: Option<usize>,
+    /// How often each output's error rose most against its own undrifted level
+    /// ([`Attribution::rise`]), by name, in the order of the outputs (empty when the
+    /// attributions have no rise).
+    pub top_rises: Vec<(String, usize)>,
+    /// Runs whose top rise is the drifted output.
+    pub rise_is_drifted: Option<usize>,
 }
 
 /// How many top inputs a summary lists.
@@ -42,6 +48,12 @@ impl AttributionSummary {
     pub fn accuracy(&self) -> Option<f64> {
         let hits = self.top_is_drifted?;
         (self.runs > 0).then(|| hits as f64 / self.runs as f64)
+    }
+
+    /// The fraction of runs whose top rise is the drifted output.
+    pub fn rise_accuracy(&self) -> Option<f64> {
+        let hits = self.rise_is_drifted?;
+        (self.runs > 0 && !self.top_rises.is_empty()).then(|| hits as f64 / self.runs as f64)
     }
 }
 
@@ -137,6 +149,27 @@ pub fn summarize(
     let top_is_drifted = drifted_output
         .as_ref()
         .map(|d| attributions.iter().filter(|a| a.top_output == *d).count());
+    let with_rise = attributions.iter().any(|a| a.top_rise.is_some());
+    let top_rises = if with_rise {
+        names
+            .iter()
+            .map(|name| {
+                let c = attributions
+                    .iter()
+                    .filter(|a| a.top_rise.as_deref() == Some(name.as_str()))
+                    .count();
+                (name.clone(), c)
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let rise_is_drifted = drifted_output.as_ref().filter(|_| with_rise).map(|d| {
+        attributions
+            .iter()
+            .filter(|a| a.top_rise.as_deref() == Some(d.as_str()))
+            .count()
+    });
     AttributionSummary {
         runs: n,
         top_outputs,
@@ -144,6 +177,8 @@ pub fn summarize(
         top_inputs,
         drifted_output,
         top_is_drifted,
+        top_rises,
+        rise_is_drifted,
     }
 }
 
@@ -175,6 +210,8 @@ mod tests {
                 .collect(),
             top_input: input.map(str::to_string),
             inputs: Vec::new(),
+            rise: Vec::new(),
+            top_rise: Some(top.to_string()),
         }
     }
 
@@ -257,6 +294,10 @@ mod tests {
         );
         assert_eq!(s.top_is_drifted, Some(2));
         assert!((s.accuracy().unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        // Here each attribution's top rise is its top output.
+        assert_eq!(s.top_rises, s.top_outputs);
+        assert_eq!(s.rise_is_drifted, Some(2));
+        assert_eq!(s.rise_accuracy(), s.accuracy());
 
         // No ground truth, no accuracy; no runs, no shares.
         assert_eq!(summarize(&a, None).accuracy(), None);

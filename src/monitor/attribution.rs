@@ -65,6 +65,17 @@ pub struct Attribution {
     /// Every input the GP reads, by its share-weighted sensitivity, largest first (empty
     /// when the gradient vanishes).
     pub inputs: Vec<Share>,
+    /// Each output's error over the window relative to its own undrifted level (its mean
+    /// term over the window divided by its held-out MSE at training), as shares, largest
+    /// first: which output's error rose the most, whatever its usual size. `outputs` answers
+    /// which carries the score; an output whose errors are always large carries it before and
+    /// after a drift elsewhere, and this names the one that changed. Empty when the model has
+    /// no per-output held-out MSE or scores other than `mse` (and in logs of older versions).
+    #[serde(default)]
+    pub rise: Vec<Share>,
+    /// The output with the largest rise; `None` when `rise` is empty.
+    #[serde(default)]
+    pub top_rise: Option<String>,
 }
 
 /// The name of output `j` of a monitor of `kind`: `action[j]` for GPAction, `delta_obs[j]`
@@ -144,6 +155,10 @@ impl Attribution {
     /// output's summed terms over the `window_steps` of the window; `grads` each output's
     /// gradient over the GP's features (row-major), `columns` the raw input column each
     /// feature reads.
+    ///
+    /// `levels` is each output's undrifted mean term (the held-out MSE), for
+    /// [`Attribution::rise`]; `None`, or a level that is not positive and finite, leaves it
+    /// empty.
     pub fn new(
         kind: MonitorKind,
         obs_dim: usize,
@@ -151,9 +166,25 @@ impl Attribution {
         window_steps: u64,
         grads: &[f64],
         columns: &[usize],
+        levels: Option<&[f64]>,
     ) -> Self {
         let out_shares = shares(sums);
         let outputs = ranked(&out_shares, |j| output_name(kind, j));
+        let rise = match levels {
+            Some(l)
+                if l.len() == sums.len()
+                    && l.iter().all(|v| v.is_finite() && *v > 0.0)
+                    && window_steps > 0 =>
+            {
+                let ratios: Vec<f64> = sums
+                    .iter()
+                    .zip(l)
+                    .map(|(s, v)| s / window_steps as f64 / v)
+                    .collect();
+                ranked(&shares(&ratios), |j| output_name(kind, j))
+            }
+            _ => Vec::new(),
+        };
         let sens = sensitivity(grads, columns.len(), &out_shares);
         let inputs = ranked(&sens, |k| {
             input_name(kind, obs_dim, columns.get(k).copied().unwrap_or(k))
@@ -164,13 +195,23 @@ impl Attribution {
             top_input: inputs.first().map(|s| s.name.clone()),
             outputs,
             inputs,
+            top_rise: rise.first().map(|s| s.name.clone()),
+            rise,
         }
     }
 
-    /// One line for logs and `replay`: the top output and input with their shares.
+    /// One line for logs and `replay`: the top output and input with their shares, and the
+    /// output whose error rose most when that is another.
     pub fn summary(&self) -> String {
         let share = |v: &[Share]| v.first().map_or(0.0, |s| s.share * 100.0);
-        match &self.top_input {
+        let rise = match &self.top_rise {
+            Some(r) if *r != self.top_output => format!(
+                "; rose most against its usual error: {r} ({:.0}% of the rise)",
+                share(&self.rise)
+            ),
+            _ => String::new(),
+        };
+        let main = match &self.top_input {
             Some(input) => format!(
                 "{} ({:.0}% of the last {} steps' score), most sensitive to {input} ({:.0}%)",
                 self.top_output,
@@ -184,7 +225,8 @@ impl Attribution {
                 share(&self.outputs),
                 self.window_steps
             ),
-        }
+        };
+        main + &rise
     }
 }
 
@@ -267,6 +309,7 @@ mod tests {
             40,
             &[0.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             &[0, 1, 2, 3],
+            None,
         );
         let total: f64 = a.outputs.iter().map(|s| s.share).sum();
         assert!((total - 1.0).abs() < 1e-12);
@@ -298,10 +341,55 @@ mod tests {
             1,
             &[0.0; 6],
             &[0, 1, 3],
+            None,
         );
         assert_eq!(flat.outputs[0].share, 0.5);
         assert_eq!(flat.top_output, "delta_obs[0]");
         assert!(flat.inputs.is_empty() && flat.top_input.is_none());
+        assert!(a.rise.is_empty() && a.top_rise.is_none());
+    }
+
+    #[test]
+    fn the_rise_names_the_output_whose_error_grew_against_its_own_level() {
+        // Output 1's errors are always 100x output 0's: it carries the score (78%) though
+        // output 0's error is 8x its usual level and output 1's only 2x.
+        let levels = [0.01, 1.0, 0.5];
+        let a = Attribution::new(
+            MonitorKind::GpAction,
+            1,
+            &[0.08 * 10.0, 2.0 * 10.0, 0.5 * 10.0],
+            10,
+            &[],
+            &[],
+            Some(&levels),
+        );
+        assert_eq!(a.top_output, "action[1]");
+        assert_eq!(a.top_rise.as_deref(), Some("action[0]"));
+        let r: Vec<(&str, f64)> = a.rise.iter().map(|s| (s.name.as_str(), s.share)).collect();
+        assert_eq!(r[0].0, "action[0]");
+        assert!((r[0].1 - 8.0 / 11.0).abs() < 1e-12, "{r:?}");
+        assert!((r[1].1 - 2.0 / 11.0).abs() < 1e-12, "{r:?}");
+        assert!(
+            a.summary()
+                .contains("rose most against its usual error: action[0] (73%")
+        );
+        // Levels that cannot divide: no rise, rather than a made-up one.
+        for bad in [
+            vec![0.0, 1.0, 1.0],
+            vec![1.0, 1.0],
+            vec![f64::NAN, 1.0, 1.0],
+        ] {
+            let a = Attribution::new(
+                MonitorKind::GpAction,
+                1,
+                &[1.0; 3],
+                10,
+                &[],
+                &[],
+                Some(&bad),
+            );
+            assert!(a.rise.is_empty() && a.top_rise.is_none(), "{bad:?}");
+        }
     }
 
     #[test]

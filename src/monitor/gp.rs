@@ -347,6 +347,10 @@ impl Monitor for GpMonitor {
         for (j, g) in grads.chunks_exact_mut(features.max(1)).enumerate() {
             gp.predict_mean_grad(j, &input, &mut raw, g);
         }
+        // The outputs' undrifted levels: their held-out MSE, what an `mse` term averages to
+        // (other scores' terms are on other scales, so they get no rise).
+        let levels =
+            (s.score.kind == crate::model::ScoreKind::Mse).then_some(s.meta.heldout_mse.as_slice());
         Some(Attribution::new(
             self.kind,
             s.obs_dim,
@@ -354,6 +358,7 @@ impl Monitor for GpMonitor {
             steps as u64,
             &grads,
             &gp.standardizer.columns,
+            levels,
         ))
     }
 

@@ -55,8 +55,8 @@ fn shares(v: &[(String, f64)]) -> String {
 }
 
 /// The drifted output and how often it was on top: `action[1]: 28 of 30 (93%)`.
-fn accuracy(a: &AttributionSummary) -> String {
-    match (&a.drifted_output, a.top_is_drifted, a.accuracy()) {
+fn accuracy(a: &AttributionSummary, hits: Option<usize>, frac: Option<f64>) -> String {
+    match (&a.drifted_output, hits, frac) {
         (Some(d), Some(hits), Some(frac)) => {
             format!("{d}: {hits} of {} ({:.0}%)", a.runs, 100.0 * frac)
         }
@@ -67,7 +67,7 @@ fn accuracy(a: &AttributionSummary) -> String {
 pub(crate) fn table(reports: &[EvalReport], labels: &[String]) -> Table {
     let mut t = Table {
         title: "Which dimension drifted".into(),
-        note: "The attribution of each detected run's first alarm after the drift, as the daemon reports it (docs/operations.md, \"Which dimension drifted\"). top output: how many runs each output carried the score in (the largest share of the last 100 scored steps); shares: each output's share, averaged over the runs; top inputs: the inputs the prediction was most sensitive to at the alarm, most often first; drifted: on a drift that changes one action dimension only, how often GPAction's top output is that dimension.".into(),
+        note: "The attribution of each detected run's first alarm after the drift, as the daemon reports it (docs/operations.md, \"Which dimension drifted\"). top output: how many runs each output carried the score in (the largest share of the last 100 scored steps); shares: each output's share, averaged over the runs; top inputs: the inputs the prediction was most sensitive to at the alarm, most often first; drifted: on a drift that changes one action dimension only, how often GPAction's top output is that dimension; drifted (rise): how often the output whose error rose most against its own held-out level is.".into(),
         header: vec![
             "env".into(),
             "variant".into(),
@@ -78,6 +78,7 @@ pub(crate) fn table(reports: &[EvalReport], labels: &[String]) -> Table {
             "shares".into(),
             "top inputs".into(),
             "drifted".into(),
+            "drifted (rise)".into(),
         ],
         text_columns: 4,
         ..Table::default()
@@ -92,7 +93,8 @@ pub(crate) fn table(reports: &[EvalReport], labels: &[String]) -> Table {
             Cell::plain(counts(&a.top_outputs)),
             Cell::plain(shares(&a.mean_shares)),
             Cell::plain(counts(&a.top_inputs)),
-            Cell::plain(accuracy(a)),
+            Cell::plain(accuracy(a, a.top_is_drifted, a.accuracy())),
+            Cell::plain(accuracy(a, a.rise_is_drifted, a.rise_accuracy())),
         ]);
     }
     t

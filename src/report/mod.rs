@@ -548,6 +548,11 @@ mod tests {
             top_inputs: vec![("obs[4]".into(), 2), ("delta_obs[6]".into(), 1)],
             drifted_output: drifted.map(|k| format!("action[{k}]")),
             top_is_drifted: drifted.map(|k| tops[k]),
+            top_rises: vec![
+                ("action[0]".into(), 0),
+                ("action[1]".into(), tops[0] + tops[1]),
+            ],
+            rise_is_drifted: drifted.map(|k| if k == 1 { tops[0] + tops[1] } else { 0 }),
         };
         r.variants[0].blocks[0].methods[0].attribution = Some(summary([1, 2], Some(1)));
         r.variants[0].blocks[0].methods[1].attribution = Some(summary([3, 0], None));
@@ -560,7 +565,7 @@ mod tests {
         assert_eq!(n, plain + 2);
         let md = std::fs::read_to_string(dir.path().join("attribution.md")).unwrap();
         assert!(
-            md.contains("| reacher | paper | prob-cusum | GPAction | 3 | action[0] 1, action[1] 2 | action[0] 0.25, action[1] 0.75 | obs[4] 2, delta_obs[6] 1 | action[1]: 2 of 3 (67%) |"),
+            md.contains("| reacher | paper | prob-cusum | GPAction | 3 | action[0] 1, action[1] 2 | action[0] 0.25, action[1] 0.75 | obs[4] 2, delta_obs[6] 1 | action[1]: 2 of 3 (67%) | action[1]: 3 of 3 (100%) |"),
             "{md}"
         );
         assert!(

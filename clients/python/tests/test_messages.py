@@ -278,6 +278,12 @@ def test_alarms_and_incidents_expose_their_attribution() -> None:
     assert incident.attribution == a and incident.last_attribution.inputs == []
     assert incident.extra == {}
     assert Incident.from_dict(INCIDENT).attribution is None
+    # Without rise (older daemons, non-mse models): empty and None; with it, decoded.
+    assert a.rise == [] and a.top_rise is None
+    rising = {**ATTRIBUTION, "top_rise": "action[0]",
+              "rise": [{"name": "action[0]", "share": 0.8}, {"name": "action[1]", "share": 0.2}]}
+    r = Alarm.from_dict({**ALARM, "attribution": rising}).attribution
+    assert r.top_rise == "action[0]" and [s.share for s in r.rise] == [0.8, 0.2]
     with pytest.raises(AlarmDecodeError, match="attribution"):
         Alarm.from_dict({**ALARM, "attribution": [1]})
     with pytest.raises(AlarmDecodeError, match="attribution"):

@@ -302,7 +302,10 @@ class Attribution:
     :attr:`inputs` are the model's input features (``obs[i]`` and ``delta_obs[i]`` for
     GPAction, ``obs[i]`` and ``action[j]`` for GPState) by how sensitive the prediction is to
     them at the alarm's step, weighted by the outputs' shares; :attr:`top_input` names the
-    first (``None`` when the gradient vanished). ``docs/wire-protocol.md`` has the details.
+    first (``None`` when the gradient vanished). :attr:`rise` are the outputs by how far their
+    error rose against their own undrifted level, largest first; :attr:`top_rise` names the
+    first (empty and ``None`` for daemons and models that do not report it).
+    ``docs/wire-protocol.md`` has the details.
     """
 
     window_steps: int
@@ -310,6 +313,8 @@ class Attribution:
     outputs: List[Share]
     top_input: Optional[str] = None
     inputs: List[Share] = field(default_factory=list)
+    rise: List[Share] = field(default_factory=list)
+    top_rise: Optional[str] = None
 
     @classmethod
     def from_dict(cls, obj: Any) -> Optional["Attribution"]:
@@ -322,12 +327,15 @@ class Attribution:
             )
         try:
             top_input = obj.get("top_input")
+            top_rise = obj.get("top_rise")
             return cls(
                 window_steps=int(obj["window_steps"]),
                 top_output=str(obj["top_output"]),
                 outputs=_shares(obj.get("outputs")),
                 top_input=None if top_input is None else str(top_input),
                 inputs=_shares(obj.get("inputs")),
+                rise=_shares(obj.get("rise")),
+                top_rise=None if top_rise is None else str(top_rise),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise AlarmDecodeError(f"attribution is malformed: {e!r}") from e
