@@ -50,22 +50,25 @@ fn replay_avg_reward_detects_a_reward_drop_after_the_drift() {
     reward_file(&reference, 1000, usize::MAX);
     reward_file(&production, 2000, 1000);
     let scores = dir.path().join("scores.csv");
-    let out = envdrift(&[
-        "replay",
-        "--monitor",
-        "avg-reward",
-        "--window",
-        "20",
-        "--reference",
-        reference.to_str().unwrap(),
-        "--data",
-        production.to_str().unwrap(),
-        "--detector",
-        "page-hinkley",
-        "--json",
-        "--scores",
-        scores.to_str().unwrap(),
-    ]);
+    // The one replay of this test, with more flags each time.
+    let replay = |more: &[&str]| {
+        let mut args = vec![
+            "replay",
+            "--monitor",
+            "avg-reward",
+            "--window",
+            "20",
+            "--reference",
+            reference.to_str().unwrap(),
+            "--data",
+            production.to_str().unwrap(),
+            "--detector",
+            "page-hinkley",
+        ];
+        args.extend_from_slice(more);
+        envdrift(&args)
+    };
+    let out = replay(&["--json", "--scores", scores.to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
     let report: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
     assert_eq!(report["steps"], 2000);
@@ -96,25 +99,11 @@ fn replay_avg_reward_detects_a_reward_drop_after_the_drift() {
 
     // With the drift step known: false alarms and delay, as eval counts them.
     let drift = |at: &str, json: bool| {
-        let mut args = vec![
-            "replay",
-            "--monitor",
-            "avg-reward",
-            "--window",
-            "20",
-            "--reference",
-            reference.to_str().unwrap(),
-            "--data",
-            production.to_str().unwrap(),
-            "--detector",
-            "page-hinkley",
-            "--drift-at",
-            at,
-        ];
         if json {
-            args.push("--json");
+            replay(&["--drift-at", at, "--json"])
+        } else {
+            replay(&["--drift-at", at])
         }
-        envdrift(&args)
     };
     let out = drift("1000", true);
     assert!(out.status.success(), "{}", stderr(&out));
