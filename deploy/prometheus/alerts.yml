@@ -43,14 +43,24 @@ groups:
           summary: "envdrift on {{ $labels.instance }} has not been ready for 5 minutes"
           description: "The daemon answers but reports not ready (see GET /readyz and its log): no agent is being scored."
 
-      # Alarms that could not be made durable: the alarm log's disk is full or read-only.
+      # The alarm log could not be written: its disk is full or read-only. The records wait in
+      # memory and are retried every second (envdrift_alarm_log_pending); /readyz says why.
       - alert: EnvdriftAlarmLogErrors
         expr: increase(envdrift_alarm_log_errors_total[10m]) > 0
         labels:
           severity: critical
         annotations:
-          summary: "envdrift could not write {{ $value | humanize }} alarm(s) to its alarm log"
-          description: "Alarms were raised but not stored durably; check the disk under /var/lib/envdrift."
+          summary: "envdrift failed {{ $value | humanize }} time(s) to write its alarm log"
+          description: "Alarms are published but held in memory until the log can be written; check the disk under /var/lib/envdrift."
+
+      # Records published that will never be in the log (held beyond 64 MiB, or at a stop).
+      - alert: EnvdriftAlarmLogLost
+        expr: increase(envdrift_alarm_log_lost_total[10m]) > 0
+        labels:
+          severity: critical
+        annotations:
+          summary: "envdrift published {{ $value | humanize }} alarm record(s) that never reached its alarm log"
+          description: "The alarm log could not be written for too long; those records are missing from it and from GET /alarms after a restart."
 
       - alert: EnvdriftReloadFailed
         expr: increase(envdrift_reloads_total{result!="ok"}[15m]) > 0

@@ -117,6 +117,8 @@ tests:
     input_series:
       - series: 'envdrift_alarm_log_errors_total{job="envdrift",instance="i"}'
         values: '0x5 2x5'
+      - series: 'envdrift_alarm_log_lost_total{job="envdrift",instance="i"}'
+        values: '0x5 3x5'
       - series: 'envdrift_reloads_total{job="envdrift",instance="i",result="ok"}'
         values: '0x5 1x5'
       - series: 'envdrift_reloads_total{job="envdrift",instance="i",result="failed"}'
@@ -127,8 +129,15 @@ tests:
         exp_alerts:
           - exp_labels: {severity: critical, job: envdrift, instance: i}
             exp_annotations:
-              summary: "envdrift could not write 2 alarm(s) to its alarm log"
-              description: "Alarms were raised but not stored durably; check the disk under /var/lib/envdrift."
+              summary: "envdrift failed 2 time(s) to write its alarm log"
+              description: "Alarms are published but held in memory until the log can be written; check the disk under /var/lib/envdrift."
+      - eval_time: 8m
+        alertname: EnvdriftAlarmLogLost
+        exp_alerts:
+          - exp_labels: {severity: critical, job: envdrift, instance: i}
+            exp_annotations:
+              summary: "envdrift published 3 alarm record(s) that never reached its alarm log"
+              description: "The alarm log could not be written for too long; those records are missing from it and from GET /alarms after a restart."
       - eval_time: 8m
         alertname: EnvdriftReloadFailed
         exp_alerts:

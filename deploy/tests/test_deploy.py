@@ -41,6 +41,8 @@ DAEMON_METRICS = {
     "envdrift_up",
     "envdrift_reloads_total",
     "envdrift_alarm_log_errors_total",
+    "envdrift_alarm_log_pending",
+    "envdrift_alarm_log_lost_total",
     "envdrift_open_incidents",
     "envdrift_incidents_opened_total",
     "envdrift_incidents_resolved_total",
