@@ -58,11 +58,24 @@ def one_model(binary, work, env, m, entry, d, drift_at, budgets, detectors, thre
         for det in detectors:
             cmd += ["--detector", det]
         t0 = time.time()
-        r = run(cmd)
+        r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True)
         secs = time.time() - t0
         warnings = [w for w in r.stderr.splitlines() if w.startswith("warning:")]
         for w in warnings:
             print(f"  {env} model {m} {b:g}: {w}", file=sys.stderr)
+        if r.returncode != 0:
+            # no detector asked for could be calibrated (e.g. even its quietest parameter alarms
+            # more often than the budget): calibrate writes nothing; the detector then runs at
+            # envdrift's defaults, as calibrate leaves such a detector among others (origin
+            # "default" in the replay rows)
+            error = r.stderr.strip().splitlines()[-1] if r.stderr.strip() else "failed"
+            print(f"  {env} model {m} {b:g}: {error}", file=sys.stderr)
+            log.write(json.dumps({"env": env, "model": m, "calibrate_budget": b,
+                                  "detectors": detectors, "seconds": round(secs, 1),
+                                  "warnings": warnings, "error": error,
+                                  "calibration": None}) + "\n")
+            configs.append((f"{b:g}", b, model))
+            continue
         log.write(json.dumps({"env": env, "model": m, "calibrate_budget": b,
                               "detectors": detectors, "seconds": round(secs, 1),
                               "warnings": warnings,
@@ -105,16 +118,17 @@ def summarize(rows):
     configs = sorted({k[2] for k in cells}, key=config_key)
     budgets = [c for c in configs if c != "default"]
     lines = ["per cell: mean penalised delay (steps, 4000 when missed) / detected runs / mean "
-             "false alarms per run before the drift",
+             "false alarms per run before the drift; moved: models whose calibrated parameter "
+             "differs between the smallest and largest budget",
              "",
              "| env | detector | " + " | ".join(configs)
-             + (f" | ratio {budgets[-1]}/{budgets[0]} |" if len(budgets) > 1 else " |"),
-             "|---|---|" + "---|" * (len(configs) + (len(budgets) > 1))]
+             + (f" | ratio {budgets[-1]}/{budgets[0]} | moved |" if len(budgets) > 1 else " |"),
+             "|---|---|" + "---|" * (len(configs) + 2 * (len(budgets) > 1))]
     verdicts = []
     for env in envs:
         dets = [d for d in DETECTORS if any(k[0] == env and k[1] == d for k in cells)]
         dets += sorted({k[1] for k in cells if k[0] == env} - set(dets))
-        best = None
+        best = strict = None
         for det in dets:
             out, mean = [], {}
             for c in configs:
@@ -135,15 +149,39 @@ def summarize(rows):
                 ratio = f"{hi / lo:.2f}" if lo else ("0/0" if hi == 0 else "inf")
                 if best is None or q < best[1]:
                     best = (det, q, hi <= 2 * lo)
-            lines.append(f"| {env} | {det} | " + " | ".join(out)
-                         + (f" | {ratio} |" if len(budgets) > 1 else " |"))
+                # the same, only among detectors the budget really moved on every model
+                if moved_models(cells, env, det, budgets[0], budgets[-1]).startswith("all") and (
+                        strict is None or q < strict[1]):
+                    strict = (det, q, hi <= 2 * lo)
+            if len(budgets) > 1:
+                moved = moved_models(cells, env, det, budgets[0], budgets[-1])
+                out.append(ratio)
+                out.append(moved)
+            lines.append(f"| {env} | {det} | " + " | ".join(out) + " |")
         if best is not None:
-            verdicts.append(f"- {env}: {'met' if best[2] else 'not met'} (smallest ratio "
-                            f"{best[1]:.2f}, {best[0]})")
+            v = (f"- {env}: {'met' if best[2] else 'not met'} (smallest ratio "
+                 f"{best[1]:.2f}, {best[0]}); among detectors the budget moved on every model: ")
+            v += (f"{'met' if strict[2] else 'not met'} (smallest ratio {strict[1]:.2f}, "
+                  f"{strict[0]})" if strict else "none")
+            verdicts.append(v)
     if verdicts:
         lines += ["", f"criterion: delay at {budgets[-1]} <= 2x delay at {budgets[0]} for at "
                   "least one detector"] + verdicts
     return "\n".join(lines)
+
+
+def moved_models(cells, env, det, lo, hi):
+    """How many models run the detector calibrated at both budgets with different parameters
+    (the budget moved it): 'all 3/3', or e.g. '1/3' when the calibration pinned it at its most
+    sensitive value or left it at its defaults (not calibratable at that budget)."""
+    spec = {}
+    for c in (lo, hi):
+        for r in cells.get((env, det, c), []):
+            spec.setdefault(r["model"], {})[c] = (r["origin"], json.dumps(r["spec"], sort_keys=True))
+    n = len(spec)
+    k = sum(1 for v in spec.values() if lo in v and hi in v and v[lo][0] == v[hi][0] == "calibrated"
+            and v[lo][1] != v[hi][1])
+    return f"all {k}/{n}" if k == n else f"{k}/{n}"
 
 
 ORDER = ["pendulum", "mountain-car", "lunar-lander", "reacher"]
