@@ -15,7 +15,7 @@ use envdrift::calibrate::{
 use envdrift::daemon::Daemon;
 use envdrift::data::Transition;
 use envdrift::detect::DetectorSpec;
-use envdrift::model::{CalibrationValues, ModelSnapshot, MonitorKind, synthetic_snapshot};
+use envdrift::model::{ModelSnapshot, MonitorKind, synthetic_snapshot};
 use envdrift::monitor::{LoadedModel, PipelineOptions};
 use envdrift::publisher::{AgentPublisher, PublishMode};
 use serde_json::Value;
@@ -24,17 +24,7 @@ use serde_json::Value;
 /// only, to 2,000 steps on 200 episodes of varied scores.
 fn calibrated_model() -> ModelSnapshot {
     let mut snapshot = synthetic_snapshot(MonitorKind::GpAction, 1, 1, 4, 0).unwrap();
-    let values: Vec<f64> = (0..10_000)
-        .map(|i| 1.0 + 0.5 * (((i * 7919) % 101) as f64 / 50.0 - 1.0))
-        .collect();
-    let episodes = ReferenceEpisodes::from_values(
-        CalibrationValues::Scores {
-            lengths: vec![50; 200],
-            values,
-        },
-        None,
-    )
-    .unwrap();
+    let episodes = ReferenceEpisodes::synthetic().unwrap();
     let model = Arc::new(LoadedModel::new(snapshot.clone()).unwrap());
     let out = calibrate(
         &model,

@@ -32,16 +32,7 @@ options = { alarm_holdoff = 0 }
 /// Limits the size of any file this process writes to `bytes` (the soft limit; `None`
 /// restores it to the hard limit).
 fn limit_file_size(bytes: Option<u64>) {
-    let mut l = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
-    // SAFETY: getrlimit/setrlimit read and write the rlimit struct given, nothing else.
-    unsafe {
-        assert_eq!(libc::getrlimit(libc::RLIMIT_FSIZE, &mut l), 0);
-        l.rlim_cur = bytes.map_or(l.rlim_max, |b| b as libc::rlim_t);
-        assert_eq!(libc::setrlimit(libc::RLIMIT_FSIZE, &l), 0);
-    }
+    common::set_soft_limit(libc::RLIMIT_FSIZE, bytes);
 }
 
 fn readyz(addr: std::net::SocketAddr) -> (u16, Value) {
@@ -99,14 +90,7 @@ async fn a_full_disk_loses_no_alarm_and_repeats_no_number() {
     // Drifting load: rewards that drop far below the reference mean every other 60 steps, so
     // Page-Hinkley fires again and again (no holdoff).
     let mut drive = async |n: u64, published: &mut BTreeSet<u64>| {
-        for _ in 0..n {
-            let step = serde_json::json!({
-                "obs": [0.0], "action": [0.0], "reward": reward(t), "next_obs": [0.0],
-                "terminated": false, "truncated": false, "t": t,
-            });
-            publisher.put(step.to_string()).await.unwrap();
-            t += 1;
-        }
+        send_steps(&publisher, &mut t, n).await;
         while let Ok(Some(s)) = alarms.try_recv() {
             let a: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
             published.insert(a["seq"].as_u64().unwrap());
@@ -182,18 +166,7 @@ async fn a_full_disk_loses_no_alarm_and_repeats_no_number() {
     let daemon = Daemon::start(parse(&text, None)).await.unwrap();
     let addr = daemon.http_addr();
     assert_eq!(readyz(addr).0, 200, "{:?}", readyz(addr));
-    let publisher2 = publisher;
-    let mut t2 = t;
-    let mut fill = async |n: u64| {
-        for _ in 0..n {
-            let step = serde_json::json!({
-                "obs": [0.0], "action": [0.0], "reward": reward(t2), "next_obs": [0.0],
-                "terminated": false, "truncated": false, "t": t2,
-            });
-            publisher2.put(step.to_string()).await.unwrap();
-            t2 += 1;
-        }
-    };
+    let mut fill = async |n: u64| send_steps(&publisher, &mut t, n).await;
     let deadline = tokio::time::Instant::now() + WAIT;
     while readyz(addr).0 == 200 {
         assert!(
@@ -219,6 +192,18 @@ async fn a_full_disk_loses_no_alarm_and_repeats_no_number() {
         after[seqs.len()..].iter().all(|&s| s > before_max),
         "numbers after the restart must follow every earlier one"
     );
+}
+
+/// Publishes `n` steps of the drifting load from step `t` on, advancing `t`.
+async fn send_steps(publisher: &zenoh::pubsub::Publisher<'_>, t: &mut u64, n: u64) {
+    for _ in 0..n {
+        let step = serde_json::json!({
+            "obs": [0.0], "action": [0.0], "reward": reward(*t), "next_obs": [0.0],
+            "terminated": false, "truncated": false, "t": *t,
+        });
+        publisher.put(step.to_string()).await.unwrap();
+        *t += 1;
+    }
 }
 
 /// Rewards around 0, then 8 lower, alternating every 60 steps.

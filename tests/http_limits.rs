@@ -222,7 +222,7 @@ detector = { kind = "page-hinkley" }
 
     // 1,000 reconnecting slow-header clients against 8 slots (file descriptors for them: the
     // soft limit raised to the hard one, at most 8192).
-    raise_open_files(8192);
+    common::set_soft_limit(libc::RLIMIT_NOFILE, Some(8192));
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let flooders: Vec<_> = (0..4)
         .map(|_| {
@@ -271,29 +271,15 @@ detector = { kind = "page-hinkley" }
     assert!(answered >= 198, "{answered} of 200 probes answered");
     assert!(
         sample(
-            probe_metrics_addr(&daemon),
+            main_listener_once_free(&daemon),
             "envdrift_http_connections_rejected_total"
         ) >= 1.0
     );
     daemon.shutdown().await.unwrap();
 }
 
-fn raise_open_files(want: u64) {
-    let mut l = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
-    // SAFETY: getrlimit/setrlimit read and write the rlimit struct given, nothing else.
-    unsafe {
-        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut l) == 0 && l.rlim_cur < want as libc::rlim_t {
-            l.rlim_cur = l.rlim_max.min(want as libc::rlim_t);
-            libc::setrlimit(libc::RLIMIT_NOFILE, &l);
-        }
-    }
-}
-
-/// `/metrics` is on the main listener; once the flood stops it answers again.
-fn probe_metrics_addr(daemon: &Daemon) -> SocketAddr {
+/// The main listener's address, once the flood is over and it answers again.
+fn main_listener_once_free(daemon: &Daemon) -> SocketAddr {
     let addr = daemon.http_addr();
     wait_until("the main listener answers again", || {
         try_get(addr, "/livez").is_some()

@@ -111,6 +111,22 @@ impl ReferenceEpisodes {
         Self::from_values(values, Some(scored))
     }
 
+    /// 200 episodes of 50 scores, varied between 0.5 and 1.5 and the same every time: a
+    /// reference for tests and examples that need a calibrated model without fitting or
+    /// recording anything (the daemon's budget tests calibrate synthetic snapshots on it).
+    pub fn synthetic() -> Result<Self, EpisodesError> {
+        let values: Vec<f64> = (0..10_000)
+            .map(|i| 1.0 + 0.5 * (((i * 7919) % 101) as f64 / 50.0 - 1.0))
+            .collect();
+        Self::from_values(
+            CalibrationValues::Scores {
+                lengths: vec![50; 200],
+                values,
+            },
+            None,
+        )
+    }
+
     /// Episodes from stored values (a snapshot's calibration reference), checked.
     pub fn from_values(
         values: CalibrationValues,

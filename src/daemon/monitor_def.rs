@@ -346,7 +346,7 @@ mod calibration_tests {
         Budget, CalibrationRequest, DetectorRequest, ParamOrigin, SearchSettings,
     };
     use crate::daemon::config::Config;
-    use crate::model::{CalibrationValues, ModelSnapshot, MonitorKind, synthetic_snapshot};
+    use crate::model::{ModelSnapshot, MonitorKind, synthetic_snapshot};
 
     /// A synthetic model calibrated (Page-Hinkley only) to 2,000 steps on 200 episodes of
     /// varied scores, written to `dir`.
@@ -357,17 +357,7 @@ mod calibration_tests {
     /// The same, calibrated for `detectors`.
     fn calibrated_model_for(dir: &std::path::Path, detectors: &[&str]) -> std::path::PathBuf {
         let mut snapshot = synthetic_snapshot(MonitorKind::GpAction, 1, 1, 4, 0).unwrap();
-        let values: Vec<f64> = (0..10_000)
-            .map(|i| 1.0 + 0.5 * (((i * 7919) % 101) as f64 / 50.0 - 1.0))
-            .collect();
-        let episodes = ReferenceEpisodes::from_values(
-            CalibrationValues::Scores {
-                lengths: vec![50; 200],
-                values,
-            },
-            None,
-        )
-        .unwrap();
+        let episodes = ReferenceEpisodes::synthetic().unwrap();
         let model = LoadedModel::new(snapshot.clone()).unwrap();
         let out = calibrate(
             &model,

@@ -13,6 +13,21 @@ use envdrift::gp::{GpModel, SeArd, SparseGp, Standardizer};
 use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
 use serde_json::Value;
 
+/// Sets this process's soft limit of `resource` (`libc::RLIMIT_*`) to `value`, at most the
+/// hard limit (`None`: the hard limit itself). Tests that fill a disk or hold many sockets.
+pub fn set_soft_limit(resource: libc::__rlimit_resource_t, value: Option<u64>) {
+    let mut l = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit/setrlimit read and write the rlimit struct given, nothing else.
+    unsafe {
+        assert_eq!(libc::getrlimit(resource, &mut l), 0);
+        l.rlim_cur = value.map_or(l.rlim_max, |v| (v as libc::rlim_t).min(l.rlim_max));
+        assert_eq!(libc::setrlimit(resource, &l), 0);
+    }
+}
+
 /// How long any wait may take: generous, since nothing asserts a duration.
 pub const WAIT: Duration = Duration::from_secs(60);
 
