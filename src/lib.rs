@@ -6,7 +6,10 @@
 //!
 //! # Map of the crate
 //!
-//! The numeric core does no I/O and knows nothing of tokio or Zenoh:
+//! This crate is the binary (the CLI) and a facade: each module below is one of the
+//! workspace's layer crates, re-exported under the name it has always had, so `envdrift::gp`
+//! is `envdrift_core::gp`. The numeric core (`envdrift-core`) does no I/O and knows nothing
+//! of tokio or Zenoh:
 //!
 //! - [`data`]: the transition (one step of an agent) and the JSON Lines transition file used for
 //!   training data, replays and recordings.
@@ -19,6 +22,9 @@
 //! - [`calibrate`]: false alarms at the rate the operator chooses: each detector's threshold
 //!   set by an episode bootstrap of undrifted reference data through the real pipeline, and
 //!   the rule that picks a monitor's detector parameters (explicit, calibrated or default).
+//!
+//! The offline work (`envdrift-offline`):
+//!
 //! - [`train`]: the offline fit of the sparse GP (collapsed variational bound, analytic
 //!   gradients, L-BFGS).
 //! - [`sim`]: simulated environments and fixed controllers, for demos, tests and load.
@@ -30,7 +36,8 @@
 //! - [`wire`]: the wire protocol: keys, the JSON messages, the binary step batch, the step
 //!   check and the rejection reasons. One module for the daemon and every publisher.
 //!
-//! The daemon layer (feature `daemon`, on by default) depends on the core, never the reverse:
+//! The daemon layer (`envdrift-daemon`, `envdrift-publisher`; feature `daemon`, on by
+//! default) depends on the core, never the reverse:
 //!
 //! - `daemon`: `run(config, signals)`: Zenoh ingest, HTTP endpoints, Prometheus metrics, the
 //!   durable alarm log and systemd integration.
@@ -42,19 +49,10 @@
 //! transition file (JSONL) -> the same Pipeline (replay)     model file <- train <- JSONL
 //! ```
 
-pub mod calibrate;
-pub mod data;
-pub mod detect;
-pub mod eval;
-pub mod gp;
-pub mod model;
-pub mod monitor;
-pub mod report;
-pub mod sim;
-pub mod train;
-pub mod wire;
+pub use envdrift_core::{calibrate, data, detect, gp, model, monitor, wire};
+pub use envdrift_offline::{eval, report, sim, train};
 
 #[cfg(feature = "daemon")]
-pub mod daemon;
+pub use envdrift_daemon as daemon;
 #[cfg(feature = "daemon")]
-pub mod publisher;
+pub use envdrift_publisher as publisher;

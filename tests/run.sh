@@ -4,12 +4,23 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# The layering (docs/architecture.md): the numeric core builds without the daemon feature, so
-# it cannot import tokio or Zenoh. Then lints, as errors, over every target.
+# The layers (docs/architecture.md) are crates, and each builds on its own with only its own
+# dependencies, so an import that runs upward is a build error. The core's tree holds none of
+# the daemon's, the CLI's or the report's crates; the binary builds without the daemon too.
+for crate in envdrift-core envdrift-offline envdrift-daemon envdrift-publisher; do
+    cargo check -p "$crate" --all-targets
+done
+forbidden='^(tokio|zenoh|axum|hyper|clap|indicatif|plotters|prometheus-client|tracing) '
+if cargo tree -p envdrift-core -e normal --prefix none | grep -E "$forbidden"; then
+    echo "envdrift-core depends on a crate of the daemon, the CLI or the report (above)" >&2
+    exit 1
+fi
 cargo check --no-default-features --all-targets
-cargo clippy --all-targets -- -D warnings
-cargo test --all-targets
-cargo test --doc
+# Lints, as errors, over every target of every crate; then the tests (the layout's own check,
+# tests/architecture.rs, among them).
+cargo clippy --workspace --all-targets -- -D warnings
+cargo test --workspace --all-targets
+cargo test --workspace --doc
 
 # Fuzzing, bounded (docs/fuzzing.md): every decoder's target for a fixed number of inputs from
 # the committed seeds, with a fixed seed; a crash or a broken invariant fails the suite. Built

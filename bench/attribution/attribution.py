@@ -46,7 +46,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 DETECTORS = ["page-hinkley", "adwin", "kswin", "prob-cusum"]
 PROBE = ["--detector", "page-hinkley", "--param", "threshold=1e-9", "--no-sign-filter"]
-WINDOW = 100  # envdrift's attribution window (src/monitor/attribution.rs, ATTRIBUTION_WINDOW)
+WINDOW = 100  # envdrift's attribution window (crates/core/src/monitor/attribution.rs, ATTRIBUTION_WINDOW)
 
 
 def run(cmd):

@@ -1,5 +1,5 @@
 """The client against the daemon's own encoder: tests/data/wire/golden.json is pinned by the
-Rust wire module's tests (src/wire), so a difference here is a difference from the daemon."""
+Rust wire module's tests (crates/core/src/wire), so a difference here is a difference from the daemon."""
 
 from __future__ import annotations
 

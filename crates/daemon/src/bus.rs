@@ -1,0 +1,289 @@
+//! Zenoh: the session (multicast scouting always off, explicit endpoints), the subscribers
+//! that hand samples to the processing thread's bounded queue without ever blocking Zenoh's
+//! own threads, and alarm publication.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::pubsub::Subscriber;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+
+use super::config::ZenohConfig;
+use super::fleet::Fleet;
+use super::ingest::{IngestTx, Shed};
+use super::metrics::Metrics;
+use super::ratelog::RateLog;
+use crate::record::{Alarm, Incident};
+use envdrift_core::wire::{self, Reason, Topic};
+
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("zenoh.config_file {path}: {message}")]
+    ConfigFile { path: String, message: String },
+    #[error("zenoh configuration `{key}`: {message}")]
+    Config { key: &'static str, message: String },
+    #[error("cannot open the Zenoh session: {0}")]
+    Open(String),
+    #[error("cannot subscribe to `{key}`: {message}")]
+    Subscribe { key: String, message: String },
+}
+
+/// What the ingest queue carries.
+pub type Inbound = super::ingest::Inbound<Sample>;
+
+/// How much larger than `limits.max_message_bytes` a message Zenoh still reassembles, so that
+/// one somewhat too large is counted (`too_large`) rather than lost inside the transport.
+/// Beyond it Zenoh's defragmentation drops the message itself, which bounds what one message
+/// can make any part of the process allocate.
+pub const REASSEMBLY_FACTOR: usize = 16;
+
+/// The Zenoh configuration the daemon runs with. Multicast scouting is forced off whatever a
+/// passed-through file says, and our mode and endpoints override the file's; messages are
+/// reassembled up to [`REASSEMBLY_FACTOR`] times `max_message_bytes` (Zenoh's default is 1 GiB).
+pub fn zenoh_config(
+    cfg: &ZenohConfig,
+    max_message_bytes: usize,
+) -> Result<zenoh::Config, BusError> {
+    let mut c = match &cfg.config_file {
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| BusError::ConfigFile {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?,
+        None => zenoh::Config::default(),
+    };
+    let set = |c: &mut zenoh::Config, key: &'static str, value: String| {
+        c.insert_json5(key, &value).map_err(|e| BusError::Config {
+            key,
+            message: e.to_string(),
+        })
+    };
+    // Serialising strings cannot fail.
+    let list = |v: &[String]| serde_json::to_string(v).unwrap_or_default();
+    set(&mut c, "mode", format!("\"{}\"", cfg.mode.as_str()))?;
+    set(&mut c, "listen/endpoints", list(&cfg.listen))?;
+    set(&mut c, "connect/endpoints", list(&cfg.connect))?;
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(
+        &mut c,
+        "transport/link/rx/max_message_size",
+        max_message_bytes
+            .saturating_mul(REASSEMBLY_FACTOR)
+            .to_string(),
+    )?;
+    Ok(c)
+}
+
+/// A Zenoh router's configuration for a fleet (`envdrift router`, and the tests' topology):
+/// router mode on explicit TCP endpoints, multicast scouting off, connecting nowhere.
+pub fn router_config(listen: &[String]) -> Result<zenoh::Config, BusError> {
+    if listen.is_empty() {
+        return Err(BusError::Config {
+            key: "listen",
+            message: "a router needs at least one endpoint to listen on".into(),
+        });
+    }
+    for ep in listen {
+        super::config::check_endpoint(ep).map_err(|message| BusError::Config {
+            key: "listen",
+            message,
+        })?;
+    }
+    zenoh_config(
+        &ZenohConfig {
+            mode: super::config::ZenohMode::Router,
+            listen: listen.to_vec(),
+            connect: Vec::new(),
+            config_file: None,
+        },
+        super::config::LimitsConfig::default().max_message_bytes,
+    )
+}
+
+pub async fn open(cfg: &ZenohConfig, max_message_bytes: usize) -> Result<zenoh::Session, BusError> {
+    let c = zenoh_config(cfg, max_message_bytes)?;
+    zenoh::open(c)
+        .await
+        .map_err(|e| BusError::Open(e.to_string()))
+}
+
+/// What the subscriber callbacks need besides the queue.
+pub struct Intake {
+    pub prefix: String,
+    /// The key expressions to subscribe to (`shard::subscriptions`).
+    pub keys: Vec<String>,
+    pub max_message_bytes: usize,
+    pub fleet: Option<Arc<Fleet>>,
+}
+
+/// Subscribes to `intake.keys`: the agents this daemon watches, all of `<prefix>/**` when a
+/// pattern is `*`, so a message on a key that is not ours is counted (`unknown_key`) rather
+/// than unseen. Alarms and incidents (ours, or another daemon's) are skipped here, and in a fleet so is what
+/// another member owns (`envdrift_fleet_skipped_messages_total`). The callback never blocks:
+/// a payload over `max_message_bytes` is refused and counted (`too_large`), and one that does
+/// not fit the ingest queue is shed and counted
+/// (`envdrift_dropped_messages_total{queue="ingest"}`).
+pub async fn subscribe(
+    session: &zenoh::Session,
+    intake: Intake,
+    queue: IngestTx<Sample>,
+    metrics: &Metrics,
+) -> Result<Vec<Subscriber<()>>, BusError> {
+    let mut subs = Vec::new();
+    for key in &intake.keys {
+        subs.push(subscribe_one(session, key, &intake, queue.clone(), metrics).await?);
+    }
+    Ok(subs)
+}
+
+async fn subscribe_one(
+    session: &zenoh::Session,
+    key: &str,
+    intake: &Intake,
+    queue: IngestTx<Sample>,
+    metrics: &Metrics,
+) -> Result<Subscriber<()>, BusError> {
+    let max_message_bytes = intake.max_message_bytes;
+    let prefix = intake.prefix.clone();
+    let fleet = intake.fleet.clone();
+    let skipped = metrics.fleet_skipped.clone();
+    let dropped = metrics.dropped.get_or_create_owned(&super::metrics::Queue {
+        queue: "ingest".into(),
+    });
+    let too_large = metrics
+        .rejected
+        .get_or_create_owned(&super::metrics::Reason {
+            reason: Reason::TooLarge.as_str().into(),
+        });
+    let log = Arc::new(Mutex::new(RateLog::new(Duration::from_secs(1))));
+    let alarm_suffix = format!("/{}", Topic::Alarm.as_str());
+    let incident_suffix = format!("/{}", Topic::Incident.as_str());
+    session
+        .declare_subscriber(key)
+        .callback(move |sample| {
+            let k = sample.key_expr().as_str();
+            if k.ends_with(&alarm_suffix) || k.ends_with(&incident_suffix) {
+                return;
+            }
+            if let Some(f) = &fleet {
+                // The owner of a malformed key is the owner of the key itself, so one member
+                // counts it, as one member counts each agent's steps.
+                let who = wire::parse_key(k, &prefix).map_or(k, |(agent, _)| agent);
+                if !f.owns(who) {
+                    skipped.inc();
+                    return;
+                }
+            }
+            let len = sample.payload().len();
+            if len > max_message_bytes {
+                too_large.inc();
+                if let Ok(mut log) = log.lock() {
+                    log.warn(
+                        Reason::TooLarge,
+                        sample.key_expr().as_str(),
+                        &format_args!(
+                            "{len} bytes, more than limits.max_message_bytes = {max_message_bytes}"
+                        ),
+                    );
+                }
+                return;
+            }
+            match queue.offer(sample, len) {
+                Ok(()) | Err(Shed::Closed) => {}
+                Err(Shed::Full | Shed::Bytes) => {
+                    dropped.inc();
+                }
+            }
+        })
+        .await
+        .map_err(|e| BusError::Subscribe {
+            key: key.to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// Whether a sample carries the binary step batch.
+pub fn is_binary(sample: &Sample, binary: &Encoding) -> bool {
+    sample.encoding() == binary
+}
+
+pub fn binary_encoding() -> Encoding {
+    Encoding::from(wire::BINARY_STEPS_ENCODING)
+}
+
+/// Publishes an alarm on `<prefix>/<agent>/alarm`, blocking under congestion rather than
+/// dropping it. Runs on the alarm writer's thread.
+pub fn publish_alarm(session: &zenoh::Session, prefix: &str, alarm: &Alarm) {
+    put_json(
+        session,
+        wire::key(prefix, &alarm.agent, Topic::Alarm),
+        alarm,
+    );
+}
+
+/// Publishes an incident (firing or resolved) on `<prefix>/<agent>/incident`, as alarms are.
+pub fn publish_incident(session: &zenoh::Session, prefix: &str, incident: &Incident) {
+    put_json(
+        session,
+        wire::key(prefix, &incident.agent, Topic::Incident),
+        incident,
+    );
+}
+
+fn put_json(session: &zenoh::Session, key: String, value: &impl serde::Serialize) {
+    let payload = match serde_json::to_vec(value) {
+        Ok(p) => p,
+        Err(e) => return tracing::error!(key = %key, error = %e, "cannot encode a record"),
+    };
+    if let Err(e) = session
+        .put(&key, payload)
+        .encoding(Encoding::APPLICATION_JSON)
+        // Not express: a lone record leaves at once anyway (Zenoh batches only what queues up
+        // while its sender is busy), and express would give each record of a burst its own
+        // batch of the link's two, so publishing a burst would wait on Zenoh's sender for
+        // every record.
+        .congestion_control(CongestionControl::Block)
+        .wait()
+    {
+        tracing::error!(key = %key, error = %e, "cannot publish a record");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn multicast_scouting_is_forced_off_and_endpoints_are_ours() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("z.json5");
+        std::fs::write(
+            &file,
+            r#"{ scouting: { multicast: { enabled: true } }, listen: { endpoints: ["tcp/[::]:0"] } }"#,
+        )
+        .unwrap();
+        let cfg = ZenohConfig {
+            config_file: Some(file),
+            ..ZenohConfig::default()
+        };
+        let c = zenoh_config(&cfg, 1 << 20).unwrap();
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        let listen = c.get_json("listen/endpoints").unwrap();
+        assert!(listen.contains("tcp/127.0.0.1:7447"), "{listen}");
+        assert!(!listen.contains("[::]"), "{listen}");
+        assert_eq!(
+            c.get_json("transport/link/rx/max_message_size").unwrap(),
+            (16u64 << 20).to_string()
+        );
+        let bad = ZenohConfig {
+            config_file: Some(dir.path().join("missing.json5")),
+            ..ZenohConfig::default()
+        };
+        assert!(matches!(
+            zenoh_config(&bad, 1 << 20),
+            Err(BusError::ConfigFile { .. })
+        ));
+    }
+}
