@@ -9,10 +9,11 @@
 use std::sync::Arc;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use envdrift::daemon::Config;
+use envdrift::daemon::engine::monitor_def;
 use envdrift::daemon::engine::{Engine, EngineLimits};
 use envdrift::daemon::metrics::Metrics;
 use envdrift::daemon::view::AgentsView;
-use envdrift::daemon::{Config, monitor_def};
 use envdrift::data::Transition;
 use envdrift::model::{MonitorKind, synthetic_snapshot};
 use envdrift::wire;

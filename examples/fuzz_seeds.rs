@@ -47,7 +47,7 @@ fn model_seeds(dir: &Path, name: &str, s: &ModelSnapshot) -> anyhow::Result<()> 
 /// on the model the checkpoint target restores into (its id must match for the state's own
 /// checks to run).
 fn checkpoint_seeds(dir: &Path) -> anyhow::Result<()> {
-    use envdrift::daemon::checkpoint::{
+    use envdrift::daemon::engine::checkpoint::{
         self, AgentCheckpoint, Checkpoint, SlotCheckpoint, detector_text,
     };
     use envdrift::detect::DetectorSpec;
@@ -124,7 +124,7 @@ fn check(out: &Path) -> anyhow::Result<()> {
                 Some("model") if b[0] == 0 => ModelSnapshot::from_bytes(&b[1..]).is_ok(),
                 Some("model") => true,
                 Some("checkpoint") if b[0] == 0 => {
-                    envdrift::daemon::checkpoint::decode(&b[1..]).is_ok()
+                    envdrift::daemon::engine::checkpoint::decode(&b[1..]).is_ok()
                 }
                 Some("config") => {
                     let text = std::str::from_utf8(&b)?;

@@ -319,3 +319,55 @@ fn the_checker_sees_a_loop() {
     let inner = graph(src, &["e".to_string()]);
     assert_eq!(loops(&inner), vec![vec!["f".to_string(), "g".to_string()]]);
 }
+
+/// The daemon's stages in the direction data flows; each may use the ones before it and the
+/// shared rooms, never one after it. A new top-level module must be placed here.
+const STAGES: [&str; 5] = ["ingest", "engine", "outlet", "control", "http"];
+const SHARED: [&str; 6] = ["config", "metrics", "ratelog", "record", "systemd", "view"];
+
+#[test]
+fn the_daemon_flows_one_way() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/daemon/src");
+    let g = graph(&src, &[]);
+    let rank = |m: &str| -> Option<usize> {
+        if SHARED.contains(&m) {
+            Some(0)
+        } else {
+            STAGES.iter().position(|s| *s == m).map(|i| i + 1)
+        }
+    };
+    let mut wrong = Vec::new();
+    for (from, tos) in &g {
+        let Some(rf) = rank(from) else {
+            wrong.push(format!(
+                "{from}: neither a stage nor shared; place it in STAGES or SHARED"
+            ));
+            continue;
+        };
+        for to in tos {
+            match rank(to) {
+                Some(rt) if rf == 0 && rt > 0 => {
+                    wrong.push(format!("{from} (shared) imports the stage {to}"))
+                }
+                Some(rt) if rt > rf => wrong.push(format!("{from} imports {to}, a later stage")),
+                Some(_) => {}
+                None => wrong.push(format!("{to}: neither a stage nor shared")),
+            }
+        }
+    }
+    assert!(wrong.is_empty(), "{wrong:#?}");
+}
+
+#[test]
+fn no_import_loop_in_the_other_crates() {
+    let mut found = Vec::new();
+    for c in [
+        "crates/core/src",
+        "crates/offline/src",
+        "crates/publisher/src",
+        "src",
+    ] {
+        found.extend(check(c));
+    }
+    assert!(found.is_empty(), "files that import each other: {found:#?}");
+}

@@ -266,7 +266,7 @@ detector = {{ kind = "page-hinkley" }}
     // The log keeps it.
     session.close().await.unwrap();
     daemon.shutdown().await.unwrap();
-    let logged = daemon::alarms::read_log(&dir.path().join("alarms.jsonl")).unwrap();
+    let logged = daemon::outlet::alarms::read_log(&dir.path().join("alarms.jsonl")).unwrap();
     let logged_first = logged.iter().find(|a| a.monitor == "gp").unwrap();
     let attribution = logged_first.attribution.as_ref().unwrap();
     assert_eq!(attribution.top_output, "action[1]");

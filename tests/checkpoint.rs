@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use common::{WAIT, free_port, get_json, http, metric, parse, wait_until};
-use envdrift::daemon::checkpoint;
+use envdrift::daemon::engine::checkpoint;
 use envdrift::daemon::{Config, Daemon};
 use envdrift::model::{ModelSnapshot, MonitorKind, ReferenceStats, TrainingMeta};
 use serde_json::{Value, json};
@@ -477,9 +477,9 @@ async fn the_binary_writes_its_final_checkpoint_on_sigterm() {
 /// comes back identical and bounds the size.
 #[test]
 fn a_checkpoint_of_1000_agents_restores_every_pipeline() {
+    use envdrift::daemon::engine::monitor_def;
     use envdrift::daemon::engine::{Engine, EngineLimits};
     use envdrift::daemon::metrics::Metrics;
-    use envdrift::daemon::monitor_def;
     use envdrift::daemon::view::AgentsView;
     use std::sync::Arc;
 

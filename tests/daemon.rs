@@ -383,7 +383,7 @@ async fn a_restart_serves_the_logged_alarms() {
     assert_eq!(alarms_after["alarms"], alarms_before["alarms"]);
     assert!(!alarms_after["alarms"].as_array().unwrap().is_empty());
     let path = dir.path().join("alarms.jsonl");
-    let logged = daemon::alarms::read_log(&path).unwrap();
+    let logged = daemon::outlet::alarms::read_log(&path).unwrap();
     assert_eq!(
         logged.len(),
         alarms_before["alarms"].as_array().unwrap().len()
@@ -738,9 +738,9 @@ fn net_heap() -> isize {
 /// AveStepRew-100 monitor per agent, after every buffer has reached its working size.
 #[test]
 fn an_agent_costs_less_than_16_kib_beyond_the_shared_models() {
+    use envdrift::daemon::engine::monitor_def;
     use envdrift::daemon::engine::{Engine, EngineLimits};
     use envdrift::daemon::metrics::Metrics;
-    use envdrift::daemon::monitor_def;
     use envdrift::daemon::view::AgentsView;
     use std::sync::Arc;
 

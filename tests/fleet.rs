@@ -12,7 +12,7 @@ use std::net::SocketAddr;
 use std::path::Path;
 
 use common::{Child, free_port, get_json, metrics, wait_until};
-use envdrift::daemon::bus;
+use envdrift::daemon::ingest::bus;
 use serde_json::{Value, json};
 use zenoh::Wait;
 use zenoh::bytes::Encoding;

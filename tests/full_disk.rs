@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use common::{WAIT, client, free_port, http, metric, parse, wait_until};
 use envdrift::daemon::Daemon;
-use envdrift::daemon::alarms::read_log;
+use envdrift::daemon::outlet::alarms::read_log;
 use serde_json::Value;
 use zenoh::qos::CongestionControl;
 

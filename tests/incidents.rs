@@ -358,7 +358,7 @@ async fn one_drift_is_one_incident_counted_then_resolved_by_the_score() {
     let log = std::fs::read_to_string(dir.path().join("alarms.jsonl")).unwrap();
     assert_eq!(log.lines().count(), all.len() + 2);
     assert_eq!(
-        envdrift::daemon::alarms::read_log(&dir.path().join("alarms.jsonl"))
+        envdrift::daemon::outlet::alarms::read_log(&dir.path().join("alarms.jsonl"))
             .unwrap()
             .len(),
         all.len()

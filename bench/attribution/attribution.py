@@ -23,7 +23,7 @@ reference-normalised attribution would have said. envdrift does not compute that
 tell a failure of the shares apart from a failure of the detector.
 
     python3 bench/attribution/attribution.py --sets /work/recordings/attribution \
-        --out bench/attribution/results
+        --out bench/results/DATE-MACHINE/attribution
 
 Needs the release binary (`cargo build --release --bin envdrift`) and the recorded sets; only
 the Python standard library. Writes runs.csv (one row per set x model x run x detector),
@@ -190,7 +190,8 @@ def main():
     ap.add_argument("--binary", default=str(ROOT / "target/release/envdrift"))
     ap.add_argument("--work", default=os.environ.get("WORK", "/tmp/envdrift-attribution"),
                     help="where the fitted models go (reused when there; --retrain refits)")
-    ap.add_argument("--out", default=str(ROOT / "bench/attribution/results"))
+    ap.add_argument("--out", default=None,
+                    help="results folder (default bench/results/<UTC date>-<machine>/attribution)")
     ap.add_argument("--detectors", default=",".join(DETECTORS))
     ap.add_argument("--drift", action="append", help="only this drift (repeatable)")
     ap.add_argument("--jobs", type=int, default=1, help="replays run at once")
@@ -198,6 +199,11 @@ def main():
     ap.add_argument("--no-probe", action="store_true")
     args = ap.parse_args()
     detectors = [d for d in args.detectors.split(",") if d]
+    if args.out is None:
+        machine = subprocess.run(["bash", str(ROOT / "bench/machine.sh")], check=True,
+                                 capture_output=True, text=True).stdout.strip()
+        day = time.strftime("%Y-%m-%d", time.gmtime())
+        args.out = str(ROOT / "bench/results" / f"{day}-{machine}" / "attribution")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.time()

@@ -1,4 +1,4 @@
-//! The checkpoint file: `daemon::checkpoint::decode` never panics. As for the model file, an
+//! The checkpoint file: `daemon::engine::checkpoint::decode` never panics. As for the model file, an
 //! input whose first byte is odd is taken as a payload and given a right header (format
 //! version 1, length, SHA-256), so mutations reach the payload decoder past the checksum. A
 //! checkpoint that decodes has valid agent and monitor names and writes out to bytes that read
@@ -10,7 +10,7 @@
 
 use std::sync::{Arc, OnceLock};
 
-use envdrift::daemon::checkpoint::{self, FORMAT_VERSION, MAGIC};
+use envdrift::daemon::engine::checkpoint::{self, FORMAT_VERSION, MAGIC};
 use envdrift::data::TransitionRef;
 use envdrift::model::{MonitorKind, synthetic_snapshot};
 use envdrift::monitor::{LoadedModel, Pipeline};

@@ -286,7 +286,7 @@ struct Audit {
 }
 
 fn audit(seen: &Seen, log: &Path) -> Audit {
-    match envdrift::daemon::alarms::read_log(log) {
+    match envdrift::daemon::outlet::alarms::read_log(log) {
         Ok(logged) => {
             let logged: Vec<u64> = logged
                 .iter()
@@ -398,7 +398,7 @@ async fn settle(
     }
     let deadline = Instant::now() + Duration::from_secs(5);
     loop {
-        let logged = envdrift::daemon::alarms::read_log(log)
+        let logged = envdrift::daemon::outlet::alarms::read_log(log)
             .map_or(0, |l| l.iter().filter(|a| a.agent == AGENT).count());
         let got = seen.lock().unwrap_or_else(|p| p.into_inner()).alarms.len();
         if got >= logged || Instant::now() >= deadline {

@@ -1,7 +1,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
-use envdrift::daemon::bus;
+use envdrift::daemon::ingest::bus;
 use tokio::signal::unix::{SignalKind, signal};
 
 /// A Zenoh router for a fleet of daemons and agents on other machines: router mode on the

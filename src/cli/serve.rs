@@ -3,7 +3,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use envdrift::daemon::{self, Config, Signal, monitor_def};
+use envdrift::daemon::engine::monitor_def;
+use envdrift::daemon::{self, Config, Signal};
 use tokio::signal::unix::{SignalKind, signal};
 
 /// Runs until SIGTERM or SIGINT (graceful: readiness fails, queues drain, the alarm log is

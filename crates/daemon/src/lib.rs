@@ -14,29 +14,19 @@
 //! never waits on disk (alarms and checkpoints go to their own threads), and an alarm is on
 //! disk before it is published anywhere.
 
-pub mod alarm_writer;
-pub mod alarms;
-pub mod budget;
-pub mod bus;
-pub mod checkpoint;
-pub mod config;
+// The stages, in the one direction data flows (docs/architecture.md); a stage may use the ones
+// before it and the shared rooms below, never one after it (tests/architecture.rs).
 pub mod control;
 pub mod engine;
-pub mod fleet;
 pub mod http;
-mod http_server;
-pub mod incidents;
 pub mod ingest;
-pub mod join;
-pub mod log_marks;
-pub mod membership;
-pub mod metrics;
-pub mod monitor_def;
 pub mod outlet;
+
+// Shared by the stages, below all of them.
+pub mod config;
+pub mod metrics;
 mod ratelog;
 pub mod record;
-pub mod reload;
-pub mod shard;
 pub mod systemd;
 pub mod view;
 
@@ -51,16 +41,16 @@ use tokio::sync::mpsc as mpsc_async;
 use tokio::sync::{broadcast, watch};
 
 pub use config::{Config, ConfigError};
+pub use control::reload::ReloadReport;
 pub use control::{Control, ReloadError};
-pub use reload::ReloadReport;
 
-use alarms::{AlarmLog, AlarmStore};
-use bus::Inbound;
-use checkpoint::Checkpointer;
 use control::set_model_info;
+use engine::checkpoint::Checkpointer;
 use engine::{Command, Engine, EngineLimits};
-use ingest::{IngestRx, IngestTx};
+use ingest::bus::Inbound;
+use ingest::queue::{IngestRx, IngestTx};
 use metrics::Metrics;
+use outlet::alarms::{AlarmLog, AlarmStore};
 use view::AgentsView;
 
 #[derive(Debug, thiserror::Error)]
@@ -68,11 +58,11 @@ pub enum DaemonError {
     #[error(transparent)]
     Config(#[from] ConfigError),
     #[error(transparent)]
-    Monitor(#[from] monitor_def::LoadError),
+    Monitor(#[from] engine::monitor_def::LoadError),
     #[error(transparent)]
-    AlarmLog(#[from] alarms::AlarmLogError),
+    AlarmLog(#[from] outlet::alarms::AlarmLogError),
     #[error(transparent)]
-    Bus(#[from] bus::BusError),
+    Bus(#[from] ingest::bus::BusError),
     #[error("http.listen {addr}: {source}")]
     Http {
         addr: SocketAddr,
@@ -96,7 +86,7 @@ pub struct Daemon {
     stop_tx: watch::Sender<bool>,
     session: zenoh::Session,
     subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
-    membership: Option<membership::Membership>,
+    membership: Option<ingest::membership::Membership>,
     ingest: IngestTx<zenoh::sample::Sample>,
     worker: JoinHandle<()>,
     writer: JoinHandle<()>,
@@ -126,9 +116,10 @@ impl Daemon {
             tracing::warn!(listen = %config.http.listen, token = token.is_some(), "HTTP is served beyond this machine: every GET endpoint (alarms, incidents, agents, metrics) answers anyone who can reach it; only the state-changing ones need the token");
         }
         let monitor_cfgs = config.monitors.clone();
-        let monitors = tokio::task::spawn_blocking(move || monitor_def::load_all(&monitor_cfgs))
-            .await
-            .map_err(|e| DaemonError::Internal(e.to_string()))??;
+        let monitors =
+            tokio::task::spawn_blocking(move || engine::monitor_def::load_all(&monitor_cfgs))
+                .await
+                .map_err(|e| DaemonError::Internal(e.to_string()))??;
         set_model_info(&metrics, &[], &monitors);
         for m in &monitors {
             tracing::info!(monitor = %m.name, kind = %m.kind_name(), model_id = %m.model.id, source = %m.source, detector = m.detector.name(), "monitor loaded");
@@ -173,10 +164,10 @@ impl Daemon {
             "incidents rebuilt from the alarm log"
         );
         metrics.count_open(&open_incidents);
-        let incidents = Arc::new(incidents::IncidentStore::new(loaded.incidents));
+        let incidents = Arc::new(outlet::incidents::IncidentStore::new(loaded.incidents));
         let (live, _) = broadcast::channel(config.limits.sse_buffer);
 
-        let session = bus::open(&config.zenoh, config.limits.max_message_bytes).await?;
+        let session = ingest::bus::open(&config.zenoh, config.limits.max_message_bytes).await?;
         tracing::info!(mode = config.zenoh.mode.as_str(), listen = ?config.zenoh.listen, connect = ?config.zenoh.connect, "zenoh session open");
 
         let prefix = config.bus.prefix.clone();
@@ -187,8 +178,12 @@ impl Daemon {
                     .member
                     .clone()
                     .unwrap_or_else(|| session.zid().to_string());
-                let f = Arc::new(fleet::Fleet::new(name, &me, metrics.fleet_members.clone()));
-                Some(membership::join(&session, &prefix, f).await?)
+                let f = Arc::new(ingest::fleet::Fleet::new(
+                    name,
+                    &me,
+                    metrics.fleet_members.clone(),
+                ));
+                Some(ingest::membership::join(&session, &prefix, f).await?)
             }
             None => {
                 metrics.fleet_members.set(1);
@@ -196,8 +191,9 @@ impl Daemon {
             }
         };
         let fleet = membership.as_ref().map(|m| Arc::clone(&m.fleet));
-        let (alarm_tx, alarm_rx) = mpsc::sync_channel::<alarm_writer::Queued>(alarm_writer::QUEUE);
-        let log_health = Arc::new(alarm_writer::LogHealth::default());
+        let (alarm_tx, alarm_rx) =
+            mpsc::sync_channel::<outlet::writer::Queued>(outlet::writer::QUEUE);
+        let log_health = Arc::new(outlet::writer::LogHealth::default());
         let writer = {
             let outlets = outlet::Outlets {
                 session: session.clone(),
@@ -212,14 +208,14 @@ impl Daemon {
             std::thread::Builder::new()
                 .name("envdrift-alarms".into())
                 .spawn(move || {
-                    alarm_writer::run(alarm_rx, log, |r| outlets.deliver(r), &metrics, &health)
+                    outlet::writer::run(alarm_rx, log, |r| outlets.deliver(r), &metrics, &health)
                 })
                 .map_err(|e| DaemonError::Internal(e.to_string()))?
         };
 
         let view = Arc::new(AgentsView::default());
         let (ingest, ingest_rx) =
-            ingest::queue(config.limits.ingest_queue, config.limits.ingest_queue_bytes);
+            ingest::queue::queue(config.limits.ingest_queue, config.limits.ingest_queue_bytes);
         let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
         let mut engine = Engine::new(
             prefix.clone(),
@@ -242,11 +238,11 @@ impl Daemon {
             })
             .map_err(|e| DaemonError::Internal(e.to_string()))?;
 
-        let keys = shard::subscriptions(&prefix, &config.subscribed_patterns());
+        let keys = ingest::shard::subscriptions(&prefix, &config.subscribed_patterns());
         tracing::info!(keys = ?keys, "subscribing");
-        let subscribers = bus::subscribe(
+        let subscribers = ingest::bus::subscribe(
             &session,
-            bus::Intake {
+            ingest::bus::Intake {
                 prefix: prefix.clone(),
                 keys,
                 max_message_bytes: config.limits.max_message_bytes,
@@ -265,8 +261,8 @@ impl Daemon {
         ));
         let ready = Arc::new(AtomicBool::new(false));
         let (stop_tx, stop_rx) = watch::channel(false);
-        let budgets = Arc::new(budget::BudgetView::default());
-        let budget_task = tokio::spawn(budget::run(
+        let budgets = Arc::new(control::budget::BudgetView::default());
+        let budget_task = tokio::spawn(control::budget::run(
             Arc::clone(&control),
             Arc::clone(&view),
             fleet.clone(),
@@ -292,21 +288,21 @@ impl Daemon {
         let probe_task = probe_listener.map(|(listener, addr)| {
             let app = http::probe_router(state.clone());
             let limits = config::HttpConfig {
-                header_read_timeout: http_server::PROBE_HEADER_TIMEOUT,
-                max_connections: http_server::PROBE_CONNECTIONS,
+                header_read_timeout: http::server::PROBE_HEADER_TIMEOUT,
+                max_connections: http::server::PROBE_CONNECTIONS,
                 ..config.http.clone()
             };
             let (connections, stop_rx) = (metrics.probe.clone(), stop_rx.clone());
             tracing::info!(%addr, "http probe listener (/livez, /readyz) listening");
             tokio::spawn(async move {
-                http_server::serve(listener, app, &limits, connections, stop_rx).await;
+                http::server::serve(listener, app, &limits, connections, stop_rx).await;
             })
         });
         let app = http::router(state);
         let http_task = {
             let (limits, connections) = (config.http.clone(), metrics.http.clone());
             tokio::spawn(async move {
-                http_server::serve(listener, app, &limits, connections, stop_rx).await;
+                http::server::serve(listener, app, &limits, connections, stop_rx).await;
             })
         };
         tracing::info!(addr = %http_addr, "http listening");
@@ -454,11 +450,11 @@ async fn start_checkpoints(
         return Ok(None);
     };
     let (p, m) = (path.clone(), metrics.clone());
-    let saved = tokio::task::spawn_blocking(move || checkpoint::read_at_start(&p, &m))
+    let saved = tokio::task::spawn_blocking(move || engine::checkpoint::read_at_start(&p, &m))
         .await
         .map_err(|e| DaemonError::Internal(e.to_string()))?;
     if let Some(mut saved) = saved {
-        checkpoint::retain_subscribed(&mut saved, &config.subscribed_patterns(), metrics);
+        engine::checkpoint::retain_subscribed(&mut saved, &config.subscribed_patterns(), metrics);
         engine.restore(saved);
     }
     Checkpointer::start(path, config.checkpoint.interval, metrics.clone())
@@ -477,7 +473,7 @@ fn process(
     mut checkpointer: Option<Checkpointer>,
     waited: metrics::Seconds,
 ) {
-    let binary = bus::binary_encoding();
+    let binary = ingest::bus::binary_encoding();
     let mut watchdog = systemd::Watchdog::from_env();
     let tick = watchdog.tick().min(sweep_every);
     let mut last_sweep = Instant::now();
@@ -491,7 +487,7 @@ fn process(
                 let payload = sample.payload().to_bytes();
                 engine.handle(
                     sample.key_expr().as_str(),
-                    bus::is_binary(&sample, &binary),
+                    ingest::bus::is_binary(&sample, &binary),
                     &payload,
                 );
                 drop(payload);

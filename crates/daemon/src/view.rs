@@ -9,7 +9,7 @@ use std::sync::{Arc, RwLock};
 use prometheus_client::metrics::counter::Counter;
 use serde::Serialize;
 
-use super::metrics::FloatGauge;
+use crate::metrics::FloatGauge;
 
 /// The stored value of "none yet" in the atomics below.
 pub(super) const NONE: u64 = u64::MAX;

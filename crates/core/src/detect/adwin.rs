@@ -16,7 +16,7 @@ use super::{Detector, DetectorError, DetectorState, StateError};
 /// ADWIN's parameters, by river's names; checked by [`Adwin::new`]. The defaults are
 /// envdrift's: river's ([`AdwinParams::RIVER`]) with `delta` 2e-5, a hundredth of river's,
 /// which trims the false alarms of the learned policies' runs for a longer delay
-/// (docs/evaluation.md, "Detector parameters").
+/// (docs/evaluation-history.md, "Detector parameters").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AdwinParams {

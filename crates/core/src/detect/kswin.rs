@@ -24,7 +24,7 @@ use super::{Detector, DetectorError, DetectorState, StateError};
 /// envdrift's: river's ([`KswinParams::RIVER`]) with a window of 500 and a test sample of 100.
 /// river's window of 100 is shorter than an episode of most environments, so the test compares
 /// phases of one episode and fires on the undrifted runs 1.8-3.3 times per 3,000 steps; 500
-/// covers several (docs/evaluation.md, "Detector parameters").
+/// covers several (docs/evaluation-history.md, "Detector parameters").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct KswinParams {

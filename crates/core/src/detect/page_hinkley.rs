@@ -23,7 +23,7 @@ pub enum PageHinkleyMode {
 
 /// Page-Hinkley's parameters, by river's names; checked by [`PageHinkley::new`]. The defaults
 /// are envdrift's: river's ([`PageHinkleyParams::RIVER`]) with a threshold of 100, which on
-/// the learned policies' runs halves the false alarms for a longer delay (docs/evaluation.md,
+/// the learned policies' runs halves the false alarms for a longer delay (docs/evaluation-history.md,
 /// "Detector parameters").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

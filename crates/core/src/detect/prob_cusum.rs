@@ -67,7 +67,7 @@ impl ProbCusumParams {
 
 /// envdrift's defaults: the authors' with `p_limit` 0.001. At 0.05 the test alarms once in
 /// twenty quiet looks at a sum that is re-tested every step; 0.001 cuts the learned policies'
-/// false alarms by a third to a half (docs/evaluation.md, "Detector parameters").
+/// false alarms by a third to a half (docs/evaluation-history.md, "Detector parameters").
 impl Default for ProbCusumParams {
     fn default() -> Self {
         Self {

@@ -1,7 +1,7 @@
 //! The incident record (published on `<prefix>/<agent>/incident`, written to the alarm log
 //! beside the alarms, served by `GET /incidents`) and what the daemon carries of an open one
 //! between owners. Below every stage that handles it; the engine's per-slot tracking and the
-//! ledger that serves them live in `crate::incidents`.
+//! ledger that serves them live in `crate::outlet::incidents`.
 
 use serde::{Deserialize, Serialize};
 

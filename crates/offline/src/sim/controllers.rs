@@ -4,7 +4,8 @@
 //! A controller is designed once, for the training environment's parameters, and keeps
 //! acting the same way after a drift; that mismatch is what the monitors detect.
 
-use super::env::{EnvParams, SimError};
+use super::env::SimError;
+use super::kinds::EnvParams;
 use super::mountain_car::MountainCarParams;
 use super::pendulum::PendulumParams;
 

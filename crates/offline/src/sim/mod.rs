@@ -13,13 +13,15 @@
 
 pub mod controllers;
 mod env;
+mod kinds;
 mod mountain_car;
 mod numpy_scalar;
 mod pendulum;
 mod rollout;
 
 pub use controllers::{Controller, MountainCarVelocity, PendulumSwingUp, Policy};
-pub use env::{Env, EnvKind, EnvParams, SimEnv, SimError, SimRng, Step, rng_from_seed};
+pub use env::{Env, SimError, SimRng, Step, rng_from_seed};
+pub use kinds::{EnvKind, EnvParams, SimEnv};
 pub use mountain_car::{MountainCar, MountainCarParams};
 pub use pendulum::{Pendulum, PendulumParams, angle_normalize};
 pub use rollout::{Rollout, SimStep};

@@ -4,7 +4,8 @@
 use envdrift_core::data::{Transition, TransitionRef};
 
 use super::controllers::{Controller, Policy};
-use super::env::{Env, EnvParams, SimEnv, SimError, SimRng, rng_from_seed};
+use super::env::{Env, SimError, SimRng, rng_from_seed};
+use super::kinds::{EnvParams, SimEnv};
 
 const MAX_OBS: usize = 3;
 
@@ -198,7 +199,7 @@ impl Iterator for Rollout {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::env::EnvKind;
+    use crate::sim::kinds::EnvKind;
 
     fn run(kind: EnvKind, seed: u64, drift: Option<u64>, n: usize) -> Vec<Transition> {
         let mut r = Rollout::new(&EnvParams::defaults(kind), seed).unwrap();

@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use super::config::{MonitorConfig, pattern_matches, source_key};
+use crate::config::{MonitorConfig, pattern_matches, source_key};
 use envdrift_core::calibrate::{
     Budget, CalibrationRequest, DetectorChoice, ReferenceEpisodes, SearchSettings, all_detectors,
     calibrate, calibration_rules, choose_detector,
@@ -475,7 +475,7 @@ mod calibration_tests {
         let cfg = |extra: &str| Config::from_toml(&text(extra), None, Vec::new()).unwrap();
         let running = cfg("false_alarm_every = 8000");
         let old = load_all(&running.monitors).unwrap();
-        let same = crate::reload::plan(&running, &old, cfg("false_alarm_every = 8000"));
+        let same = crate::control::reload::plan(&running, &old, cfg("false_alarm_every = 8000"));
         assert_eq!(same.report.monitors[0].result, "unchanged");
         assert!(Arc::ptr_eq(&same.monitors[0].model, &old[0].model));
 
@@ -490,7 +490,7 @@ mod calibration_tests {
         d.spec = serde_json::to_string(&spec.with_sensitivity(d.value).unwrap()).unwrap();
         c.created_unix += 1;
         s.save(&path).unwrap();
-        let after = crate::reload::plan(&plain, &before, cfg(""));
+        let after = crate::control::reload::plan(&plain, &before, cfg(""));
         assert_eq!(after.report.monitors[0].result, "reloaded");
         assert_eq!(after.monitors[0].model.id, before[0].model.id);
         assert_eq!(
@@ -535,7 +535,7 @@ mod calibration_tests {
         // A reload that changes neither the configuration nor the file keeps it.
         let live = vec![Arc::new(re)];
         let again = Config::from_toml(&text, None, Vec::new()).unwrap();
-        let plan = crate::reload::plan(&running, &live, again);
+        let plan = crate::control::reload::plan(&running, &live, again);
         assert_eq!(plan.report.monitors[0].result, "unchanged");
         assert!(Arc::ptr_eq(&plan.monitors[0].model, &live[0].model));
         assert_eq!(
@@ -544,7 +544,7 @@ mod calibration_tests {
         );
         // One that changes the budget starts again from the file's calibration.
         let other = Config::from_toml(&text.replace("= 24", "= 48"), None, Vec::new()).unwrap();
-        let plan = crate::reload::plan(&running, &live, other);
+        let plan = crate::control::reload::plan(&running, &live, other);
         assert_eq!(
             plan.monitors[0].choice.origin,
             ParamOrigin::Calibrated { budget: 2_000.0 }

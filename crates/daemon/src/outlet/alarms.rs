@@ -1,6 +1,6 @@
 //! Alarms: the durable log (JSON Lines, synced to disk before an alarm is
 //! published anywhere, reloaded at start) and the in-memory store that `GET /alarms` pages
-//! through. The log also holds the incident records (`super::incidents`), one line each,
+//! through. The log also holds the incident records (`crate::outlet::incidents`), one line each,
 //! numbered in the same sequence.
 
 use std::collections::VecDeque;
@@ -11,8 +11,8 @@ use std::sync::RwLock;
 
 use serde::{Deserialize, Serialize};
 
-use super::log_marks::{self, Marks};
-use crate::incidents::Ledger;
+use crate::outlet::incidents::Ledger;
+use crate::outlet::log_marks::{self, Marks};
 use crate::record::Incident;
 pub use crate::record::{Alarm, Record};
 
@@ -520,7 +520,7 @@ mod tests {
     /// incidents, and readers of alarms alone skip them.
     #[test]
     fn incident_records_survive_reopen_and_are_not_alarms() {
-        use super::super::incidents::{Carried, How, IncidentState};
+        use crate::outlet::incidents::{Carried, How, IncidentState};
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("alarms.jsonl");
         let (mut log, _) = AlarmLog::open(&path, 10).unwrap();
@@ -580,8 +580,8 @@ mod tests {
         assert!(loaded.incidents.open().is_empty());
         assert_eq!((loaded.incident_records, loaded.bad_lines), (2, 1));
         assert_eq!(log.next_seq(), 4);
-        let (page, _) = super::super::incidents::IncidentStore::new(loaded.incidents).query(
-            &super::super::incidents::Query {
+        let (page, _) = crate::outlet::incidents::IncidentStore::new(loaded.incidents).query(
+            &crate::outlet::incidents::Query {
                 limit: 10,
                 ..Default::default()
             },

@@ -10,8 +10,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
 use std::time::{Duration, Instant};
 
-use super::alarms::{AlarmLog, Record};
-use super::metrics::Metrics;
+use crate::metrics::Metrics;
+use crate::outlet::alarms::{AlarmLog, Record};
 pub use crate::record::outbox::{QUEUE, Queued, Tx, WriterGone, send};
 
 /// How often the writer retries a log it could not write (a full disk) while no new record
@@ -161,7 +161,12 @@ fn retry(log: &mut AlarmLog, metrics: &Metrics, health: &LogHealth) {
     metrics.alarm_log_pending.set(log.pending_records() as i64);
 }
 
-fn failed(e: &super::alarms::AlarmLogError, log: &AlarmLog, health: &LogHealth, metrics: &Metrics) {
+fn failed(
+    e: &crate::outlet::alarms::AlarmLogError,
+    log: &AlarmLog,
+    health: &LogHealth,
+    metrics: &Metrics,
+) {
     metrics.alarm_log_errors.inc();
     let first = health.problem().is_none();
     health.set(Some(format!(
@@ -184,7 +189,7 @@ fn recovered(health: &LogHealth, metrics: &Metrics) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::alarms::{Alarm, read_log};
+    use crate::outlet::alarms::{Alarm, read_log};
     use prometheus_client::metrics::counter::Counter;
     use std::sync::mpsc;
     use std::time::Duration;

@@ -15,7 +15,7 @@ pub fn subscriptions(prefix: &str, patterns: &[String]) -> Vec<String> {
     if patterns.iter().any(|p| p == "*") {
         return vec![format!("{prefix}/**")];
     }
-    let covers = super::config::pattern_matches;
+    let covers = crate::config::pattern_matches;
     let mut kept: Vec<&str> = Vec::new();
     for p in &patterns {
         // `q` covers `p` when `p`'s text matches `q` read as a pattern (`q`'s literal parts

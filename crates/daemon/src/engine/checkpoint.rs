@@ -27,8 +27,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use super::config::pattern_matches;
-use super::metrics::{CheckpointWrite, Metrics};
+use crate::config::pattern_matches;
+use crate::metrics::{CheckpointWrite, Metrics};
 pub use crate::record::RestoreOutcome;
 use envdrift_core::detect::DetectorSpec;
 use envdrift_core::monitor::{PipelineOptions, PipelineState};
@@ -623,7 +623,7 @@ mod tests {
     /// An engine on the given `[[monitor]]` tables, its metrics and view.
     fn engine(monitors: &str) -> (Engine, Metrics, Arc<AgentsView>) {
         let c = crate::Config::from_toml(monitors, None, Vec::new()).unwrap();
-        let defs = crate::monitor_def::load_all(&c.monitors).unwrap();
+        let defs = crate::engine::monitor_def::load_all(&c.monitors).unwrap();
         let (metrics, _) = Metrics::new();
         let view = Arc::new(AgentsView::default());
         let (tx, rx) = std::sync::mpsc::sync_channel(64);

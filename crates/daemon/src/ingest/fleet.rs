@@ -2,7 +2,7 @@
 //! Zenoh's own primitives. Each member declares a liveliness token
 //! `<prefix>/fleet/<name>/<member>`; every member follows the tokens (with history, so it
 //! starts from the current set) and owns the agents that rendezvous hashing over the live set
-//! gives it ([`super::shard::owner`]). A member that dies loses its token when its session
+//! gives it ([`crate::ingest::shard::owner`]). A member that dies loses its token when its session
 //! ends (at once for a killed process, whose TCP link closes; after Zenoh's lease for a lost
 //! machine), and its agents fall to the others; when it returns they move back. No consensus
 //! of our own: every member computes the same owner from the same set, and while the views
@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use prometheus_client::metrics::gauge::Gauge;
 
-use super::shard;
+use crate::ingest::shard;
 
 /// The live members as this daemon sees them.
 #[derive(Debug)]

@@ -3,6 +3,8 @@
 //! reload, resolving an incident).
 //! See `docs/operations.md` for the reference.
 
+pub(crate) mod server;
+
 use std::convert::Infallible;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -23,22 +25,22 @@ use tokio::sync::{broadcast, watch};
 use tokio_stream::wrappers::BroadcastStream;
 
 use super::Control;
-use super::alarms::{self, AlarmStore};
-use super::incidents::{self, IncidentState, IncidentStore};
-use super::metrics::Metrics;
-use super::outlet::Live;
-use super::view::AgentsView;
+use crate::metrics::Metrics;
+use crate::outlet::Live;
+use crate::outlet::alarms::{self, AlarmStore};
+use crate::outlet::incidents::{self, IncidentState, IncidentStore};
+use crate::view::AgentsView;
 
 #[derive(Clone)]
 pub struct AppState {
     pub ready: Arc<AtomicBool>,
     /// Whether the alarm log is written: not ready while it cannot be (a full disk).
-    pub log_health: Arc<super::alarm_writer::LogHealth>,
+    pub log_health: Arc<crate::outlet::writer::LogHealth>,
     pub registry: Arc<Registry>,
     pub metrics: Metrics,
     pub view: Arc<AgentsView>,
     /// The daily false-alarm budgets' arithmetic, shown under `/agents`.
-    pub budgets: Arc<super::budget::BudgetView>,
+    pub budgets: Arc<crate::control::budget::BudgetView>,
     pub store: Arc<AlarmStore>,
     pub incidents: Arc<IncidentStore>,
     pub live: broadcast::Sender<Arc<Live>>,
@@ -47,7 +49,7 @@ pub struct AppState {
     /// Turns true when the daemon stops, to end live streams.
     pub stopping: watch::Receiver<bool>,
     /// This daemon's fleet, if it is in one (`GET /fleet`).
-    pub fleet: Option<Arc<super::fleet::Fleet>>,
+    pub fleet: Option<Arc<crate::ingest::fleet::Fleet>>,
 }
 
 pub fn router(state: AppState) -> Router {

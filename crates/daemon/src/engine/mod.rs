@@ -1,7 +1,7 @@
 //! The processing engine: one entry per agent (joiner plus one pipeline per matching
 //! monitor), fed decoded messages by the processing thread. Every metric handle an agent needs
 //! is resolved when it appears, so a step only bumps atomics. Alarms, and the incidents they
-//! open and that resolve (`super::incidents`), leave through a channel to the alarm writer.
+//! open and that resolve (`crate::outlet::incidents`), leave through a channel to the alarm writer.
 //!
 //! What bounds it (`[limits]`, docs/operations.md): at most `max_agents` agents; a name gets
 //! a slot only with its first valid message, so junk under many names takes none; an agent
@@ -12,84 +12,34 @@
 //! Checkpoints: [`Engine::checkpoint`] exports every slot's pipeline state, and
 //! [`Engine::restore`] takes a checkpoint back at start (`daemon/checkpoint.rs`).
 
+pub mod checkpoint;
+pub mod incidents;
+mod limits;
+pub mod monitor_def;
+mod restore;
+mod scoring;
+
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64};
 use std::time::{Duration, Instant};
 
-use super::checkpoint::{self, AgentCheckpoint, Checkpoint, RestoreOutcome, SlotCheckpoint};
-use super::config::LimitsConfig;
-use super::fleet::Fleet;
-use super::incidents::SlotIncidents;
-use super::join::Joiner;
-use super::metrics::{AgentMonitor, AgentMonitorDetector, Metrics};
-use super::monitor_def::MonitorDef;
-use super::ratelog::RateLog;
-use super::view::{AgentsView, NONE, SlotView};
-use crate::record::{Alarm, Carried, How, Incident, Record};
+use crate::engine::monitor_def::MonitorDef;
+use crate::ingest::fleet::Fleet;
+use crate::ingest::join::Joiner;
+use crate::metrics::{AgentMonitor, AgentMonitorDetector, Metrics};
+use crate::ratelog::RateLog;
+use crate::record::{Carried, How, Incident, Record};
+use crate::view::{AgentsView, NONE, SlotView};
 use envdrift_core::data::TransitionRef;
 use envdrift_core::detect::DetectorError;
-use envdrift_core::monitor::{Attribution, Pipeline, PipelineError, StepOutcome, StepScratch};
-use envdrift_core::wire::{self, Reason, SINK_RUN, Sink, StepMeta, Topic};
-
-/// The engine's share of `[limits]`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct EngineLimits {
-    pub max_agents: usize,
-    pub max_dimension: usize,
-    pub idle_timeout: Duration,
-}
-
-impl EngineLimits {
-    pub fn from_config(l: &LimitsConfig) -> Self {
-        Self {
-            max_agents: l.max_agents,
-            max_dimension: l.max_dimension,
-            idle_timeout: l.agent_idle_timeout,
-        }
-    }
-}
-
-/// The vector sizes an agent's messages must have: its GP monitors' model sizes when it has
-/// one, else at most `max`. Checked before a vector is buffered or scored.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Dims {
-    model: Option<(usize, usize)>,
-    max: usize,
-}
-
-impl Dims {
-    fn of(monitors: &[Arc<MonitorDef>], max: usize) -> Self {
-        Self {
-            model: monitors.iter().find_map(|m| m.dims()),
-            max,
-        }
-    }
-
-    fn check(&self, what: &str, len: usize, model: Option<usize>) -> Result<(), String> {
-        match model {
-            Some(d) if len != d => Err(format!("{what} has {len} values, the model takes {d}")),
-            None if len > self.max => Err(format!(
-                "{what} has {len} values, more than limits.max_dimension = {}",
-                self.max
-            )),
-            _ => Ok(()),
-        }
-    }
-
-    fn obs(&self, len: usize) -> Result<(), String> {
-        self.check("obs", len, self.model.map(|m| m.0))
-    }
-
-    fn action(&self, len: usize) -> Result<(), String> {
-        self.check("action", len, self.model.map(|m| m.1))
-    }
-
-    fn transition(&self, tr: &TransitionRef<'_>) -> Result<(), String> {
-        self.obs(tr.obs.len())?;
-        self.action(tr.action.len())
-    }
-}
+use envdrift_core::monitor::Pipeline;
+use envdrift_core::wire::{self, Reason, Sink, StepMeta, Topic};
+use incidents::SlotIncidents;
+use limits::Dims;
+pub use limits::EngineLimits;
+use restore::carry_over;
+use scoring::{AgentSink, RunScratch};
 
 /// A request from the HTTP side or a reload, answered on a oneshot channel.
 #[derive(Debug)]
@@ -726,403 +676,14 @@ impl Engine {
             .ingest_queue_bytes
             .set(i64::try_from(bytes).unwrap_or(i64::MAX));
     }
-
-    /// Every agent's pipelines as data, for the checkpoint writer; agents in name order, so
-    /// the same state gives the same bytes.
-    pub fn checkpoint(&self) -> Checkpoint {
-        let mut agents: Vec<AgentCheckpoint> = self
-            .agents
-            .values()
-            .map(|a| AgentCheckpoint {
-                name: a.name.to_string(),
-                slots: a
-                    .slots
-                    .iter()
-                    .map(|s| SlotCheckpoint {
-                        monitor: s.monitor.name.clone(),
-                        model_id: s.monitor.model.id.clone(),
-                        detector: checkpoint::detector_text(&s.monitor.detector),
-                        options: s.monitor.options,
-                        state: s.pipeline.checkpoint(),
-                    })
-                    .collect(),
-            })
-            .collect();
-        agents.sort_unstable_by(|a, b| a.name.cmp(&b.name));
-        Checkpoint {
-            taken_unix_ms: checkpoint::now_unix_ms(),
-            written_by: concat!("envdrift ", env!("CARGO_PKG_VERSION")).into(),
-            agents,
-        }
-    }
-
-    /// Takes back the agents of a checkpoint read at start, before any message: each comes
-    /// back with a slot per monitor that watches it now, and a slot carries on from its saved
-    /// state when the monitor's model, detector and options are those it was saved under.
-    /// Every saved pipeline is counted by what became of it, and each one not restored is
-    /// logged with the agent, the monitor and why.
-    pub fn restore(&mut self, saved: Checkpoint) {
-        let mut restored = 0usize;
-        let mut other = 0usize;
-        let mut count = |outcome: RestoreOutcome, metrics: &Metrics| {
-            metrics.checkpoint_pipeline(outcome.as_str());
-            if outcome == RestoreOutcome::Restored {
-                restored += 1;
-            } else {
-                other += 1;
-            }
-        };
-        for agent in saved.agents {
-            let name = agent.name;
-            let monitors: Vec<Arc<MonitorDef>> = self
-                .monitors
-                .iter()
-                .filter(|m| m.matches(&name))
-                .cloned()
-                .collect();
-            let why = if self.agents.contains_key(name.as_str()) {
-                Some("it appears twice in the checkpoint")
-            } else if monitors.is_empty() {
-                Some("no monitor's `agents` pattern matches it now")
-            } else if self.fleet.as_ref().is_some_and(|f| !f.owns(&name)) {
-                Some("another fleet member owns it now")
-            } else if self.agents.len() >= self.limits.max_agents {
-                Some("limits.max_agents agents are already watched")
-            } else {
-                None
-            };
-            if let Some(why) = why {
-                tracing::warn!(agent = %name, pipelines = agent.slots.len(), "checkpoint: agent not restored: {why}");
-                for _ in &agent.slots {
-                    count(RestoreOutcome::DroppedAgent, &self.metrics);
-                }
-                continue;
-            }
-            let dims = Dims::of(&monitors, self.limits.max_dimension);
-            self.add_agent(&name, monitors, dims, Instant::now());
-            let Some(a) = self.agents.get_mut(name.as_str()) else {
-                continue;
-            };
-            let mut left = agent.slots;
-            for slot in &mut a.slots {
-                let Some(i) = left.iter().position(|s| s.monitor == slot.monitor.name) else {
-                    continue;
-                };
-                let outcome = restore_slot(&name, slot, left.swap_remove(i));
-                count(outcome, &self.metrics);
-            }
-            for s in left {
-                tracing::warn!(agent = %name, monitor = %s.monitor, "checkpoint: pipeline dropped: no monitor of that name watches this agent now");
-                count(RestoreOutcome::DroppedMonitorGone, &self.metrics);
-            }
-        }
-        tracing::info!(
-            agents = self.agents.len(),
-            restored,
-            not_restored = other,
-            "checkpoint taken up"
-        );
-    }
-}
-
-/// One saved pipeline into a slot made fresh for it, when the slot's monitor serves the same
-/// model with the same detector and options; the state is checked once more by the pipeline.
-fn restore_slot(agent: &str, slot: &mut Slot, saved: SlotCheckpoint) -> RestoreOutcome {
-    let m = &slot.monitor;
-    let (outcome, why) = if saved.model_id != m.model.id {
-        (
-            RestoreOutcome::FreshModelChanged,
-            format!("the model changed ({} -> {})", saved.model_id, m.model.id),
-        )
-    } else if saved.detector_spec().as_ref() != Some(&m.detector) {
-        (
-            RestoreOutcome::FreshDetectorChanged,
-            format!("the detector changed ({})", saved.detector),
-        )
-    } else if saved.options != m.options {
-        (
-            RestoreOutcome::FreshOptionsChanged,
-            "the options changed".to_string(),
-        )
-    } else {
-        match slot.pipeline.restore(saved.state) {
-            Ok(()) => {
-                mark_restored(slot);
-                return RestoreOutcome::Restored;
-            }
-            Err(e) => (RestoreOutcome::FreshRefused, e.to_string()),
-        }
-    };
-    tracing::warn!(agent, monitor = %m.name, outcome = outcome.as_str(), "checkpoint: pipeline starts fresh: {why}");
-    outcome
-}
-
-/// A slot's view after its pipeline took up earlier state.
-fn mark_restored(slot: &Slot) {
-    let v = &slot.view;
-    v.restored.store(true, Ordering::Relaxed);
-    v.pipeline_steps
-        .store(slot.pipeline.steps(), Ordering::Relaxed);
-    if let Some(z) = slot.pipeline.last_score() {
-        v.score.set(z);
-        v.last_score.store(z.to_bits(), Ordering::Relaxed);
-    }
-}
-
-/// On reload, a monitor that changed in ways its pipelines do not depend on (its agent
-/// patterns, the path its model is read from) keeps each agent's detector state: the new
-/// slot takes the old one's state when the model, detector and options are the same.
-fn carry_over(agent: &str, old: &Slot, new: &mut Slot) {
-    let (a, b) = (&old.monitor, &new.monitor);
-    if a.model.id != b.model.id || a.detector != b.detector || a.options != b.options {
-        return;
-    }
-    match new.pipeline.restore(old.pipeline.checkpoint()) {
-        Ok(()) => mark_restored(new),
-        Err(e) => {
-            tracing::warn!(agent, monitor = %b.name, error = %e, "reload: detector state not carried over")
-        }
-    }
-}
-
-/// Buffers for scoring a run of one agent's steps on its monitors together
-/// ([`Pipeline::step_many`]): one set serves every agent, so warm scoring allocates nothing.
-#[derive(Default)]
-struct RunScratch {
-    step: StepScratch,
-    outcomes: Vec<Result<StepOutcome, PipelineError>>,
-}
-
-/// Scores transitions of one agent on all its monitors.
-struct AgentSink<'a> {
-    agent: &'a Arc<str>,
-    slots: &'a mut Vec<Slot>,
-    dims: Dims,
-    /// Set on the `step` topic, where `t` must increase.
-    order: Option<&'a mut StepOrder>,
-    metrics: &'a Metrics,
-    alarms: &'a crate::record::outbox::Tx,
-    next_incident: &'a mut u64,
-    log: &'a mut RateLog,
-    runs: &'a mut RunScratch,
-}
-
-impl AgentSink<'_> {
-    /// The checks a step passes before any monitor scores it: its sizes against the agent's
-    /// models, and on the `step` topic that `t` increases (a `t` that goes back with
-    /// `episode_start` is a restarted publisher's new run). Counts and logs a refusal.
-    fn admit(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) -> bool {
-        if let Err(m) = self.dims.transition(tr) {
-            self.reject(Reason::WrongDimension, &m);
-            return false;
-        }
-        let t = meta.t;
-        if let Some(order) = self.order.as_deref_mut() {
-            if let (Some(t), Some(last)) = (t, order.last)
-                && !order.ended
-                && t <= last
-            {
-                if meta.episode_start {
-                    // The publisher restarted: its new run counts from here.
-                    self.metrics.publisher_restarts.inc();
-                    tracing::info!(agent = %self.agent, t, last, "a new run: t went back with episode_start");
-                } else {
-                    let r = if t == last {
-                        Reason::DuplicateT
-                    } else {
-                        Reason::OutOfOrderT
-                    };
-                    self.reject(r, &format_args!("step t={t} after t={last}"));
-                    return false;
-                }
-            }
-            if t.is_some() {
-                order.last = t;
-            }
-            order.ended = tr.terminated || tr.truncated;
-        }
-        true
-    }
-
-    /// What one step's outcome on slot `i` does: the slot's series, and the alarm and the
-    /// incident change it raises, sent to the writer.
-    fn outcome(&mut self, i: usize, o: Result<StepOutcome, PipelineError>, t: Option<u64>) {
-        let o = match o {
-            Ok(o) => o,
-            Err(e) => {
-                let r = e.reason();
-                return self.reject(r, &e);
-            }
-        };
-        let Some(slot) = self.slots.get_mut(i) else {
-            return;
-        };
-        let v = &slot.view;
-        v.steps.inc();
-        v.pipeline_steps.store(o.step + 1, Ordering::Relaxed);
-        if let Some(t) = t {
-            v.last_t.store(t, Ordering::Relaxed);
-        }
-        if let Some(z) = o.score {
-            v.score.set(z);
-            v.last_score.store(z.to_bits(), Ordering::Relaxed);
-        }
-        if o.suppressed {
-            v.suppressed.inc();
-        }
-        if o.held {
-            v.held.inc();
-        }
-        let mut alarm = o.alarm.then(|| {
-            v.alarms.inc();
-            let attribution = slot.pipeline.take_attribution(o.step);
-            raised(self.agent, v, &o, t, attribution)
-        });
-        let incident = slot.incidents.step(&o, alarm.as_mut(), self.next_incident);
-        // Blocks when the writer is behind: alarms are never dropped. The alarm goes first,
-        // so it is logged before the incident it opens.
-        let waits = &self.metrics.alarm_queue_full;
-        if let Some(alarm) = alarm {
-            let a = alarm.attribution.as_ref();
-            tracing::info!(
-                agent = %alarm.agent,
-                monitor = %alarm.monitor,
-                step = alarm.step,
-                score = alarm.score,
-                incident = alarm.incident,
-                top_output = a.map(|a| a.top_output.as_str()),
-                top_input = a.and_then(|a| a.top_input.as_deref()),
-                attribution = a.map(|a| a.summary()).as_deref(),
-                "alarm"
-            );
-            if crate::record::outbox::send(self.alarms, Record::Alarm(alarm), waits).is_err() {
-                tracing::error!("the alarm writer has stopped; alarm not recorded");
-            }
-        }
-        if let Some(i) = incident
-            && crate::record::outbox::send(self.alarms, Record::Incident(i), waits).is_err()
-        {
-            tracing::error!("the alarm writer has stopped; incident not recorded");
-        }
-    }
-
-    /// Scores one admitted step on every monitor.
-    fn score_one(&mut self, tr: &TransitionRef<'_>, t: Option<u64>) {
-        let start = Instant::now();
-        for i in 0..self.slots.len() {
-            let Some(slot) = self.slots.get_mut(i) else {
-                break;
-            };
-            let o = slot.pipeline.step(tr);
-            self.outcome(i, o, t);
-        }
-        self.metrics
-            .step_duration
-            .0
-            .observe(start.elapsed().as_secs_f64());
-    }
-
-    /// Scores admitted consecutive steps on every monitor, a monitor at a time, so each GP
-    /// predicts the run in one batch. Each monitor sees the steps in order, as one at a time.
-    fn score_run(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
-        let start = Instant::now();
-        let mut outcomes = std::mem::take(&mut self.runs.outcomes);
-        for i in 0..self.slots.len() {
-            let Some(slot) = self.slots.get_mut(i) else {
-                break;
-            };
-            slot.pipeline
-                .step_many(trs, &mut self.runs.step, &mut outcomes);
-            for (o, meta) in outcomes.drain(..).zip(metas) {
-                self.outcome(i, o, meta.t);
-            }
-        }
-        self.runs.outcomes = outcomes;
-        // One observation per run: the mean time of its steps.
-        self.metrics
-            .step_duration
-            .0
-            .observe(start.elapsed().as_secs_f64() / trs.len().max(1) as f64);
-    }
-
-    /// At most [`SINK_RUN`] steps: admission first, in order (it tracks `t`), then the
-    /// admitted steps in maximal consecutive runs, usually the whole of them.
-    fn run_of(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
-        let mut admitted = [false; SINK_RUN];
-        for ((ok, tr), meta) in admitted.iter_mut().zip(trs).zip(metas) {
-            *ok = self.admit(tr, *meta);
-        }
-        let n = trs.len().min(metas.len()).min(SINK_RUN);
-        let mut at = 0;
-        while at < n {
-            if !admitted[at] {
-                at += 1;
-                continue;
-            }
-            let end = (at..n).find(|&k| !admitted[k]).unwrap_or(n);
-            match (trs.get(at..end), metas.get(at..end)) {
-                (Some([tr]), Some([meta])) => self.score_one(tr, meta.t),
-                (Some(run), Some(m)) => self.score_run(run, m),
-                _ => {}
-            }
-            at = end;
-        }
-    }
-}
-
-impl Sink for AgentSink<'_> {
-    fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display) {
-        self.metrics.reject(reason);
-        self.log.warn(reason, self.agent, detail);
-    }
-
-    fn transition(&mut self, tr: &TransitionRef<'_>, meta: StepMeta) {
-        if self.admit(tr, meta) {
-            self.score_one(tr, meta.t);
-        }
-    }
-
-    fn transitions(&mut self, trs: &[TransitionRef<'_>], metas: &[StepMeta]) {
-        // The decoders hand over at most SINK_RUN at once; a longer slice goes in pieces.
-        for (trs, metas) in trs.chunks(SINK_RUN).zip(metas.chunks(SINK_RUN)) {
-            self.run_of(trs, metas);
-        }
-    }
-}
-
-/// The alarm `outcome` raises for `agent` on the monitor `slot` shows, stamped now, with the
-/// pipeline's `attribution` of it; `seq` is assigned by the log.
-fn raised(
-    agent: &str,
-    slot: &SlotView,
-    outcome: &StepOutcome,
-    t: Option<u64>,
-    attribution: Option<Attribution>,
-) -> Alarm {
-    let (time, time_unix_ms) = crate::record::now();
-    Alarm {
-        seq: 0,
-        agent: agent.to_string(),
-        monitor: slot.monitor.clone(),
-        kind: slot.kind.clone(),
-        detector: slot.detector.clone(),
-        model_id: slot.model_id.clone(),
-        step: outcome.step,
-        t,
-        score: outcome.score.unwrap_or(f64::NAN),
-        raw_score: outcome.raw.unwrap_or(f64::NAN),
-        time,
-        time_unix_ms,
-        incident: None,
-        attribution,
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::config::Config;
-    use crate::monitor_def;
+    use crate::engine::monitor_def;
+    use crate::record::Alarm;
 
     fn defs(text: &str) -> Vec<Arc<MonitorDef>> {
         let c = Config::from_toml(text, None, Vec::new()).unwrap();
@@ -1172,7 +733,7 @@ detector = { kind = "adwin" }
 
     fn rejected(m: &Metrics, reason: Reason) -> u64 {
         m.rejected
-            .get_or_create(&super::super::metrics::Reason {
+            .get_or_create(&crate::metrics::Reason {
                 reason: reason.as_str().into(),
             })
             .get()
@@ -1528,7 +1089,7 @@ options = { alarm_holdoff = 0 }
             Arc::new(AgentsView::default()),
             tx,
         );
-        let mut ledger = super::super::incidents::Ledger::new(10);
+        let mut ledger = crate::outlet::incidents::Ledger::new(10);
         let open = [
             (3, "x-1", "a"),
             (4, "x-1", "b"),

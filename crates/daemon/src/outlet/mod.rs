@@ -3,14 +3,23 @@
 //! `GET /alarms` and `GET /incidents`, the SSE stream and the incident metrics. Runs on the
 //! alarm writer's thread, in log order.
 
+pub mod alarms;
+pub mod incidents;
+pub mod log_marks;
+pub mod writer;
+
 use std::sync::Arc;
 
 use tokio::sync::broadcast;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
 
-use super::alarms::{Alarm, AlarmStore, Record};
-use super::bus;
-use super::incidents::{Incident, IncidentState, IncidentStore};
-use super::metrics::Metrics;
+use crate::metrics::Metrics;
+use crate::outlet::alarms::AlarmStore;
+use crate::outlet::incidents::IncidentStore;
+use crate::record::{Alarm, Incident, IncidentState, Record};
+use envdrift_core::wire::{self, Topic};
 
 /// One event of the SSE stream: `event: alarm` or `event: incident`, `id: <seq>`.
 // The incident variant is the larger (two attributions); events are a few per alarm, held in
@@ -51,13 +60,13 @@ impl Outlets {
     pub fn deliver(&self, r: &Record) {
         match r {
             Record::Alarm(a) => {
-                bus::publish_alarm(&self.session, &self.prefix, a);
+                publish_alarm(&self.session, &self.prefix, a);
                 self.alarms.push(a.clone());
                 self.incidents.alarm(a);
                 let _ = self.live.send(Arc::new(Live::Alarm(a.clone())));
             }
             Record::Incident(i) => {
-                bus::publish_incident(&self.session, &self.prefix, i);
+                publish_incident(&self.session, &self.prefix, i);
                 self.incidents.record(i);
                 self.metrics.incident(i);
                 match i.state {
@@ -71,5 +80,43 @@ impl Outlets {
                 let _ = self.live.send(Arc::new(Live::Incident(i.clone())));
             }
         }
+    }
+}
+
+/// Publishes an alarm on `<prefix>/<agent>/alarm`, blocking under congestion rather than
+/// dropping it. Runs on the alarm writer's thread.
+pub fn publish_alarm(session: &zenoh::Session, prefix: &str, alarm: &Alarm) {
+    put_json(
+        session,
+        wire::key(prefix, &alarm.agent, Topic::Alarm),
+        alarm,
+    );
+}
+
+/// Publishes an incident (firing or resolved) on `<prefix>/<agent>/incident`, as alarms are.
+pub fn publish_incident(session: &zenoh::Session, prefix: &str, incident: &Incident) {
+    put_json(
+        session,
+        wire::key(prefix, &incident.agent, Topic::Incident),
+        incident,
+    );
+}
+
+fn put_json(session: &zenoh::Session, key: String, value: &impl serde::Serialize) {
+    let payload = match serde_json::to_vec(value) {
+        Ok(p) => p,
+        Err(e) => return tracing::error!(key = %key, error = %e, "cannot encode a record"),
+    };
+    if let Err(e) = session
+        .put(&key, payload)
+        .encoding(Encoding::APPLICATION_JSON)
+        // Not express: a lone record leaves at once anyway (Zenoh batches only what queues up
+        // while its sender is busy), and express would give each record of a burst its own
+        // batch of the link's two, so publishing a burst would wait on Zenoh's sender for
+        // every record.
+        .congestion_control(CongestionControl::Block)
+        .wait()
+    {
+        tracing::error!(key = %key, error = %e, "cannot publish a record");
     }
 }

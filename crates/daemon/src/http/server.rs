@@ -19,8 +19,8 @@ use prometheus_client::metrics::gauge::Gauge;
 use tokio::net::TcpListener;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 
-use super::config::HttpConfig;
-use super::metrics::HttpConnections;
+use crate::config::HttpConfig;
+use crate::metrics::HttpConnections;
 
 /// The longest request head, and about what one connection buffers while it reads one
 /// (hyper's defaults: no head limit, about 400 KiB of buffer). The API's requests are a line

@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use super::config::Config;
-use super::monitor_def::{self, MonitorDef};
+use crate::config::Config;
+use crate::engine::monitor_def::{self, MonitorDef};
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct MonitorReport {
@@ -162,7 +162,8 @@ pub fn plan(running: &Config, old: &[Arc<MonitorDef>], mut new: Config) -> Plan 
     }
     let mut needs_restart = new.keep_restart_only(running);
     // The Zenoh subscriptions follow the monitors' patterns, but only at start.
-    let keys = |c: &Config| super::shard::subscriptions(&c.bus.prefix, &c.subscribed_patterns());
+    let keys =
+        |c: &Config| crate::ingest::shard::subscriptions(&c.bus.prefix, &c.subscribed_patterns());
     if keys(&new) != keys(running) {
         needs_restart.push("subscriptions (the monitors' agent patterns)");
     }

@@ -25,11 +25,11 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use tokio::sync::watch;
 
-use super::config::Config;
-use super::control::Control;
-use super::fleet::Fleet;
-use super::monitor_def::{self, MonitorDef};
-use super::view::AgentsView;
+use crate::config::Config;
+use crate::control::Control;
+use crate::engine::monitor_def::{self, MonitorDef};
+use crate::ingest::fleet::Fleet;
+use crate::view::AgentsView;
 use envdrift_core::calibrate::{Budget, MAX_BUDGET, MAX_EXTRAPOLATION, MIN_BUDGET, ParamOrigin};
 
 pub const SECONDS_PER_DAY: f64 = 86_400.0;
@@ -587,7 +587,7 @@ mod tests {
 
     #[test]
     fn the_default_cap_is_a_valid_budget() {
-        let c = super::super::config::DEFAULT_MAX_DAILY_EVERY;
+        let c = crate::config::DEFAULT_MAX_DAILY_EVERY;
         assert_eq!(Budget::new(c.steps()).unwrap(), c);
     }
 }

@@ -1,6 +1,6 @@
 //! This daemon's membership of its fleet on the bus: the Zenoh liveliness token that says it
 //! is alive and the subscriber that follows the others' tokens into [`Fleet`]. The fleet's
-//! state and the ownership rule are `crate::fleet`, which knows nothing of Zenoh.
+//! state and the ownership rule are `crate::ingest::fleet`, which knows nothing of Zenoh.
 
 use std::sync::Arc;
 
@@ -8,8 +8,8 @@ use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::SampleKind;
 
-use crate::bus::BusError;
-use crate::fleet::Fleet;
+use crate::ingest::bus::BusError;
+use crate::ingest::fleet::Fleet;
 
 /// The liveliness key of one member.
 pub fn token_key(prefix: &str, fleet: &str, member: &str) -> String {

@@ -2,17 +2,20 @@
 //! a running daemon. The commands go to the processing thread, which applies them between
 //! messages.
 
+pub mod budget;
+pub mod reload;
+
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 
 use tokio::sync::oneshot;
 
-use super::config::{Config, ConfigError};
-use super::engine::Command;
-use super::metrics::{self, Metrics, ModelInfo};
-use super::monitor_def::MonitorDef;
-use super::reload::{self, ReloadReport};
-use super::systemd;
+use crate::config::{Config, ConfigError};
+use crate::control::reload::ReloadReport;
+use crate::engine::Command;
+use crate::engine::monitor_def::MonitorDef;
+use crate::metrics::{self, Metrics, ModelInfo};
+use crate::systemd;
 
 /// Why a reload had no configuration to apply (nothing changed).
 #[derive(Debug, thiserror::Error)]
@@ -61,7 +64,7 @@ impl Control {
         agent: String,
         monitor: String,
         id: u64,
-    ) -> Option<Option<super::incidents::Incident>> {
+    ) -> Option<Option<crate::outlet::incidents::Incident>> {
         let (reply, rx) = oneshot::channel();
         self.send(Command::ResolveIncident {
             agent,

@@ -1,22 +1,20 @@
 //! Zenoh: the session (multicast scouting always off, explicit endpoints), the subscribers
 //! that hand samples to the processing thread's bounded queue without ever blocking Zenoh's
-//! own threads, and alarm publication.
+//! own threads, and the router configuration. Alarms and incidents are published by the
+//! outlets (`crate::outlet`) on the same session.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::pubsub::Subscriber;
-use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
-use super::config::ZenohConfig;
-use super::fleet::Fleet;
-use super::ingest::{IngestTx, Shed};
-use super::metrics::Metrics;
-use super::ratelog::RateLog;
-use crate::record::{Alarm, Incident};
+use crate::config::ZenohConfig;
+use crate::ingest::fleet::Fleet;
+use crate::ingest::queue::{IngestTx, Shed};
+use crate::metrics::Metrics;
+use crate::ratelog::RateLog;
 use envdrift_core::wire::{self, Reason, Topic};
 
 #[derive(Debug, thiserror::Error)]
@@ -32,7 +30,7 @@ pub enum BusError {
 }
 
 /// What the ingest queue carries.
-pub type Inbound = super::ingest::Inbound<Sample>;
+pub type Inbound = crate::ingest::queue::Inbound<Sample>;
 
 /// How much larger than `limits.max_message_bytes` a message Zenoh still reassembles, so that
 /// one somewhat too large is counted (`too_large`) rather than lost inside the transport.
@@ -86,19 +84,19 @@ pub fn router_config(listen: &[String]) -> Result<zenoh::Config, BusError> {
         });
     }
     for ep in listen {
-        super::config::check_endpoint(ep).map_err(|message| BusError::Config {
+        crate::config::check_endpoint(ep).map_err(|message| BusError::Config {
             key: "listen",
             message,
         })?;
     }
     zenoh_config(
         &ZenohConfig {
-            mode: super::config::ZenohMode::Router,
+            mode: crate::config::ZenohMode::Router,
             listen: listen.to_vec(),
             connect: Vec::new(),
             config_file: None,
         },
-        super::config::LimitsConfig::default().max_message_bytes,
+        crate::config::LimitsConfig::default().max_message_bytes,
     )
 }
 
@@ -149,12 +147,12 @@ async fn subscribe_one(
     let prefix = intake.prefix.clone();
     let fleet = intake.fleet.clone();
     let skipped = metrics.fleet_skipped.clone();
-    let dropped = metrics.dropped.get_or_create_owned(&super::metrics::Queue {
+    let dropped = metrics.dropped.get_or_create_owned(&crate::metrics::Queue {
         queue: "ingest".into(),
     });
     let too_large = metrics
         .rejected
-        .get_or_create_owned(&super::metrics::Reason {
+        .get_or_create_owned(&crate::metrics::Reason {
             reason: Reason::TooLarge.as_str().into(),
         });
     let log = Arc::new(Mutex::new(RateLog::new(Duration::from_secs(1))));
@@ -211,44 +209,6 @@ pub fn is_binary(sample: &Sample, binary: &Encoding) -> bool {
 
 pub fn binary_encoding() -> Encoding {
     Encoding::from(wire::BINARY_STEPS_ENCODING)
-}
-
-/// Publishes an alarm on `<prefix>/<agent>/alarm`, blocking under congestion rather than
-/// dropping it. Runs on the alarm writer's thread.
-pub fn publish_alarm(session: &zenoh::Session, prefix: &str, alarm: &Alarm) {
-    put_json(
-        session,
-        wire::key(prefix, &alarm.agent, Topic::Alarm),
-        alarm,
-    );
-}
-
-/// Publishes an incident (firing or resolved) on `<prefix>/<agent>/incident`, as alarms are.
-pub fn publish_incident(session: &zenoh::Session, prefix: &str, incident: &Incident) {
-    put_json(
-        session,
-        wire::key(prefix, &incident.agent, Topic::Incident),
-        incident,
-    );
-}
-
-fn put_json(session: &zenoh::Session, key: String, value: &impl serde::Serialize) {
-    let payload = match serde_json::to_vec(value) {
-        Ok(p) => p,
-        Err(e) => return tracing::error!(key = %key, error = %e, "cannot encode a record"),
-    };
-    if let Err(e) = session
-        .put(&key, payload)
-        .encoding(Encoding::APPLICATION_JSON)
-        // Not express: a lone record leaves at once anyway (Zenoh batches only what queues up
-        // while its sender is busy), and express would give each record of a burst its own
-        // batch of the link's two, so publishing a burst would wait on Zenoh's sender for
-        // every record.
-        .congestion_control(CongestionControl::Block)
-        .wait()
-    {
-        tracing::error!(key = %key, error = %e, "cannot publish a record");
-    }
 }
 
 #[cfg(test)]

@@ -2,18 +2,26 @@
 //! `ENVDRIFT_<SECTION>_<KEY>` environment variables, and validated as a whole so that a bad
 //! value is reported at start with the key it came from.
 
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use serde::Deserialize;
 
-use envdrift_core::calibrate::{Budget, DetectorRequest};
-use envdrift_core::detect::DetectorSpec;
-use envdrift_core::monitor::{
-    IncidentPolicy, ModelSource, PipelineOptions, RewardReference, SourceError,
-};
+use envdrift_core::monitor::{ModelSource, SourceError};
 use envdrift_core::wire::{is_name, is_name_char};
+
+mod env;
+mod monitor;
+mod sections;
+
+use env::apply_env;
+pub use env::override_variables;
+use monitor::check_per_day;
+pub use monitor::{DailyBudget, MonitorConfig};
+pub use sections::{
+    AlarmsConfig, BusConfig, CheckpointConfig, DEFAULT_CHECKPOINT_FILE, DEFAULT_MAX_DAILY_EVERY,
+    FleetConfig, HttpConfig, LimitsConfig, ZenohConfig, ZenohMode,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -63,421 +71,6 @@ pub struct Config {
     /// Where the configuration came from, so reload can read it again.
     #[serde(skip)]
     pub source: Option<PathBuf>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ZenohMode {
-    Peer,
-    Client,
-    Router,
-}
-
-impl ZenohMode {
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            ZenohMode::Peer => "peer",
-            ZenohMode::Client => "client",
-            ZenohMode::Router => "router",
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ZenohConfig {
-    pub mode: ZenohMode,
-    pub listen: Vec<String>,
-    pub connect: Vec<String>,
-    pub config_file: Option<PathBuf>,
-}
-
-impl Default for ZenohConfig {
-    fn default() -> Self {
-        Self {
-            mode: ZenohMode::Peer,
-            listen: vec!["tcp/127.0.0.1:7447".into()],
-            connect: Vec::new(),
-            config_file: None,
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BusConfig {
-    pub prefix: String,
-    /// The agents this daemon receives, as agent patterns (a static shard). Unset: the union
-    /// of the monitors' `agents` patterns. Either way they become the Zenoh subscriptions
-    /// (`shard::subscriptions`), so traffic for other agents never reaches this daemon.
-    pub agents: Option<Vec<String>>,
-}
-
-impl Default for BusConfig {
-    fn default() -> Self {
-        Self {
-            prefix: "envdrift".into(),
-            agents: None,
-        }
-    }
-}
-
-/// `[fleet]`: daemons with the same `name` (and prefix) divide their agents among the live
-/// members (`fleet.rs`). Off when `name` is unset.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct FleetConfig {
-    pub name: Option<String>,
-    /// This daemon's member name, unique in the fleet; default its Zenoh session id.
-    pub member: Option<String>,
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct HttpConfig {
-    pub listen: SocketAddr,
-    pub token: Option<String>,
-    pub token_file: Option<PathBuf>,
-    /// How long a connection may take to send a complete request head, counted from its
-    /// accept and, on a kept-alive connection, from the end of the previous response: hyper
-    /// has one timer for both, so this is also the idle timeout.
-    #[serde(deserialize_with = "duration")]
-    pub header_read_timeout: Duration,
-    /// Connections served at once (live streams included); beyond it new ones are closed.
-    pub max_connections: usize,
-    /// Serve HTTP on an address other than loopback without a token. Off by default: such a
-    /// bind lets anyone on the network read every alarm and agent, and it is refused at start
-    /// unless this says it is meant.
-    pub allow_public: bool,
-    /// A second listener for `/livez` and `/readyz` only, with connection slots of its own
-    /// (`http_server::PROBE_CONNECTIONS`), so a liveness probe is answered however many
-    /// clients hold the main listener's `max_connections`.
-    pub probe_listen: Option<SocketAddr>,
-}
-
-impl Default for HttpConfig {
-    fn default() -> Self {
-        Self {
-            listen: SocketAddr::from(([127, 0, 0, 1], 9464)),
-            token: None,
-            token_file: None,
-            header_read_timeout: Duration::from_secs(10),
-            max_connections: 256,
-            allow_public: false,
-            probe_listen: None,
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AlarmsConfig {
-    pub log: PathBuf,
-    pub memory: usize,
-    /// A daily false-alarm budget shared by every monitor that states none of its own
-    /// (neither `false_alarm_every` nor `false_alarms_per_day`): the daemon derives one ARL0
-    /// for them all from their agents' measured step rates (`budget.rs`).
-    pub false_alarms_per_day: Option<f64>,
-    /// Over how long the agents' step rates are measured for a daily budget; the first
-    /// derivation waits this long, and the rate is re-read every tenth of it.
-    #[serde(deserialize_with = "duration")]
-    pub step_rate_window: Duration,
-    /// The longest ARL0 a daily budget calibrates to. Calibration costs grow with the budget
-    /// (a search plays about 40 budgets of resampled steps per evaluation), and a budget far
-    /// beyond the reference cannot be verified from it; a derived ARL0 above this is capped,
-    /// and `/agents` says so with the alarms per day to expect instead.
-    pub max_false_alarm_every: Budget,
-}
-
-impl Default for AlarmsConfig {
-    fn default() -> Self {
-        Self {
-            log: PathBuf::from("alarms.jsonl"),
-            memory: 100_000,
-            false_alarms_per_day: None,
-            step_rate_window: Duration::from_secs(600),
-            max_false_alarm_every: DEFAULT_MAX_DAILY_EVERY,
-        }
-    }
-}
-
-/// The detectors' state, saved so a restart carries on where it stopped (docs/operations.md,
-/// "Checkpoints"). On by default: an operator restarting for an upgrade expects detection to
-/// go on, not to be blind until every window refills; the file lives beside the alarm log,
-/// in the state directory the service can already write.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct CheckpointConfig {
-    pub enabled: bool,
-    /// `None`: [`DEFAULT_CHECKPOINT_FILE`] in the alarm log's directory.
-    pub path: Option<PathBuf>,
-    /// Between periodic checkpoints: at most this much of every detector's history is lost
-    /// on a crash (none on a graceful stop, which writes a final one).
-    #[serde(deserialize_with = "duration")]
-    pub interval: Duration,
-}
-
-/// `alarms.max_false_alarm_every` when unset: one million steps, about 5.6 hours at 50 Hz,
-/// ten times the default budget (docs/detectors.md, "A fleet budget", measures what
-/// calibrating to it costs).
-pub const DEFAULT_MAX_DAILY_EVERY: Budget = Budget::const_steps(1e6);
-
-/// The checkpoint's file name when `checkpoint.path` is not set.
-pub const DEFAULT_CHECKPOINT_FILE: &str = "envdrift.checkpoint";
-
-impl Default for CheckpointConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            path: None,
-            interval: Duration::from_secs(60),
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LimitsConfig {
-    pub max_agents: usize,
-    pub ingest_queue: usize,
-    /// Payload bytes waiting between Zenoh and the processing thread: the queue's memory bound
-    /// (`ingest_queue` alone bounds messages, whatever their size).
-    pub ingest_queue_bytes: usize,
-    /// The largest message payload accepted; larger ones are refused before they are queued.
-    pub max_message_bytes: usize,
-    /// The longest observation or action vector of an agent whose monitors have no model
-    /// dimensions to check against (AveStepRew); GP monitors check the model's own sizes.
-    pub max_dimension: usize,
-    /// An agent that sends nothing for this long loses its slot and its metric series.
-    #[serde(deserialize_with = "duration")]
-    pub agent_idle_timeout: Duration,
-    pub sse_buffer: usize,
-}
-
-impl Default for LimitsConfig {
-    fn default() -> Self {
-        Self {
-            max_agents: 1000,
-            ingest_queue: 65536,
-            ingest_queue_bytes: 64 << 20,
-            max_message_bytes: 1 << 20,
-            max_dimension: 4096,
-            agent_idle_timeout: Duration::from_secs(3600),
-            sse_buffer: 1024,
-        }
-    }
-}
-
-/// A duration written as humantime text (`"90s"`, `"15m"`, `"1h 30m"`).
-fn duration<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Duration, D::Error> {
-    let text = String::deserialize(d)?;
-    humantime::parse_duration(&text)
-        .map_err(|e| serde::de::Error::custom(format!("`{text}` is not a duration ({e})")))
-}
-
-/// One `[[monitor]]`: its model's source, detector, options and the agents it watches.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(try_from = "RawMonitorConfig")]
-pub struct MonitorConfig {
-    pub name: String,
-    pub agents: Vec<String>,
-    pub source: ModelSource,
-    /// The detector at its defaults under the parameters written, before any calibration:
-    /// what the configuration alone says.
-    pub detector: DetectorSpec,
-    /// The detector as written (its kind and the parameters named), from which the monitor's
-    /// detector is chosen against the model's calibration at load
-    /// (`envdrift_core::calibrate::choose_detector`: explicit, else calibrated, else default).
-    pub detector_request: DetectorRequest,
-    /// The monitor's own false-alarm budget: when the model is calibrated to another (or
-    /// under other detection rules), the daemon recalibrates it at load from the reference
-    /// the snapshot holds.
-    pub false_alarm_every: Option<Budget>,
-    /// False alarms a day for all the agents it watches (the whole fleet's, in a fleet): its
-    /// own, or `[alarms]`'s when it states no budget of its own (`Config::from_toml` fills that
-    /// in). The daemon turns it into an ARL0 from the measured step rates and recalibrates.
-    pub daily_budget: Option<DailyBudget>,
-    pub options: PipelineOptions,
-    /// When its incidents resolve by themselves (`envdrift_core::monitor::incident`).
-    pub incidents: IncidentPolicy,
-}
-
-/// A monitor's daily false-alarm budget and whose it is.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DailyBudget {
-    pub per_day: f64,
-    /// `[alarms]`'s, shared with the other monitors that state none; else the monitor's own.
-    pub shared: bool,
-}
-
-/// A `[[monitor]]` table as written: `model = "file"` or an `avg_reward` table.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawMonitorConfig {
-    name: String,
-    #[serde(default = "all_agents")]
-    agents: Vec<String>,
-    model: Option<PathBuf>,
-    avg_reward: Option<AvgRewardConfig>,
-    detector: DetectorRequest,
-    false_alarm_every: Option<Budget>,
-    false_alarms_per_day: Option<f64>,
-    #[serde(default)]
-    options: PipelineOptions,
-    #[serde(default)]
-    incidents: IncidentPolicy,
-}
-
-impl TryFrom<RawMonitorConfig> for MonitorConfig {
-    type Error = String;
-
-    fn try_from(r: RawMonitorConfig) -> Result<Self, String> {
-        let name = &r.name;
-        let source = match (r.model, r.avg_reward) {
-            (Some(_), Some(_)) => {
-                return Err(format!(
-                    "monitor `{name}`: set either `model` or `avg_reward`, not both"
-                ));
-            }
-            (None, None) => {
-                return Err(format!(
-                    "monitor `{name}`: needs `model` (a model file) or `avg_reward`"
-                ));
-            }
-            (Some(path), None) => ModelSource::File(path),
-            (None, Some(a)) => ModelSource::AvgReward {
-                window: a.window,
-                reference: match (a.mu, a.sigma, a.reference) {
-                    (Some(mu), Some(sigma), None) => RewardReference::Given { mu, sigma },
-                    (None, None, Some(path)) => RewardReference::Run(path),
-                    _ => {
-                        return Err(format!(
-                            "monitor `{name}`: avg_reward: give `mu` and `sigma`, or `reference` (a transition file), not both"
-                        ));
-                    }
-                },
-            },
-        };
-        let detector = r
-            .detector
-            .uncalibrated()
-            .map_err(|e| format!("monitor `{name}`: detector: {e}"))?;
-        if r.false_alarm_every.is_some() && r.false_alarms_per_day.is_some() {
-            return Err(format!(
-                "monitor `{name}`: set either `false_alarm_every` (steps between false alarms) or `false_alarms_per_day` (for all its agents, from their step rates), not both"
-            ));
-        }
-        if let Some(f) = r.false_alarms_per_day {
-            check_per_day(f).map_err(|e| format!("monitor `{name}`: false_alarms_per_day {e}"))?;
-        }
-        Ok(Self {
-            name: r.name,
-            agents: r.agents,
-            source,
-            detector,
-            detector_request: r.detector,
-            false_alarm_every: r.false_alarm_every,
-            daily_budget: r.false_alarms_per_day.map(|per_day| DailyBudget {
-                per_day,
-                shared: false,
-            }),
-            options: r.options,
-            incidents: r.incidents,
-        })
-    }
-}
-
-/// A daily budget must be a positive, finite number of alarms.
-fn check_per_day(f: f64) -> Result<(), String> {
-    if f.is_finite() && f > 0.0 {
-        Ok(())
-    } else {
-        Err(format!(
-            "must be a positive, finite number of false alarms a day (e.g. 24, or 0.5 for one every two days), got {f}"
-        ))
-    }
-}
-
-fn all_agents() -> Vec<String> {
-    vec!["*".into()]
-}
-
-/// AveStepRew-W configured in place of a model file: the reference statistics are given, or
-/// computed from a transition file of the training environment.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct AvgRewardConfig {
-    window: usize,
-    mu: Option<f64>,
-    sigma: Option<f64>,
-    reference: Option<PathBuf>,
-}
-
-/// Environment overrides: variable suffix (after `ENVDRIFT_`), TOML section, key, kind.
-const OVERRIDES: &[(&str, &str, &str, Kind)] = &[
-    ("ZENOH_MODE", "zenoh", "mode", Kind::Str),
-    ("ZENOH_LISTEN", "zenoh", "listen", Kind::List),
-    ("ZENOH_CONNECT", "zenoh", "connect", Kind::List),
-    ("ZENOH_CONFIG_FILE", "zenoh", "config_file", Kind::Str),
-    ("BUS_PREFIX", "bus", "prefix", Kind::Str),
-    ("BUS_AGENTS", "bus", "agents", Kind::List),
-    ("FLEET_NAME", "fleet", "name", Kind::Str),
-    ("FLEET_MEMBER", "fleet", "member", Kind::Str),
-    ("HTTP_LISTEN", "http", "listen", Kind::Str),
-    ("HTTP_TOKEN", "http", "token", Kind::Str),
-    ("HTTP_TOKEN_FILE", "http", "token_file", Kind::Str),
-    (
-        "HTTP_HEADER_READ_TIMEOUT",
-        "http",
-        "header_read_timeout",
-        Kind::Str,
-    ),
-    ("HTTP_MAX_CONNECTIONS", "http", "max_connections", Kind::Int),
-    ("HTTP_ALLOW_PUBLIC", "http", "allow_public", Kind::Bool),
-    ("HTTP_PROBE_LISTEN", "http", "probe_listen", Kind::Str),
-    ("ALARMS_LOG", "alarms", "log", Kind::Str),
-    ("ALARMS_MEMORY", "alarms", "memory", Kind::Int),
-    ("LIMITS_MAX_AGENTS", "limits", "max_agents", Kind::Int),
-    ("LIMITS_INGEST_QUEUE", "limits", "ingest_queue", Kind::Int),
-    (
-        "LIMITS_INGEST_QUEUE_BYTES",
-        "limits",
-        "ingest_queue_bytes",
-        Kind::Int,
-    ),
-    (
-        "LIMITS_MAX_MESSAGE_BYTES",
-        "limits",
-        "max_message_bytes",
-        Kind::Int,
-    ),
-    ("LIMITS_MAX_DIMENSION", "limits", "max_dimension", Kind::Int),
-    (
-        "LIMITS_AGENT_IDLE_TIMEOUT",
-        "limits",
-        "agent_idle_timeout",
-        Kind::Str,
-    ),
-    ("LIMITS_SSE_BUFFER", "limits", "sse_buffer", Kind::Int),
-    ("CHECKPOINT_ENABLED", "checkpoint", "enabled", Kind::Bool),
-    ("CHECKPOINT_PATH", "checkpoint", "path", Kind::Str),
-    ("CHECKPOINT_INTERVAL", "checkpoint", "interval", Kind::Str),
-];
-
-/// Variables under `ENVDRIFT_` that are not configuration overrides (read by the CLI).
-const NOT_OVERRIDES: &[&str] = &["CONFIG", "LOG"];
-
-#[derive(Debug, Clone, Copy)]
-enum Kind {
-    Str,
-    List,
-    Int,
-    Bool,
-}
-
-/// Names of the environment variables that override the configuration, for docs and errors.
-pub fn override_variables() -> impl Iterator<Item = String> {
-    OVERRIDES.iter().map(|(v, ..)| format!("ENVDRIFT_{v}"))
 }
 
 impl Config {
@@ -862,67 +455,6 @@ impl Config {
     }
 }
 
-fn apply_env(
-    table: &mut toml::Table,
-    env: impl IntoIterator<Item = (String, String)>,
-) -> Result<(), ConfigError> {
-    for (var, value) in env {
-        let Some(suffix) = var.strip_prefix("ENVDRIFT_") else {
-            continue;
-        };
-        if NOT_OVERRIDES.contains(&suffix) {
-            continue;
-        }
-        let Some((_, section, key, kind)) = OVERRIDES.iter().find(|(v, ..)| *v == suffix) else {
-            let known: Vec<String> = override_variables().collect();
-            return Err(invalid(
-                var.clone(),
-                format!(
-                    "unknown override variable (known: {}, ENVDRIFT_CONFIG)",
-                    known.join(", ")
-                ),
-            ));
-        };
-        let v = match kind {
-            Kind::Str => toml::Value::String(value),
-            Kind::List => toml::Value::Array(
-                value
-                    .split(',')
-                    .map(str::trim)
-                    .filter(|s| !s.is_empty())
-                    .map(|s| toml::Value::String(s.to_string()))
-                    .collect(),
-            ),
-            Kind::Int => {
-                let n: i64 = value.trim().parse().map_err(|_| {
-                    invalid(var.clone(), format!("`{value}` is not a whole number"))
-                })?;
-                toml::Value::Integer(n)
-            }
-            Kind::Bool => match value.trim() {
-                "true" | "1" => toml::Value::Boolean(true),
-                "false" | "0" => toml::Value::Boolean(false),
-                _ => {
-                    return Err(invalid(
-                        var.clone(),
-                        format!("`{value}` is not true or false"),
-                    ));
-                }
-            },
-        };
-        let entry = table
-            .entry(section.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        match entry {
-            toml::Value::Table(t) => {
-                t.insert(key.to_string(), v);
-            }
-            _ => return Err(invalid(*section, "must be a table")),
-        }
-    }
-    Ok(())
-}
-
 /// Explicit TCP endpoints only: `tcp/HOST:PORT`, never a wildcard address, so the daemon never
 /// listens on interfaces nobody chose.
 pub fn check_endpoint(ep: &str) -> Result<(), String> {
@@ -1020,6 +552,8 @@ pub(crate) fn pattern_matches(pattern: &str, name: &str) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use envdrift_core::detect::DetectorSpec;
+    use envdrift_core::monitor::IncidentPolicy;
 
     const MINIMAL: &str = r#"
 [[monitor]]
@@ -1038,7 +572,7 @@ detector = { kind = "page-hinkley", threshold = 5.0 }
 
     #[test]
     fn the_documented_example_parses() {
-        let text = include_str!("../../../config/envdrift.toml");
+        let text = include_str!("../../../../config/envdrift.toml");
         let c =
             Config::from_toml(text, Some(Path::new("/etc/envdrift/envdrift.toml")), []).unwrap();
         assert_eq!(c.monitors.len(), 2);
