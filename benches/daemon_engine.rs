@@ -147,9 +147,12 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements(AGENTS as u64 * EPISODE));
 
+    // Checked only when the benchmark ran: `--list` and a name filter skip some.
+    let mut ran = false;
     let mut s = engine(dir.path());
     let episode = state_action_episode();
     g.bench_function("json_state_action/1000_agents", |b| {
+        ran = true;
         b.iter(|| {
             for (topic, payload) in &episode {
                 for k in &keys {
@@ -159,13 +162,18 @@ fn bench(c: &mut Criterion) {
             }
         })
     });
-    s.assert_clean();
+    if ran {
+        s.assert_clean();
+    }
 
+    // Checked only when the benchmark ran: `--list` and a name filter skip some.
+    let mut ran = false;
     let mut s = engine(dir.path());
     let steps: Vec<Vec<u8>> = (0..EPISODE)
         .map(|t| serde_json::to_vec(&transition(t)).expect("json"))
         .collect();
     g.bench_function("json_step/1000_agents", |b| {
+        ran = true;
         b.iter(|| {
             for step in &steps {
                 for k in &keys {
@@ -174,19 +182,26 @@ fn bench(c: &mut Criterion) {
             }
         })
     });
-    s.assert_clean();
+    if ran {
+        s.assert_clean();
+    }
 
+    // Checked only when the benchmark ran: `--list` and a name filter skip some.
+    let mut ran = false;
     let mut s = engine(dir.path());
     let batch = wire::encode_binary_steps(&(0..EPISODE).map(transition).collect::<Vec<_>>())
         .expect("batch");
     g.bench_function("binary_batch_100/1000_agents", |b| {
+        ran = true;
         b.iter(|| {
             for k in &keys {
                 s.engine.handle(&k[2], true, &batch);
             }
         })
     });
-    s.assert_clean();
+    if ran {
+        s.assert_clean();
+    }
     g.finish();
 }
 
