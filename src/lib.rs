@@ -49,7 +49,7 @@
 //! transition file (JSONL) -> the same Pipeline (replay)     model file <- train <- JSONL
 //! ```
 
-pub use envdrift_core::{calibrate, data, detect, gp, model, monitor, wire};
+pub use envdrift_core::{calibrate, data, detect, gp, model, monitor, spec, wire};
 pub use envdrift_offline::{eval, report, sim, train};
 
 #[cfg(feature = "daemon")]

@@ -307,3 +307,104 @@ fn train_calibrates_on_its_reference_when_asked() {
     let plain = json(&envdrift(&["inspect", "--json", p(&s.model)]));
     assert_eq!(plain["model_id"], i["model_id"]);
 }
+
+/// `replay --false-alarm-every` recalibrates the model's detector as the daemon does for a
+/// monitor's `false_alarm_every`: both go through `envdrift::spec::MonitorSpec`, so they run
+/// the same threshold, and a recording replayed with the daemon's settings raises the alarms
+/// the daemon would.
+#[cfg(feature = "daemon")]
+#[test]
+fn replay_recalibrates_to_a_budget_as_the_daemon_does() {
+    use envdrift::daemon::engine::monitor_def;
+
+    let s = setup();
+    let out = s.dir.join("calibrated.envdrift");
+    ok(&envdrift(&[
+        "calibrate",
+        "--model",
+        p(&s.model),
+        "--reference",
+        p(&s.reference),
+        "--false-alarm-every",
+        "3000",
+        "--detector",
+        "page-hinkley",
+        "--out",
+        p(&out),
+    ]));
+    let replay = |extra: &[&str]| {
+        let mut args = vec![
+            "replay",
+            "--model",
+            p(&out),
+            "--data",
+            p(&s.fresh),
+            "--detector",
+            "page-hinkley",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        envdrift(&args)
+    };
+    let at_3000 = json(&replay(&[]));
+    let o = replay(&["--false-alarm-every", "12000"]);
+    let at_12000 = json(&o);
+    assert_eq!(at_12000["false_alarm_every"], 12000.0);
+    assert_eq!(at_12000["detector_origin"], "calibrated");
+    assert!(
+        stderr(&o).contains("recalibrating the model to one false alarm per 12000 steps"),
+        "{}",
+        stderr(&o)
+    );
+    let (t3, t12) = (
+        at_3000["detector_spec"]["threshold"].as_f64().unwrap(),
+        at_12000["detector_spec"]["threshold"].as_f64().unwrap(),
+    );
+    assert!(
+        t12 > t3,
+        "a longer budget is a higher threshold: {t12} vs {t3}"
+    );
+    assert!(
+        at_12000["alarms"].as_array().unwrap().len() <= at_3000["alarms"].as_array().unwrap().len()
+    );
+    // The same budget as stored changes nothing.
+    let same = json(&replay(&["--false-alarm-every", "3000"]));
+    assert_eq!(same["detector_spec"], at_3000["detector_spec"]);
+
+    // The daemon's monitor with the same budget runs the same detector.
+    let config = envdrift::daemon::Config::from_toml(
+        &format!(
+            "[[monitor]]\nname = \"m\"\nmodel = {:?}\nfalse_alarm_every = 12000\ndetector = {{ kind = \"page-hinkley\" }}\n",
+            p(&out)
+        ),
+        None,
+        Vec::<(String, String)>::new(),
+    )
+    .unwrap();
+    let defs = monitor_def::load_all(&config.monitors).unwrap();
+    assert_eq!(
+        serde_json::to_value(&defs[0].detector).unwrap(),
+        at_12000["detector_spec"]
+    );
+    assert_eq!(defs[0].model.id, at_12000["model_id"].as_str().unwrap());
+
+    // A budget the model has no reference for is refused, naming the flag.
+    let o = envdrift(&[
+        "replay",
+        "--model",
+        p(&s.model),
+        "--data",
+        p(&s.fresh),
+        "--detector",
+        "page-hinkley",
+        "--false-alarm-every",
+        "12000",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("--false-alarm-every")
+            && stderr(&o).contains("no calibration reference"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -6,13 +6,14 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use anyhow::{Context, bail};
-use envdrift::calibrate::{DetectorRequest, ParamOrigin, choose_detector};
+use envdrift::calibrate::{Budget, DetectorRequest, ParamOrigin};
 use envdrift::data::{Transition, TransitionReader};
 use envdrift::gp::BATCH_INPUTS;
 use envdrift::monitor::{
     Attribution, IncidentChange, IncidentPolicy, IncidentTracker, LoadedModel, ModelSource,
-    Pipeline, RewardReference, StepScratch,
+    Pipeline, PipelineOptions, RewardReference, StepScratch,
 };
+use envdrift::spec::{MonitorSpec, Note, RecalibrateError};
 use serde::Serialize;
 
 use super::choices::ModelFreeMonitor;
@@ -53,6 +54,12 @@ pub struct Args {
     /// Seed for randomised detectors.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Undrifted steps between false alarms (ARL0), e.g. 100000 or 1e5: recalibrate the
+    /// model's detector to this budget first, from the reference its calibration holds (or,
+    /// for avg-reward, the --reference run), as the daemon does for a monitor's
+    /// `false_alarm_every`. Without it the model's stored calibration applies as it is.
+    #[arg(long, allow_negative_numbers = true)]
+    pub false_alarm_every: Option<Budget>,
     #[command(flatten)]
     pub rules: RulesArgs,
     /// The paper's detection rules exactly (current-value sign filter, every detection
@@ -192,27 +199,47 @@ fn model_source(args: &Args) -> anyhow::Result<ModelSource> {
     })
 }
 
-fn load_model(args: &Args) -> anyhow::Result<Arc<LoadedModel>> {
-    let source = model_source(args)?;
-    source.load().map_err(|e| match &source {
-        ModelSource::File(path) => {
-            anyhow::Error::new(e).context(format!("loading model {}", path.display()))
-        }
-        ModelSource::AvgReward { .. } => anyhow::anyhow!("--{}: {e}", e.field()),
-    })
-}
-
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let model = load_model(&args)?;
-    let options = args.rules.options(args.paper_rules, args.seed)?;
+/// The monitor the flags describe, as a `[[monitor]]` table would (`envdrift::spec`): the
+/// daemon builds its monitors through the same specification.
+fn monitor_spec(args: &Args, options: PipelineOptions) -> anyhow::Result<MonitorSpec> {
     // The paper's rules include its detectors: river's defaults under the given parameters.
     // Otherwise the model's calibration sets the detector's sensitivity unless a --param
     // names it (`envdrift::calibrate::choose_detector`, the rule serve and eval apply too).
-    let request = DetectorRequest {
+    let detector = DetectorRequest {
         river: args.paper_rules,
         ..DetectorRequest::from_params(&args.detector, &args.params)
     };
-    let choice = choose_detector(&request, model.snapshot.calibration.as_ref(), &options)?;
+    Ok(MonitorSpec {
+        source: model_source(args)?,
+        detector,
+        options,
+        false_alarm_every: args.false_alarm_every,
+    })
+}
+
+fn load_model(spec: &MonitorSpec) -> anyhow::Result<Arc<LoadedModel>> {
+    let source = &spec.source;
+    let mut note = |n: Note<'_>| match n {
+        Note::Info(m) => eprintln!("note: {m}"),
+        Note::Warning(m) => eprintln!("warning: {m}"),
+    };
+    spec.load_calibrated(&mut note)
+        .map_err(|e| match (source, e) {
+            (ModelSource::File(path), RecalibrateError::Source(e)) => {
+                anyhow::Error::new(e).context(format!("loading model {}", path.display()))
+            }
+            (ModelSource::AvgReward { .. }, RecalibrateError::Source(e)) => {
+                anyhow::anyhow!("--{}: {e}", e.field())
+            }
+            (_, e) => anyhow::Error::new(e).context("--false-alarm-every"),
+        })
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let options = args.rules.options(args.paper_rules, args.seed)?;
+    let monitor = monitor_spec(&args, options)?;
+    let model = load_model(&monitor)?;
+    let choice = monitor.choose(&model)?;
     for note in &choice.notes {
         eprintln!("note: {note}");
     }

@@ -17,6 +17,8 @@
 //! - [`calibrate`]: false alarms at the rate the operator chooses: each detector's threshold
 //!   set by an episode bootstrap of undrifted reference data through the real pipeline, and
 //!   the rule that picks a monitor's detector parameters (explicit, calibrated or default).
+//! - [`spec`]: one monitor as configured (model source, detector request, rules, false-alarm
+//!   budget), which `serve` and `replay` both build their monitor from.
 //! - [`wire`]: the wire protocol: keys, the JSON messages, the binary step batch, the step
 //!   check and the rejection reasons. One module for the daemon and every publisher.
 
@@ -26,4 +28,5 @@ pub mod detect;
 pub mod gp;
 pub mod model;
 pub mod monitor;
+pub mod spec;
 pub mod wire;

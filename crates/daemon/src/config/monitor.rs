@@ -9,6 +9,7 @@ use serde::Deserialize;
 use envdrift_core::calibrate::{Budget, DetectorRequest};
 use envdrift_core::detect::DetectorSpec;
 use envdrift_core::monitor::{IncidentPolicy, ModelSource, PipelineOptions, RewardReference};
+use envdrift_core::spec::MonitorSpec;
 
 /// One `[[monitor]]`: its model's source, detector, options and the agents it watches.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -35,6 +36,19 @@ pub struct MonitorConfig {
     pub options: PipelineOptions,
     /// When its incidents resolve by themselves (`envdrift_core::monitor::incident`).
     pub incidents: IncidentPolicy,
+}
+
+impl MonitorConfig {
+    /// The monitor as the core specifies one: what `envdrift replay` builds from its flags
+    /// too, so the two load the same model and choose the same detector.
+    pub fn spec(&self) -> MonitorSpec {
+        MonitorSpec {
+            source: self.source.clone(),
+            detector: self.detector_request.clone(),
+            options: self.options,
+            false_alarm_every: self.false_alarm_every,
+        }
+    }
 }
 
 /// A monitor's daily false-alarm budget and whose it is.

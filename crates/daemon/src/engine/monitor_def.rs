@@ -4,12 +4,10 @@
 use std::sync::Arc;
 
 use crate::config::{MonitorConfig, pattern_matches, source_key};
-use envdrift_core::calibrate::{
-    Budget, CalibrationRequest, DetectorChoice, ReferenceEpisodes, SearchSettings, all_detectors,
-    calibrate, calibration_rules, choose_detector,
-};
+use envdrift_core::calibrate::{Budget, DetectorChoice};
 use envdrift_core::detect::{DetectorError, DetectorSpec};
 use envdrift_core::monitor::{LoadedModel, OptionsError, Pipeline, PipelineOptions, SourceError};
+use envdrift_core::spec::{Note, RecalibrateError};
 
 /// A monitor ready to make pipelines for new agents. Shared (`Arc`) by every agent's slot.
 #[derive(Debug)]
@@ -71,6 +69,17 @@ pub enum LoadCause {
         running: (usize, usize),
         new: (usize, usize),
     },
+}
+
+impl From<RecalibrateError> for LoadCause {
+    fn from(e: RecalibrateError) -> Self {
+        match e {
+            RecalibrateError::Source(e) => LoadCause::Source(e),
+            RecalibrateError::Calibrate(e) => LoadCause::Calibrate(e),
+            RecalibrateError::NoCalibrationReference(b) => LoadCause::NoCalibrationReference(b),
+            RecalibrateError::Episodes(e) => LoadCause::Episodes(e),
+        }
+    }
 }
 
 impl MonitorDef {
@@ -172,12 +181,10 @@ fn finish(
     model: Arc<LoadedModel>,
     file_calibration: Option<String>,
 ) -> Result<MonitorDef, (&'static str, LoadCause)> {
-    let choice = choose_detector(
-        &cfg.detector_request,
-        model.snapshot.calibration.as_ref(),
-        &cfg.options,
-    )
-    .map_err(|e| ("detector", LoadCause::Detector(e)))?;
+    let choice = cfg
+        .spec()
+        .choose(&model)
+        .map_err(|e| ("detector", LoadCause::Detector(e)))?;
     for note in &choice.notes {
         tracing::warn!(monitor = %cfg.name, "{note}");
     }
@@ -205,111 +212,22 @@ pub fn rebudgeted(def: &MonitorDef, budget: Budget) -> Result<MonitorDef, LoadCa
     finish(&def.config, model, def.file_calibration.clone()).map_err(|(_, cause)| cause)
 }
 
-/// The model calibrated to `budget` under `rules`: as loaded when its calibration already is
-/// (same budget, same rules), else recalibrated from the reference values its snapshot holds,
-/// on one thread so the daemon's other work keeps its cores. The detectors the stored
-/// calibration had (all four when it has none) are calibrated again, with their stored
-/// parameters.
+/// The model calibrated to `budget` under the monitor's rules (`MonitorSpec::recalibrate`,
+/// which `envdrift replay --false-alarm-every` runs too), its notes logged under the monitor's
+/// name. Blocking: it runs the calibration's search, on the calling thread.
 fn recalibrated(
     cfg: &MonitorConfig,
     model: Arc<LoadedModel>,
     budget: Budget,
 ) -> Result<Arc<LoadedModel>, LoadCause> {
-    let (monitor, source, rules) = (cfg.name.as_str(), &cfg.source, &cfg.options);
-    let (episodes, detectors, seed, sources) = match model.snapshot.calibration.as_ref() {
-        Some(c) => {
-            let same_rules = calibration_rules(c).is_some_and(|mut r| {
-                let mut want = *rules;
-                r.seed = 0;
-                want.seed = 0;
-                r == want
-            });
-            if c.budget == budget.steps() && same_rules {
-                return Ok(model);
-            }
-            tracing::info!(
-                monitor,
-                "recalibrating the model to one false alarm per {} steps (it is calibrated to {}{}); each detector runs over resampled reference episodes, which can take a minute",
-                budget.steps(),
-                c.budget,
-                if same_rules {
-                    ""
-                } else {
-                    " under other detection rules"
-                }
-            );
-            let episodes = ReferenceEpisodes::from_values(
-                c.reference.values.clone(),
-                Some(c.reference.scored),
-            )?;
-            let detectors: Vec<DetectorSpec> = c
-                .detectors
-                .iter()
-                .filter_map(|d| c.detector(&d.detector).map(|(s, _)| s))
-                .collect();
-            (episodes, detectors, c.seed, c.reference.sources.clone())
-        }
-        // AveStepRew from a reference run: its episodes, read again.
-        None => match source.reference_run()? {
-            Some(rows) => {
-                tracing::info!(
-                    monitor,
-                    "calibrating to one false alarm per {} steps on the reference run's episodes",
-                    budget.steps()
-                );
-                let episodes = ReferenceEpisodes::from_runs(&model, &[&rows])?;
-                (
-                    episodes,
-                    all_detectors(),
-                    0,
-                    vec![(source.describe(), String::new())],
-                )
-            }
-            None => return Err(LoadCause::NoCalibrationReference(budget.steps())),
-        },
+    let monitor = cfg.name.as_str();
+    let mut log = |n: Note<'_>| match n {
+        Note::Info(m) => tracing::info!(monitor, "{m}"),
+        Note::Warning(m) => tracing::warn!(monitor, "{m}"),
     };
-    let detectors = if detectors.is_empty() {
-        all_detectors()
-    } else {
-        detectors
-    };
-    // Only the detector the monitor runs: the others' thresholds would never be used, and each
-    // costs as much as this one (at 10^6 steps, seconds to minutes of the one thread).
-    let kind = cfg.detector_request.kind.as_str();
-    let detectors = if detectors.iter().any(|d| d.name() == kind) {
-        detectors.into_iter().filter(|d| d.name() == kind).collect()
-    } else {
-        detectors
-    };
-    let started = std::time::Instant::now();
-    let request = CalibrationRequest {
-        budget,
-        detectors,
-        rules: *rules,
-        settings: SearchSettings {
-            seed,
-            ..Default::default()
-        },
-        threads: 1,
-        sources,
-        created_unix: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs()),
-        progress: &(),
-    };
-    let out = calibrate(&model, &episodes, &request)?;
-    for w in &out.warnings {
-        tracing::warn!(monitor, "calibration: {w}");
-    }
-    tracing::info!(
-        monitor,
-        seconds = started.elapsed().as_secs_f64(),
-        "recalibrated to one false alarm per {} steps",
-        budget.steps()
-    );
-    let mut snapshot = model.snapshot.clone();
-    snapshot.calibration = Some(out.calibration);
-    LoadedModel::new(snapshot).map_err(|e| LoadCause::Source(SourceError::from(e)))
+    cfg.spec()
+        .recalibrate(model, budget, &mut log)
+        .map_err(LoadCause::from)
 }
 
 /// Loads every configured monitor; stops at the first error.
@@ -346,6 +264,7 @@ mod calibration_tests {
     use envdrift_core::calibrate::{
         Budget, CalibrationRequest, DetectorRequest, ParamOrigin, SearchSettings,
     };
+    use envdrift_core::calibrate::{ReferenceEpisodes, calibrate};
     use envdrift_core::model::{ModelSnapshot, MonitorKind, synthetic_snapshot};
 
     /// A synthetic model calibrated (Page-Hinkley only) to 2,000 steps on 200 episodes of
