@@ -371,3 +371,48 @@ fn no_import_loop_in_the_other_crates() {
     }
     assert!(found.is_empty(), "files that import each other: {found:#?}");
 }
+
+/// Files whose code (unit tests aside) is over [`MAX_LINES`], each one concept that reads
+/// better whole; the file itself says why.
+const LONG_FILES: [&str; 2] = ["crates/daemon/src/metrics.rs", "src/cli/demo.rs"];
+const MAX_LINES: usize = 700;
+
+#[test]
+fn no_file_is_longer_than_its_concept() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut long = Vec::new();
+    for dir in [
+        "crates/core/src",
+        "crates/offline/src",
+        "crates/daemon/src",
+        "crates/publisher/src",
+        "src",
+    ] {
+        for (_, file) in sources(&root.join(dir)) {
+            let text = fs::read_to_string(&file).unwrap();
+            let lines = text
+                .lines()
+                .take_while(|l| !l.trim_start().starts_with("#[cfg(test)]"))
+                .count();
+            let rel = file
+                .strip_prefix(root)
+                .unwrap()
+                .to_string_lossy()
+                .into_owned();
+            let excepted = LONG_FILES.contains(&rel.as_str());
+            if lines > MAX_LINES && !excepted {
+                long.push(format!("{rel}: {lines} lines of code"));
+            }
+            if excepted {
+                assert!(
+                    text.contains("over 700 lines on purpose"),
+                    "{rel} is excepted but does not say why"
+                );
+            }
+        }
+    }
+    assert!(
+        long.is_empty(),
+        "split these, or say why and list them: {long:#?}"
+    );
+}

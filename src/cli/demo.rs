@@ -2,6 +2,9 @@
 //! fit a GPAction model on it, start the daemon embedded, drive a simulated agent over Zenoh
 //! whose environment drifts, and show the daemon catching it: the alarms (raw detections) and
 //! the incident they make, one per drift.
+//!
+//! One file over 700 lines on purpose: the demo is one script a new user's first minute runs
+//! top to bottom (simulate, train, serve, drive, show), and it reads best in that order.
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;

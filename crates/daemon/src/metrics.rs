@@ -1,5 +1,10 @@
 //! Prometheus metrics (prometheus-client; the encoder appends `_total` to counters). Per-agent
 //! series are resolved once when an agent appears, so the hot path only bumps atomics.
+//!
+//! One file over 700 lines on purpose: it is the one list of the daemon's families, their
+//! names, help texts and labels, registered in one place so the whole instrumentation reads as
+//! one reference (docs/operations.md mirrors it); split by stage it would hide a family's
+//! name from whoever looks for it.
 
 use std::sync::atomic::AtomicU64;
 

@@ -12,16 +12,21 @@ mod attribution;
 mod metrics;
 mod protocol;
 mod ranking;
+mod results;
 mod source;
+mod variant;
 
 pub use attribution::{AttributionSummary, TOP_INPUTS, attributions_at, summarize};
 pub use metrics::{RunOutcome, auc, normalised_scores, run_outcome};
 pub use protocol::{
-    BlockReport, EvalReport, GP_METHODS, LabelChoice, METHODS, MISSED_DELAY, MethodReport,
-    ModelFit, ProtocolConfig, ProtocolError, ProtocolProgress, RealizedRate, Trace, Variant,
-    VariantReport, run_protocol,
+    LabelChoice, MISSED_DELAY, ProtocolConfig, ProtocolError, ProtocolProgress, run_protocol,
 };
 pub use ranking::{FriedmanResult, average_ranks, friedman};
+pub use results::{
+    BlockReport, EvalReport, GP_METHODS, METHODS, MethodReport, ModelFit, RealizedRate, Trace,
+    VariantReport,
+};
 pub use source::{
     DataSource, Manifest, ManifestModel, ModelData, RECORDING_FORMAT, RecordingSource, SimSource,
 };
+pub use variant::Variant;
