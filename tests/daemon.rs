@@ -304,6 +304,24 @@ async fn bad_input_is_counted_by_reason_and_the_healthy_steps_around_it_are_scor
         let s = format!("envdrift_rejected_messages_total{{reason=\"{reason}\"}}");
         assert_eq!(metric(addr, &s), Some(n), "{s}");
     }
+    // Nothing is silent: /agents shows the agent's last rejection, and the agent no monitor
+    // watches, with why.
+    let agents = get_json(addr, "/agents");
+    let walker = &agents["agents"][0];
+    assert_eq!(walker["agent"], "walker-1");
+    let last = &walker["last_rejection"];
+    assert_eq!(last["reason"], "malformed_json", "{agents}");
+    // Its seven: two malformed, one non-finite, one wrong size, one duplicate, two out of order.
+    assert_eq!(last["rejected"], 7, "{agents}");
+    assert!(
+        last["detail"].as_str().is_some_and(|d| !d.is_empty()),
+        "{agents}"
+    );
+    let unmonitored = &agents["unmonitored"];
+    assert_eq!(unmonitored["agents"][0]["agent"], "stranger", "{agents}");
+    assert_eq!(unmonitored["agents"][0]["reason"], "no_monitor");
+    assert_eq!(unmonitored["agents"][0]["rejected"], 1);
+    assert_eq!(unmonitored["messages_not_listed"], 0);
     r.stop().await;
 }
 

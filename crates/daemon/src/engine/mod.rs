@@ -273,6 +273,7 @@ impl Engine {
             next_incident: &mut self.next_incident,
             log: &mut self.log,
             runs: &mut self.runs,
+            view: &self.view,
         };
         match topic {
             Topic::State => match wire::decode_state(payload) {
@@ -329,11 +330,9 @@ impl Engine {
             .cloned()
             .collect();
         if monitors.is_empty() {
-            self.reject(
-                Reason::NoMonitor,
-                name,
-                &"no monitor's `agents` pattern matches",
-            );
+            let detail = "no monitor's `agents` pattern matches";
+            self.view.refused(name, Reason::NoMonitor, &detail);
+            self.reject(Reason::NoMonitor, name, &detail);
             return false;
         }
         let dims = Dims::of(&monitors, self.limits.max_dimension);
@@ -367,6 +366,7 @@ impl Engine {
                 self.metrics.reject(*r);
             }
             if let (Some(r), Some(first)) = (probe.rejected.first(), &probe.first) {
+                self.view.refused(name, *r, first);
                 self.log.warn(
                     *r,
                     name,
@@ -379,11 +379,9 @@ impl Engine {
         }
         if self.agents.len() >= self.limits.max_agents {
             let max = self.limits.max_agents;
-            self.reject(
-                Reason::UnknownAgentLimit,
-                name,
-                &format_args!("already watching limits.max_agents = {max} agents"),
-            );
+            let detail = format!("already watching limits.max_agents = {max} agents");
+            self.view.refused(name, Reason::UnknownAgentLimit, &detail);
+            self.reject(Reason::UnknownAgentLimit, name, &detail);
             return false;
         }
         self.add_agent(name, monitors, dims, now);

@@ -12,7 +12,7 @@ use crate::engine::limits::Dims;
 use crate::metrics::Metrics;
 use crate::ratelog::RateLog;
 use crate::record::{Alarm, Record};
-use crate::view::SlotView;
+use crate::view::{AgentsView, SlotView};
 use envdrift_core::data::TransitionRef;
 use envdrift_core::monitor::{Attribution, PipelineError, StepOutcome, StepScratch};
 use envdrift_core::wire::{Reason, SINK_RUN, Sink, StepMeta};
@@ -37,6 +37,8 @@ pub(super) struct AgentSink<'a> {
     pub(super) next_incident: &'a mut u64,
     pub(super) log: &'a mut RateLog,
     pub(super) runs: &'a mut RunScratch,
+    /// Where the agent's last rejection is shown (`/agents`).
+    pub(super) view: &'a AgentsView,
 }
 
 impl AgentSink<'_> {
@@ -205,6 +207,7 @@ impl AgentSink<'_> {
 impl Sink for AgentSink<'_> {
     fn reject(&mut self, reason: Reason, detail: &dyn std::fmt::Display) {
         self.metrics.reject(reason);
+        self.view.rejected(self.agent, reason, detail);
         self.log.warn(reason, self.agent, detail);
     }
 

@@ -131,7 +131,12 @@ async fn fleet(State(s): State<AppState>) -> Response {
 }
 
 async fn agents(State(s): State<AppState>) -> Response {
-    Json(json!({ "agents": s.view.json(), "budgets": s.budgets.json() })).into_response()
+    Json(json!({
+        "agents": s.view.json(),
+        "unmonitored": s.view.unmonitored_json(),
+        "budgets": s.budgets.json(),
+    }))
+    .into_response()
 }
 
 #[derive(Debug, Deserialize)]
