@@ -495,3 +495,42 @@ fn replay_in_blocks_and_interleaved_agree() {
         );
     }
 }
+
+/// `serve --check` finds what a start would trip on beyond the file: here a port in use and an
+/// alarm log in a directory that does not exist, each named once with its key; with
+/// `--no-host-checks` (a configuration checked beside the daemon that holds the port) it passes.
+#[test]
+fn serve_check_names_a_busy_port_and_an_unwritable_log_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let config = dir.path().join("envdrift.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[http]\nlisten = \"127.0.0.1:{port}\"\n[zenoh]\nlisten = []\nconnect = []\n[alarms]\nlog = \"{}\"\n[checkpoint]\nenabled = false\n[[monitor]]\nname = \"reward\"\navg_reward = {{ window = 10, mu = 0.0, sigma = 1.0 }}\ndetector = {{ kind = \"adwin\" }}\n",
+            dir.path().join("missing/alarms.jsonl").display()
+        ),
+    )
+    .unwrap();
+    let out = envdrift(&["serve", "--check", "--config", config.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert_eq!(err.matches("http.listen").count(), 1, "{err}");
+    assert!(
+        err.contains(&format!("cannot listen on 127.0.0.1:{port}")),
+        "{err}"
+    );
+    assert_eq!(err.matches("alarms.log").count(), 1, "{err}");
+    assert!(err.contains("does not exist"), "{err}");
+    assert!(err.contains("2 problem(s)"), "{err}");
+    let out = envdrift(&[
+        "serve",
+        "--check",
+        "--no-host-checks",
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    drop(taken);
+}

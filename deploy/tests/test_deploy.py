@@ -275,7 +275,8 @@ def test_fleet_members_are_clients_of_the_router_in_one_fleet() -> None:
 def test_fleet_member_configs_pass_the_daemons_check() -> None:
     binary = envdrift_bin()
     for f in sorted(FLEET.glob("member-*.toml")):
-        r = run(binary, "serve", "--check", "--config", str(f))
+        # Not this machine's ports and paths: the members' state directories are systemd's.
+        r = run(binary, "serve", "--check", "--no-host-checks", "--config", str(f))
         assert r.returncode == 0, r.stdout + r.stderr
 
 

@@ -3,6 +3,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use envdrift::daemon::control::preflight::preflight;
 use envdrift::daemon::engine::monitor_def;
 use envdrift::daemon::{self, Config, Signal};
 use tokio::signal::unix::{SignalKind, signal};
@@ -14,9 +15,17 @@ pub struct Args {
     /// The configuration file (see config/envdrift.toml).
     #[arg(long, env = "ENVDRIFT_CONFIG")]
     pub config: PathBuf,
-    /// Check the configuration and load every model, then exit (0 when all is well).
+    /// Check the configuration, load every model, and check what a start needs of this
+    /// machine and of the monitors together (ports free, the alarm log and checkpoint paths
+    /// writable, no two monitors of other model sizes on one agent, every monitor reachable
+    /// through bus.agents), then exit: 0 when all is well, 1 listing every problem.
     #[arg(long)]
     pub check: bool,
+    /// With --check: skip this machine's ports and paths (for a configuration checked on
+    /// another machine, or beside the running daemon it will be reloaded into, which holds
+    /// the ports).
+    #[arg(long, requires = "check")]
+    pub no_host_checks: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -34,6 +43,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 m.source,
                 m.detector.name()
             );
+        }
+        // What a start would trip on beyond the file itself: ports, writable paths, monitors
+        // against each other and against the subscriptions.
+        let problems = preflight(&config, &loaded, !args.no_host_checks);
+        if !problems.is_empty() {
+            for p in &problems {
+                eprintln!("error: {}: {p}", args.config.display());
+            }
+            eprintln!(
+                "{}: {} problem(s); `serve` would fail or lose steps",
+                args.config.display(),
+                problems.len()
+            );
+            return Ok(ExitCode::FAILURE);
         }
         println!("{}: ok", args.config.display());
         return Ok(ExitCode::SUCCESS);

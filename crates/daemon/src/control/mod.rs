@@ -3,6 +3,7 @@
 //! messages.
 
 pub mod budget;
+pub mod preflight;
 pub mod reload;
 
 use std::sync::mpsc;
