@@ -4,7 +4,9 @@ The daemon (``envdrift serve``) watches every step an agent takes and raises an 
 environment drifts. This package is the agent's side of that: a :class:`Publisher` for
 ``state``/``action``/``step`` messages over Zenoh, a gymnasium wrapper
 (:class:`EnvdriftMonitor`, needs the ``gym`` extra) that publishes every step of an
-environment, and :func:`subscribe_alarms` / :func:`alarm_stream` for the alarms.
+environment, :class:`Recorder`, which writes an agent's transitions to the file ``envdrift
+train`` reads (the wrapper's ``record=`` option uses it), and :func:`subscribe_alarms` /
+:func:`alarm_stream` for the alarms.
 
 Every Zenoh session it opens has multicast scouting off and connects only to explicit
 ``tcp/HOST:PORT`` endpoints, by default the daemon's on loopback (:data:`DEFAULT_CONNECT`).
@@ -48,6 +50,7 @@ from .messages import (
     validate_agent,
 )
 from .publisher import Publisher
+from .recorder import Recorder
 
 __version__ = "0.1.0"
 
@@ -69,6 +72,7 @@ __all__ = [
     "NonFiniteError",
     "OrderError",
     "Publisher",
+    "Recorder",
     "Share",
     "ValidationError",
     "action_message",

@@ -6,15 +6,16 @@ Requires the ``gym`` extra (``pip install envdrift-client[gym]``).
 from __future__ import annotations
 
 import logging
-from typing import Any, Dict, List, Optional, Sequence, SupportsFloat, Tuple
+from typing import Any, Dict, List, Optional, Sequence, SupportsFloat, Tuple, Union
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
 from .errors import ValidationError
-from .messages import DEFAULT_PREFIX, step_message
+from .messages import DEFAULT_PREFIX, step_message, validate_agent
 from .publisher import Publisher
+from .recorder import PathLike, Recorder
 
 __all__ = ["EnvdriftMonitor"]
 
@@ -51,6 +52,17 @@ class EnvdriftMonitor(gymnasium.Wrapper):
     cannot be built or sent (a NaN observation, a closed session) is logged, counted in
     :attr:`errors` and skipped, and the environment's result is returned as usual. Use
     ``on_error="raise"`` in tests and while developing an environment.
+
+    ``record=PATH`` (or a :class:`~envdrift_client.Recorder`) also writes every transition to
+    a transition file that ``envdrift train`` reads: the same flattened float64 vectors that
+    are published, with the same ``t``, ``episode_start`` on the first step after each
+    ``reset()``, and the last step before a ``reset()`` that cut an episode short marked
+    ``truncated``. ``publish=False`` records without publishing: no Zenoh session is opened
+    (:attr:`publisher` is then ``None``), for recording training data where no daemon runs. A
+    recorder made from a path is the wrapper's (``close()`` closes it, and each line carries
+    ``agent``); one passed in is the caller's to close. A step that cannot be recorded is
+    handled per ``on_error`` like a message that cannot be sent; with ``"warn"`` the recording
+    then ends its episode at the last good step and goes on with a new one from the next.
     """
 
     def __init__(
@@ -65,8 +77,11 @@ class EnvdriftMonitor(gymnasium.Wrapper):
         on_error: str = "warn",
         start_t: int = 0,
         batch: int = 1,
+        record: Union[PathLike, Recorder, None] = None,
+        publish: bool = True,
     ) -> None:
         super().__init__(env)
+        validate_agent(agent)
         if messages not in _MESSAGES:
             raise ValidationError(f"messages must be one of {', '.join(_MESSAGES)}, got {messages!r}")
         if on_error not in _ON_ERROR:
@@ -79,20 +94,47 @@ class EnvdriftMonitor(gymnasium.Wrapper):
         self._batch_size = batch
         self._pending: List[Dict[str, Any]] = []
         self._on_error = on_error
+        if not isinstance(publish, bool):
+            raise ValidationError(f"publish must be a bool, got {publish!r}")
+        if not publish and record is None:
+            raise ValidationError("publish=False needs record=: the wrapper would do nothing")
+        if not publish and (publisher is not None or connect is not None):
+            raise ValidationError("publish=False opens no session: pass no publisher or connect")
+        if isinstance(record, Recorder) and record.agent not in (None, agent):
+            raise ValidationError(f"recorder is for agent {record.agent!r}, not {agent!r}")
+        self.agent = agent
         obs_dim = spaces.flatdim(env.observation_space)
         action_dim = spaces.flatdim(env.action_space)
-        if publisher is None:
-            publisher = Publisher(
-                agent, prefix=prefix, connect=connect, obs_dim=obs_dim, action_dim=action_dim
-            )
-            self._owns_publisher = True
-        else:
+        self._owns_publisher = False
+        self.publisher: Optional[Publisher] = None
+        if publisher is not None:
             if publisher.agent != agent:
                 raise ValidationError(
                     f"publisher is for agent {publisher.agent!r}, not {agent!r}"
                 )
-            self._owns_publisher = False
-        self.publisher = publisher
+            self.publisher = publisher
+        elif publish:
+            self.publisher = Publisher(
+                agent, prefix=prefix, connect=connect, obs_dim=obs_dim, action_dim=action_dim
+            )
+            self._owns_publisher = True
+        #: Where the transitions are recorded (``record=``), or ``None``.
+        self.recorder: Optional[Recorder] = None
+        self._owns_recorder = False
+        if isinstance(record, Recorder):
+            self.recorder = record
+        elif record is not None:
+            try:
+                self.recorder = Recorder(
+                    record, agent=agent, obs_dim=obs_dim, action_dim=action_dim
+                )
+            except BaseException:
+                if self._owns_publisher and self.publisher is not None:
+                    self.publisher.close()
+                raise
+            self._owns_recorder = True
+        # The next recorded step starts an episode: after reset(), or after a refused step.
+        self._record_start = True
         #: The step index of the current observation.
         self.t = start_t
         self._started = False
@@ -112,9 +154,10 @@ class EnvdriftMonitor(gymnasium.Wrapper):
             # Bounded logging: the first few, then one in a thousand.
             if self.errors <= 5 or self.errors % 1000 == 0:
                 _log.warning(
-                    "envdrift: could not publish %s of agent %r at t=%d (%d errors so far): %s",
-                    what,
-                    self.publisher.agent,
+                    "envdrift: could not %s %s of agent %r at t=%d (%d errors so far): %s",
+                    "record" if what == "record" else "publish",
+                    "the step" if what == "record" else what,
+                    self.agent,
                     self.t,
                     self.errors,
                     e,
@@ -127,9 +170,14 @@ class EnvdriftMonitor(gymnasium.Wrapper):
             self.t += 1
         self._started = True
         self._episode_start = True
+        if self.recorder is not None and not self._record_start:
+            # The episode before this reset ends with its last recorded step (truncated, if
+            # the environment did not end it).
+            self._guard("record", self.recorder.end_episode)
+        self._record_start = True
         flat = self._guard("state", _flat, self.observation_space, obs)
         self._obs = flat
-        if flat is not None and self._messages == "state-action":
+        if flat is not None and self._messages == "state-action" and self.publisher is not None:
             self._guard("state", self.publisher.state, self.t, flat, episode_start=True)
         return obs, info
 
@@ -137,17 +185,20 @@ class EnvdriftMonitor(gymnasium.Wrapper):
         if not self._started:
             raise gymnasium.error.ResetNeeded("call reset() before step()")
         flat_action = self._guard("action", _flat, self.action_space, action)
-        if flat_action is not None and self._messages == "state-action":
-            self._guard("action", self.publisher.action, self.t, flat_action)
+        publisher = self.publisher
+        if flat_action is not None and self._messages == "state-action" and publisher is not None:
+            self._guard("action", publisher.action, self.t, flat_action)
         obs, reward, terminated, truncated, info = self.env.step(action)
         t0 = self.t
         self.t += 1
         flat = self._guard("state", _flat, self.observation_space, obs)
-        if flat is not None:
+        if self.recorder is not None:
+            self._record(t0, flat_action, reward, flat, terminated, truncated)
+        if flat is not None and publisher is not None:
             if self._messages == "state-action":
                 self._guard(
                     "state",
-                    lambda: self.publisher.state(
+                    lambda: publisher.state(
                         self.t,
                         flat,
                         reward=float(reward),
@@ -177,7 +228,7 @@ class EnvdriftMonitor(gymnasium.Wrapper):
                 prev, first = self._obs, self._episode_start
                 self._guard(
                     "step",
-                    lambda: self.publisher.step(
+                    lambda: publisher.step(
                         prev,
                         flat_action,
                         float(reward),
@@ -192,9 +243,46 @@ class EnvdriftMonitor(gymnasium.Wrapper):
         self._obs = flat
         return obs, reward, terminated, truncated, info
 
+    def _record(
+        self,
+        t0: int,
+        flat_action: Optional[List[float]],
+        reward: SupportsFloat,
+        flat: Optional[List[float]],
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
+        recorder = self.recorder
+        assert recorder is not None
+        obs, ok = self._obs, None
+        if obs is not None and flat_action is not None and flat is not None:
+            start = self._record_start
+
+            def record() -> bool:
+                recorder.record(
+                    obs,
+                    flat_action,
+                    float(reward),
+                    flat,
+                    bool(terminated),
+                    bool(truncated),
+                    t=t0,
+                    episode_start=start,
+                )
+                return True
+
+            ok = self._guard("record", record)
+        if ok:
+            self._record_start = False
+        elif not self._record_start:
+            # A hole in the recording: the episode ends at the last good step, and the next
+            # good step starts a new one (a transition file has no other way to say "gap").
+            self._guard("record", recorder.end_episode)
+            self._record_start = True
+
     def flush(self) -> None:
         """Send the transitions waiting for a full batch (``batch > 1``), if any."""
-        if self._pending:
+        if self._pending and self.publisher is not None:
             pending, self._pending = self._pending, []
             self._guard("step batch", self.publisher.steps, pending)
 
@@ -203,6 +291,10 @@ class EnvdriftMonitor(gymnasium.Wrapper):
             self.flush()
             super().close()
         finally:
-            if self._owns_publisher:
-                self.publisher.close()
+            try:
+                if self._owns_recorder and self.recorder is not None:
+                    self.recorder.close()
+            finally:
+                if self._owns_publisher and self.publisher is not None:
+                    self.publisher.close()
 
