@@ -93,6 +93,10 @@ pub enum CalibrationWarning {
     },
     /// Few episodes to resample.
     FewEpisodes { episodes: usize },
+    /// KSWIN at a budget within [`KSWIN_REFERENCE_FACTOR`] of the reference's length: its
+    /// `alpha` is then so small that only rare whole-episode events make it fire, and a
+    /// reference that short shows too few of them to calibrate on.
+    KswinShortReference { budget: f64, steps: usize },
     /// A detector could not be calibrated to the budget; it keeps its parameters.
     NotCalibrated { detector: String, reason: String },
     /// A detector raised fewer alarms than the budget allows even at its most sensitive
@@ -126,6 +130,11 @@ impl std::fmt::Display for CalibrationWarning {
                 "a budget of {budget} steps between false alarms is {:.1}x the reference ({steps} undrifted steps in {episodes} episodes): the calibration resamples its episodes and cannot show an episode kind rarer than about 1 in {episodes}; to verify the budget, record at least {budget} undrifted steps (about {:.0} episodes) and pass them to `envdrift calibrate --reference`",
                 budget / *steps as f64,
                 budget / mean_len.max(1.0)
+            ),
+            CalibrationWarning::KswinShortReference { budget, steps } => write!(
+                f,
+                "kswin at a budget of {budget} steps from {steps} reference steps: this close to the reference's length its alpha is tiny and only rare, whole-episode events make it fire, which a reference this short under-represents (measured on Pendulum at 10^5: 2.10x the budget in fresh undrifted steps when calibrated on 100,000 steps, 1.10x on 400,000; docs/evaluation.md); calibrate kswin on at least {:.0} undrifted steps",
+                budget * KSWIN_REFERENCE_FACTOR
             ),
             CalibrationWarning::FewEpisodes { episodes } => write!(
                 f,
@@ -193,6 +202,22 @@ pub struct Calibrated {
     pub outcomes: Vec<SearchOutcome>,
 }
 
+/// KSWIN wants a reference at least this many times its budget (docs/evaluation.md: 2.10x the
+/// budget realized from a reference as long as the budget, 1.10x from four times as long).
+pub const KSWIN_REFERENCE_FACTOR: f64 = 4.0;
+
+/// The warning for KSWIN among `detectors` at `budget` on a reference of `steps` steps,
+/// when the reference is shorter than [`KSWIN_REFERENCE_FACTOR`] budgets.
+pub fn kswin_reference_warning(
+    budget: Budget,
+    steps: usize,
+    detectors: &[DetectorSpec],
+) -> Option<CalibrationWarning> {
+    let b = budget.steps();
+    (detectors.iter().any(|d| d.name() == "kswin") && (steps as f64) < KSWIN_REFERENCE_FACTOR * b)
+        .then_some(CalibrationWarning::KswinShortReference { budget: b, steps })
+}
+
 /// The checks on a budget against a reference that need no detector run: the warnings it
 /// raises, or why it is refused.
 pub fn check_reference(
@@ -237,6 +262,11 @@ pub fn calibrate(
     request: &CalibrationRequest<'_>,
 ) -> Result<Calibrated, CalibrateError> {
     let mut warnings = check_reference(request.budget, episodes, &request.rules)?;
+    warnings.extend(kswin_reference_warning(
+        request.budget,
+        episodes.steps(),
+        &request.detectors,
+    ));
     let search = search::Search {
         model,
         episodes,
@@ -365,6 +395,18 @@ mod tests {
     use super::*;
     use crate::model::{CalibrationValues, MonitorKind, synthetic_snapshot};
     use crate::monitor::Pipeline;
+
+    #[test]
+    fn kswin_warns_of_a_reference_shorter_than_four_budgets() {
+        let kswin = [DetectorSpec::default_for("kswin").unwrap()];
+        let ph = [DetectorSpec::default_for("page-hinkley").unwrap()];
+        let b = Budget::new(1e5).unwrap();
+        let w = kswin_reference_warning(b, 100_000, &kswin).expect("a warning");
+        let text = w.to_string();
+        assert!(text.contains("at least 400000 undrifted steps"), "{text}");
+        assert_eq!(kswin_reference_warning(b, 400_000, &kswin), None);
+        assert_eq!(kswin_reference_warning(b, 100_000, &ph), None, "kswin only");
+    }
     use rand::{RngExt, SeedableRng};
     use rand_pcg::Pcg64;
 
