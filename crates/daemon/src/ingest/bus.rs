@@ -25,6 +25,14 @@ pub enum BusError {
     Config { key: &'static str, message: String },
     #[error("cannot open the Zenoh session: {0}")]
     Open(String),
+    /// A `zenoh.listen` endpoint could not be listened on (most often: the port is taken).
+    #[error(
+        "zenoh.listen {endpoints:?}: {message}; free the port or choose another (`envdrift serve --check` tests every port before a start)"
+    )]
+    Listen {
+        endpoints: Vec<String>,
+        message: String,
+    },
     #[error("cannot subscribe to `{key}`: {message}")]
     Subscribe { key: String, message: String },
 }
@@ -102,9 +110,44 @@ pub fn router_config(listen: &[String]) -> Result<zenoh::Config, BusError> {
 
 pub async fn open(cfg: &ZenohConfig, max_message_bytes: usize) -> Result<zenoh::Session, BusError> {
     let c = zenoh_config(cfg, max_message_bytes)?;
-    zenoh::open(c)
-        .await
-        .map_err(|e| BusError::Open(e.to_string()))
+    zenoh::open(c).await.map_err(|e| {
+        let message = without_source_locations(&e.to_string());
+        if message.contains("listener") || message.contains("in use") {
+            BusError::Listen {
+                endpoints: cfg.listen.clone(),
+                message,
+            }
+        } else {
+            BusError::Open(message)
+        }
+    })
+}
+
+/// Zenoh's error text without the `at /path/to/zenoh-*/src/file.rs:123.` locations it
+/// appends: paths of the machine envdrift was built on, which mean nothing to an operator.
+fn without_source_locations(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    while let Some(i) = rest.find(" at /") {
+        let tail = &rest[i + 4..];
+        let end = tail.find(".rs:").map(|j| {
+            let after = &tail[j + 4..];
+            let digits = after.bytes().take_while(u8::is_ascii_digit).count();
+            j + 4 + digits + usize::from(after[digits..].starts_with('.'))
+        });
+        match end {
+            Some(e) if !tail[..e].contains(' ') => {
+                out.push_str(&rest[..i]);
+                rest = &tail[e..];
+            }
+            _ => {
+                out.push_str(&rest[..i + 4]);
+                rest = tail;
+            }
+        }
+    }
+    out.push_str(rest);
+    out.trim_end().to_string()
 }
 
 /// What the subscriber callbacks need besides the queue.
@@ -214,6 +257,36 @@ pub fn binary_encoding() -> Encoding {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn build_paths_are_cut_from_zenoh_errors() {
+        let raw = "Can not create a new TCP listener bound to 127.0.0.1:7447: Address already in use (os error 98) at /root/.cargo/registry/src/index.crates.io-1949cf8c6b5b557f/zenoh-link-tcp-1.10.2/src/unicast.rs:395.";
+        assert_eq!(
+            without_source_locations(raw),
+            "Can not create a new TCP listener bound to 127.0.0.1:7447: Address already in use (os error 98)"
+        );
+        let two = "a at /x/y.rs:1. b at /z.rs:22 c";
+        assert_eq!(without_source_locations(two), "a b c");
+        assert_eq!(without_source_locations("meet at /noon"), "meet at /noon");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_taken_listen_port_names_the_key_and_no_build_path() {
+        let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = taken.local_addr().unwrap().port();
+        let cfg = ZenohConfig {
+            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            ..ZenohConfig::default()
+        };
+        let e = match open(&cfg, 1 << 20).await {
+            Ok(_) => panic!("opened a session on a taken port"),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.starts_with("zenoh.listen"), "{e}");
+        assert!(e.contains(&port.to_string()), "{e}");
+        assert!(!e.contains(".rs:") && !e.contains("/.cargo/"), "{e}");
+        drop(taken);
+    }
 
     #[test]
     fn multicast_scouting_is_forced_off_and_endpoints_are_ours() {
