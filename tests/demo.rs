@@ -88,6 +88,18 @@ fn demo_catches_the_drift_and_reports_it() {
         format!("{alarms} logged, 0 lost, 0 duplicated"),
         "{stdout}"
     );
+    // It prints nothing that is gone when it returns: the daemon is said to be stopped, the
+    // files are where --dir put them. (It never sat out a deadline either: `settle` fails the
+    // demo when the daemon falls short within one, and the status above was success.)
+    assert!(
+        stdout.contains("\n  daemon                 stopped with the demo"),
+        "{stdout}"
+    );
+    assert!(!stdout.contains("/metrics\n"), "{stdout}");
+    assert!(
+        field("files").starts_with(&dir.path().display().to_string()),
+        "{stdout}"
+    );
     // What the demo leaves behind is a real model, config and alarm log.
     for f in ["gp-action.envdrift", "envdrift.toml", "alarms.jsonl"] {
         assert!(dir.path().join(f).is_file(), "{f} missing");

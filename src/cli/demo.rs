@@ -385,7 +385,9 @@ impl AgentSide {
 }
 
 /// Waits until the daemon has scored `steps` of the agent's steps and every alarm it logged
-/// has reached the subscriber (alarms are published after they are on disk).
+/// has reached the subscriber (alarms are published after they are on disk). Never a silent
+/// wait: the daemon normally gets there in milliseconds, so running out of the deadline is an
+/// error that says what was missing, not a pause the user sits through.
 async fn settle(
     daemon: &Daemon,
     steps: u64,
@@ -393,9 +395,16 @@ async fn settle(
     log: &Path,
     bar: &ProgressBar,
     drift_at: u64,
-) {
+) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs(30);
-    while processed(daemon) < steps && Instant::now() < deadline {
+    loop {
+        let got = processed(daemon);
+        if got >= steps {
+            break;
+        }
+        if Instant::now() >= deadline {
+            anyhow::bail!("the daemon scored {got} of the {steps} steps sent within 30 s");
+        }
         tokio::time::sleep(Duration::from_millis(20)).await;
         update_bar(bar, daemon, seen, drift_at);
     }
@@ -404,12 +413,18 @@ async fn settle(
         let logged = envdrift::daemon::outlet::alarms::read_log(log)
             .map_or(0, |l| l.iter().filter(|a| a.agent == AGENT).count());
         let got = seen.lock().unwrap_or_else(|p| p.into_inner()).alarms.len();
-        if got >= logged || Instant::now() >= deadline {
+        if got >= logged {
             break;
+        }
+        if Instant::now() >= deadline {
+            anyhow::bail!(
+                "{logged} alarm(s) are in the log but {got} reached the Zenoh subscriber within 5 s"
+            );
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     update_bar(bar, daemon, seen, drift_at);
+    Ok(())
 }
 
 /// Publishes the agent's run over Zenoh, exactly as a Python agent with the client would
@@ -474,7 +489,9 @@ async fn drive_agent(
             if let Err(e) = agent.publisher.flush().await {
                 return Err((e.into(), Some(daemon)));
             }
-            settle(&daemon, i, &seen, &log, &bar, args.drift_at).await;
+            if let Err(e) = settle(&daemon, i, &seen, &log, &bar, args.drift_at).await {
+                return Err((e, Some(daemon)));
+            }
             let open = seen.lock().unwrap_or_else(|p| p.into_inner()).firing_ids();
             if let Err(e) = agent.close().await {
                 return Err((e, Some(daemon)));
@@ -521,7 +538,9 @@ async fn drive_agent(
     if let Err(e) = agent.publisher.flush().await {
         return Err((e.into(), Some(daemon)));
     }
-    settle(&daemon, args.steps, &seen, &log, &bar, args.drift_at).await;
+    if let Err(e) = settle(&daemon, args.steps, &seen, &log, &bar, args.drift_at).await {
+        return Err((e, Some(daemon)));
+    }
     bar.finish();
     if let Err(e) = agent.close().await {
         return Err((e, Some(daemon)));
@@ -541,12 +560,14 @@ async fn drive_agent(
     ))
 }
 
+/// The agent's steps scored, across the restart: `pipeline_steps` carries on from the
+/// checkpoint, where this process's `steps` start again at 0.
 fn processed(daemon: &Daemon) -> u64 {
     daemon
         .agents()
         .iter()
         .filter(|a| a.agent == AGENT)
-        .flat_map(|a| a.monitors.iter().map(|m| m.steps))
+        .flat_map(|a| a.monitors.iter().map(|m| m.pipeline_steps))
         .max()
         .unwrap_or(0)
 }
@@ -665,10 +686,26 @@ fn summarise(
         Some(e) => println!("  alarms against the log not checked: {e}"),
     }
     println!("  detector               {}", args.detector);
-    println!("  metrics                http://{http}/metrics");
-    println!("  alarms                 http://{http}/alarms");
-    println!("  incidents              http://{http}/incidents");
-    println!("  files                  {}", dir.display());
+    // Only what still exists when the demo returns.
+    if args.serve_after {
+        println!("  metrics                http://{http}/metrics");
+        println!("  alarms                 http://{http}/alarms");
+        println!("  incidents              http://{http}/incidents");
+    } else {
+        println!(
+            "  daemon                 stopped with the demo (--serve-after keeps it serving /metrics, /alarms, /incidents)"
+        );
+    }
+    match &args.dir {
+        Some(_) => println!(
+            "  files                  {} (serve them again: envdrift serve --config {})",
+            dir.display(),
+            dir.join("envdrift.toml").display()
+        ),
+        None => println!(
+            "  files                  removed with the demo (--dir DIR keeps the model, the recordings, the config and the alarm log)"
+        ),
+    }
     println!(
         "  total time             {:.1} s",
         started.elapsed().as_secs_f64()
