@@ -71,10 +71,19 @@ pub fn override_variables() -> impl Iterator<Item = String> {
     OVERRIDES.iter().map(|(v, ..)| format!("ENVDRIFT_{v}"))
 }
 
+/// One override applied: the variable, its value and the `section.key` it set.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Applied {
+    pub var: String,
+    pub value: String,
+    pub key: String,
+}
+
 pub(super) fn apply_env(
     table: &mut toml::Table,
     env: impl IntoIterator<Item = (String, String)>,
-) -> Result<(), ConfigError> {
+) -> Result<Vec<Applied>, ConfigError> {
+    let mut applied = Vec::new();
     for (var, value) in env {
         let Some(suffix) = var.strip_prefix("ENVDRIFT_") else {
             continue;
@@ -92,6 +101,7 @@ pub(super) fn apply_env(
                 ),
             ));
         };
+        let shown = value.clone();
         let v = match kind {
             Kind::Str => toml::Value::String(value),
             Kind::List => toml::Value::Array(
@@ -128,6 +138,11 @@ pub(super) fn apply_env(
             }
             _ => return Err(invalid(*section, "must be a table")),
         }
+        applied.push(Applied {
+            var,
+            value: shown,
+            key: format!("{section}.{key}"),
+        });
     }
-    Ok(())
+    Ok(applied)
 }

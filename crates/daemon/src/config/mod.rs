@@ -41,6 +41,45 @@ pub enum ConfigError {
 /// times the limit (so oversized ones can still be counted), which must stay modest.
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
+/// Whose fault a value that does not read is, said so: the file's, with the line, column and
+/// the line itself (the file read alone, where toml keeps its positions); or, when the file
+/// alone reads, the environment variable whose override broke it.
+fn read_error(
+    text: &str,
+    shown: &str,
+    applied: &[env::Applied],
+    e: &toml::de::Error,
+) -> ConfigError {
+    match toml::from_str::<Config>(text) {
+        Err(in_file) => ConfigError::Parse {
+            path: shown.to_string(),
+            message: in_file.to_string().trim_end().to_string(),
+        },
+        Ok(_) => {
+            let message = e.to_string();
+            let by = applied
+                .iter()
+                .find(|a| message.contains(&format!("`{}`", a.key)))
+                .or(applied.first());
+            match by {
+                Some(a) => invalid(
+                    a.var.clone(),
+                    format!(
+                        "`{}`: {} (it overrides `{}` of {shown})",
+                        a.value,
+                        message.lines().next().unwrap_or_default().trim(),
+                        a.key
+                    ),
+                ),
+                None => ConfigError::Parse {
+                    path: shown.to_string(),
+                    message,
+                },
+            }
+        }
+    }
+}
+
 fn invalid(key: impl Into<String>, reason: impl Into<String>) -> ConfigError {
     ConfigError::Invalid {
         key: key.into(),
@@ -95,14 +134,11 @@ impl Config {
             path: shown.clone(),
             message: e.to_string(),
         })?;
-        apply_env(&mut table, env)?;
-        let mut config: Config =
-            table
-                .try_into()
-                .map_err(|e: toml::de::Error| ConfigError::Parse {
-                    path: shown,
-                    message: e.to_string(),
-                })?;
+        let applied = apply_env(&mut table, env)?;
+        let mut config: Config = match table.try_into() {
+            Ok(c) => c,
+            Err(e) => return Err(read_error(text, &shown, &applied, &e)),
+        };
         let base = path
             .and_then(Path::parent)
             .map(Path::to_path_buf)
@@ -554,6 +590,36 @@ mod tests {
     use super::*;
     use envdrift_core::detect::DetectorSpec;
     use envdrift_core::monitor::IncidentPolicy;
+
+    #[test]
+    fn a_bad_override_is_blamed_on_its_variable_and_a_bad_file_line_on_the_file() {
+        let text = r#"[[monitor]]
+name = "r"
+avg_reward = { window = 10, mu = 0.0, sigma = 1.0 }
+detector = { kind = "adwin" }
+"#;
+        let path = Path::new("/etc/envdrift/envdrift.toml");
+        let e = Config::from_toml(
+            text,
+            Some(path),
+            [("ENVDRIFT_HTTP_LISTEN".to_string(), "bad".to_string())],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("ENVDRIFT_HTTP_LISTEN: `bad`: "), "{e}");
+        assert!(
+            e.contains("overrides `http.listen` of /etc/envdrift/envdrift.toml"),
+            "{e}"
+        );
+        // The file's own mistake: its line, column and text, in the monitor it is in.
+        let bad = text.replace(r#"kind = "adwin""#, r#"kind = "adwin", delta = "x""#);
+        let e = Config::from_toml(&bad, Some(path), Vec::<(String, String)>::new())
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("/etc/envdrift/envdrift.toml: "), "{e}");
+        assert!(e.contains("line 4"), "{e}");
+        assert!(e.contains(r#"delta = "x""#), "{e}");
+    }
 
     const MINIMAL: &str = r#"
 [[monitor]]
