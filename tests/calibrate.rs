@@ -94,9 +94,9 @@ fn setup() -> Setup {
     }
 }
 
-#[test]
-fn calibrate_stores_the_budget_and_replay_uses_it_unless_told_otherwise() {
-    let s = setup();
+/// The setup's model calibrated for Page-Hinkley to one false alarm per 3,000 steps on its
+/// reference run: the file and `calibrate --json`'s summary.
+fn calibrated_at_3000(s: &Setup) -> (PathBuf, serde_json::Value) {
     let out = s.dir.join("calibrated.envdrift");
     let c = json(&envdrift(&[
         "calibrate",
@@ -112,6 +112,13 @@ fn calibrate_stores_the_budget_and_replay_uses_it_unless_told_otherwise() {
         p(&out),
         "--json",
     ]));
+    (out, c)
+}
+
+#[test]
+fn calibrate_stores_the_budget_and_replay_uses_it_unless_told_otherwise() {
+    let s = setup();
+    let (out, c) = calibrated_at_3000(&s);
     let cal = &c["calibration"];
     assert_eq!(cal["budget"], 3000.0);
     assert_eq!(cal["reference"]["episodes"], 30);
@@ -318,20 +325,7 @@ fn replay_recalibrates_to_a_budget_as_the_daemon_does() {
     use envdrift::daemon::engine::monitor_def;
 
     let s = setup();
-    let out = s.dir.join("calibrated.envdrift");
-    ok(&envdrift(&[
-        "calibrate",
-        "--model",
-        p(&s.model),
-        "--reference",
-        p(&s.reference),
-        "--false-alarm-every",
-        "3000",
-        "--detector",
-        "page-hinkley",
-        "--out",
-        p(&out),
-    ]));
+    let (out, _) = calibrated_at_3000(&s);
     let replay = |extra: &[&str]| {
         let mut args = vec![
             "replay",

@@ -113,26 +113,24 @@ pub struct Rejection {
 }
 
 impl Rejection {
-    fn note(slot: &mut Option<Rejection>, reason: Reason, detail: &dyn Display) {
+    fn new(reason: Reason, detail: &dyn Display) -> Self {
+        Self {
+            reason: reason.as_str(),
+            detail: detail.to_string(),
+            rejected: 1,
+            last_unix_ms: now_ms(),
+        }
+    }
+
+    /// One more rejection: counted; its detail kept unless the reason changed or a second
+    /// has passed.
+    fn again(&mut self, reason: Reason, detail: &dyn Display) {
         let now = now_ms();
-        match slot {
-            Some(r) if r.reason == reason.as_str() && now < r.last_unix_ms + DETAIL_EVERY_MS => {
-                r.rejected += 1;
-            }
-            Some(r) => {
-                r.reason = reason.as_str();
-                r.detail = detail.to_string();
-                r.rejected += 1;
-                r.last_unix_ms = now;
-            }
-            None => {
-                *slot = Some(Rejection {
-                    reason: reason.as_str(),
-                    detail: detail.to_string(),
-                    rejected: 1,
-                    last_unix_ms: now,
-                })
-            }
+        self.rejected += 1;
+        if self.reason != reason.as_str() || now >= self.last_unix_ms + DETAIL_EVERY_MS {
+            self.reason = reason.as_str();
+            self.detail = detail.to_string();
+            self.last_unix_ms = now;
         }
     }
 }
@@ -145,7 +143,7 @@ fn now_ms() -> u64 {
 
 #[derive(Debug, Default)]
 struct Refused {
-    listed: BTreeMap<String, Option<Rejection>>,
+    listed: BTreeMap<String, Rejection>,
     not_listed: u64,
 }
 
@@ -155,7 +153,7 @@ struct Refused {
 pub struct AgentsView {
     map: RwLock<BTreeMap<String, Vec<Arc<SlotView>>>>,
     /// The last rejection of each agent that has a slot.
-    rejections: Mutex<BTreeMap<String, Option<Rejection>>>,
+    rejections: Mutex<BTreeMap<String, Rejection>>,
     refused: Mutex<Refused>,
 }
 
@@ -193,7 +191,7 @@ impl AgentsView {
             .map(|(agent, slots)| AgentJson {
                 agent: agent.clone(),
                 monitors: slots.iter().map(|s| s.json()).collect(),
-                last_rejection: rejections.get(agent).cloned().flatten(),
+                last_rejection: rejections.get(agent).cloned(),
             })
             .collect()
     }
@@ -205,11 +203,9 @@ impl AgentsView {
             agents: r
                 .listed
                 .iter()
-                .filter_map(|(agent, rej)| {
-                    rej.clone().map(|rejection| RefusedJson {
-                        agent: agent.clone(),
-                        rejection,
-                    })
+                .map(|(agent, rejection)| RefusedJson {
+                    agent: agent.clone(),
+                    rejection: rejection.clone(),
                 })
                 .collect(),
             messages_not_listed: r.not_listed,
@@ -221,11 +217,9 @@ impl AgentsView {
     pub(crate) fn rejected(&self, agent: &str, reason: Reason, detail: &dyn Display) {
         let mut m = self.rejections.lock().unwrap_or_else(|p| p.into_inner());
         match m.get_mut(agent) {
-            Some(slot) => Rejection::note(slot, reason, detail),
+            Some(r) => r.again(reason, detail),
             None => {
-                let mut slot = None;
-                Rejection::note(&mut slot, reason, detail);
-                m.insert(agent.to_string(), slot);
+                m.insert(agent.to_string(), Rejection::new(reason, detail));
             }
         }
     }
@@ -233,23 +227,22 @@ impl AgentsView {
     /// A message of `agent` got it no slot (no monitor matches, unusable, or the limit).
     pub(crate) fn refused(&self, agent: &str, reason: Reason, detail: &dyn Display) {
         let mut r = self.refused.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(slot) = r.listed.get_mut(agent) {
-            return Rejection::note(slot, reason, detail);
+        if let Some(known) = r.listed.get_mut(agent) {
+            return known.again(reason, detail);
         }
         if r.listed.len() >= REFUSED_LISTED {
             let oldest = r
                 .listed
                 .iter()
-                .min_by_key(|(_, v)| v.as_ref().map_or(0, |x| x.last_unix_ms))
-                .map(|(k, v)| (k.clone(), v.as_ref().map_or(0, |x| x.rejected)));
+                .min_by_key(|(_, v)| v.last_unix_ms)
+                .map(|(k, v)| (k.clone(), v.rejected));
             if let Some((name, count)) = oldest {
                 r.listed.remove(&name);
                 r.not_listed += count;
             }
         }
-        let mut slot = None;
-        Rejection::note(&mut slot, reason, detail);
-        r.listed.insert(agent.to_string(), slot);
+        r.listed
+            .insert(agent.to_string(), Rejection::new(reason, detail));
     }
 
     /// Every slot's scored steps: (agent, monitor, steps), for the daily budget's step rates.
@@ -303,8 +296,6 @@ mod tests {
                 .unwrap()
                 .listed
                 .get_mut(&format!("a{i:03}"))
-                .unwrap()
-                .as_mut()
                 .unwrap()
                 .last_unix_ms = i as u64;
         }

@@ -51,15 +51,10 @@ pub enum LoadCause {
     Options(#[from] OptionsError),
     #[error(transparent)]
     Detector(#[from] DetectorError),
-    /// `false_alarm_every` could not be met.
+    /// `false_alarm_every` (or a daily budget) could not be met, or has nothing to calibrate
+    /// from (`MonitorSpec::recalibrate`).
     #[error(transparent)]
-    Calibrate(#[from] envdrift_core::calibrate::CalibrateError),
-    #[error(
-        "the model holds no calibration reference to calibrate from: calibrate the model file once with `envdrift calibrate --model FILE --reference UNDRIFTED.jsonl --false-alarm-every {0}` (or train it with --false-alarm-every); an avg_reward monitor needs `reference = FILE` rather than given mu and sigma"
-    )]
-    NoCalibrationReference(f64),
-    #[error("the calibration reference: {0}")]
-    Episodes(#[from] envdrift_core::calibrate::EpisodesError),
+    Recalibrate(#[from] RecalibrateError),
     /// On reload: the new model's sizes are not those of the agents the running one serves.
     #[error(
         "the new model takes observations of {} and actions of {}, the agents this monitor serves send {} and {}; the running model is kept (a restart, or a monitor under a new name, changes the dimensions)",
@@ -69,17 +64,6 @@ pub enum LoadCause {
         running: (usize, usize),
         new: (usize, usize),
     },
-}
-
-impl From<RecalibrateError> for LoadCause {
-    fn from(e: RecalibrateError) -> Self {
-        match e {
-            RecalibrateError::Source(e) => LoadCause::Source(e),
-            RecalibrateError::Calibrate(e) => LoadCause::Calibrate(e),
-            RecalibrateError::NoCalibrationReference(b) => LoadCause::NoCalibrationReference(b),
-            RecalibrateError::Episodes(e) => LoadCause::Episodes(e),
-        }
-    }
 }
 
 impl MonitorDef {
@@ -168,7 +152,9 @@ pub fn load_reusing(
         };
         return Err(err(
             key,
-            LoadCause::NoCalibrationReference(envdrift_core::calibrate::DEFAULT_BUDGET),
+            LoadCause::Recalibrate(RecalibrateError::NoCalibrationReference(
+                envdrift_core::calibrate::DEFAULT_BUDGET,
+            )),
         ));
     }
     finish(cfg, model, file_calibration).map_err(|(key, cause)| err(key, cause))
